@@ -1,0 +1,257 @@
+"""Truth physics: quaternion rigid-body quadrotor, eqs. (1), (2), (7), (8) of the paper.
+
+Pure: ``Plant.step(x, omega_cmd, f_ext, tau_ext) -> x_next`` never mutates its input and
+does no I/O. The state is one float vector (see ``State`` for the slices):
+
+====== ================== ==========================================
+index  name               meaning
+====== ================== ==========================================
+0:3    pos_ned_m          position, world NED (z down, ground at 0)
+3:6    vel_ned_m_s        velocity, world NED
+6:10   quat_wxyz          attitude, Hamilton, body FRD -> world NED
+10:13  rates_frd_rad_s    body rates p, q, r
+13:17  rotor_rad_s        rotor speeds W_1..W_4 (>= 0)
+====== ================== ==========================================
+
+Translational (7):  m a = m g e3 + R(q) (0, 0, -T) - k_t v + f_ext
+Rotational (8):     I w' = -w x I w - w x (0, 0, J_r omega_r) + tau - k_r w + tau_ext
+Kinematics (2):     q' = 1/2 q (x) (0, w)
+with (T, tau) = G W^2 from the mixer and omega_r = sum(spin_i W_i).
+
+The integrator is classic fixed-step RK4; the quaternion is renormalized after every step.
+The fast path below is written in scalar Python (faster than numpy for 17 numbers);
+``derivative`` is the plain vector form, used by the tests to check the fast path.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .vehicle import VehicleParams
+
+N_STATE = 17
+POS, VEL, QUAT, RATES, ROTORS = slice(0, 3), slice(3, 6), slice(6, 10), slice(10, 13), slice(13, 17)
+
+
+class State:
+    """Named views of a state vector (no copies)."""
+
+    @staticmethod
+    def make(
+        pos_ned_m=(0.0, 0.0, 0.0),
+        vel_ned_m_s=(0.0, 0.0, 0.0),
+        quat_wxyz=(1.0, 0.0, 0.0, 0.0),
+        rates_frd_rad_s=(0.0, 0.0, 0.0),
+        rotor_rad_s=(0.0, 0.0, 0.0, 0.0),
+    ) -> np.ndarray:
+        x = np.zeros(N_STATE)
+        x[POS], x[VEL], x[QUAT] = pos_ned_m, vel_ned_m_s, quat_wxyz
+        x[RATES], x[ROTORS] = rates_frd_rad_s, rotor_rad_s
+        return x
+
+
+def derivative(
+    p: VehicleParams,
+    x: np.ndarray,
+    omega_cmd: np.ndarray,
+    f_ext_ned: np.ndarray = np.zeros(3),
+    tau_ext_frd: np.ndarray = np.zeros(3),
+) -> np.ndarray:
+    """Vector form of eqs. (2), (7), (8): the reference implementation (slow, clear)."""
+    from .quat import multiply, to_dcm
+
+    v, q, w, W = x[VEL], x[QUAT], x[RATES], x[ROTORS]
+    if p.motor_time_constant_s > 0:
+        W_dot = (np.clip(omega_cmd, p.omega_min_rad_s, p.omega_max_rad_s) - W) / p.motor_time_constant_s
+    else:
+        W = np.clip(omega_cmd, p.omega_min_rad_s, p.omega_max_rad_s)
+        W_dot = np.zeros(4)
+    T, tx, ty, tz = p.mixer @ (W**2)
+    omega_r = float(p.spins @ W)
+    I = np.diag(p.inertia_kg_m2)
+    R = to_dcm(q)
+    acc = (
+        np.array([0.0, 0.0, p.mass_kg * p.gravity_m_s2])
+        + R @ np.array([0.0, 0.0, -T])
+        - np.array(p.drag_translational_N_s_m) * v
+        + f_ext_ned
+    ) / p.mass_kg
+    w_dot = np.linalg.solve(
+        I,
+        -np.cross(w, I @ w)
+        - np.cross(w, np.array([0.0, 0.0, p.rotor_inertia_kg_m2 * omega_r]))
+        + np.array([tx, ty, tz])
+        - np.array(p.drag_rotational_N_m_s) * w
+        + tau_ext_frd,
+    )
+    q_dot = 0.5 * multiply(q, np.array([0.0, *w]))
+    return np.concatenate([v, acc, q_dot, w_dot, W_dot])
+
+
+@dataclass(frozen=True)
+class StepInfo:
+    on_ground: bool
+
+
+class Plant:
+    """Fixed-step RK4 integrator of the truth model for one vehicle."""
+
+    def __init__(self, params: VehicleParams, dt_s: float = 1e-3):
+        if not (dt_s > 0 and math.isfinite(dt_s)):
+            raise ValueError("dt_s must be a positive finite number")
+        self.params = params
+        self.dt_s = float(dt_s)
+        self._G = [[float(v) for v in row] for row in params.mixer]
+        self._spins = [float(s) for s in params.spins]
+        tau = params.motor_time_constant_s
+        # A lag much shorter than the step is no lag at this resolution (and RK4 would be
+        # unstable for dt/tau > 2.78): treat it as instantaneous.
+        self._lag = tau if tau >= 0.5 * self.dt_s else 0.0
+
+    # -- helpers ---------------------------------------------------------------------
+    def clip_cmd(self, omega_cmd) -> list[float]:
+        lo, hi = self.params.omega_min_rad_s, self.params.omega_max_rad_s
+        out = []
+        for w in omega_cmd:
+            w = float(w)
+            if not math.isfinite(w):
+                w = lo  # a non-finite command never reaches the physics: rotor idles
+            out.append(hi if w > hi else lo if w < lo else w)
+        return out
+
+    def wrench(self, rotor_rad_s) -> tuple[float, float, float, float, float]:
+        """(T, tau_x, tau_y, tau_z, omega_r) for given rotor speeds."""
+        G, s = self._G, self._spins
+        w2 = [w * w for w in rotor_rad_s]
+        T = G[0][0] * w2[0] + G[0][1] * w2[1] + G[0][2] * w2[2] + G[0][3] * w2[3]
+        tx = G[1][0] * w2[0] + G[1][1] * w2[1] + G[1][2] * w2[2] + G[1][3] * w2[3]
+        ty = G[2][0] * w2[0] + G[2][1] * w2[1] + G[2][2] * w2[2] + G[2][3] * w2[3]
+        tz = G[3][0] * w2[0] + G[3][1] * w2[1] + G[3][2] * w2[2] + G[3][3] * w2[3]
+        wr = s[0] * rotor_rad_s[0] + s[1] * rotor_rad_s[1] + s[2] * rotor_rad_s[2] + s[3] * rotor_rad_s[3]
+        return T, tx, ty, tz, wr
+
+    def on_ground(self, x: np.ndarray) -> bool:
+        return bool(x[2] >= -1e-9)
+
+    # -- the step --------------------------------------------------------------------
+    def step(
+        self,
+        x: np.ndarray,
+        omega_cmd,
+        f_ext_ned=(0.0, 0.0, 0.0),
+        tau_ext_frd=(0.0, 0.0, 0.0),
+    ) -> np.ndarray:
+        """One RK4 step of dt_s with the rotor command and external wrench held constant."""
+        p = self.params
+        dt = self.dt_s
+        m = p.mass_kg
+        inv_m = 1.0 / m
+        g = p.gravity_m_s2
+        Ix, Iy, Iz = p.inertia_kg_m2
+        Jr = p.rotor_inertia_kg_m2
+        ktx, kty, ktz = p.drag_translational_N_s_m
+        krx, kry, krz = p.drag_rotational_N_m_s
+        fx, fy, fz = (float(v) for v in f_ext_ned)
+        ex, ey, ez = (float(v) for v in tau_ext_frd)
+        cmd = self.clip_cmd(omega_cmd)
+        lag = self._lag
+        s = x.tolist()
+
+        def f(s, W):
+            _, _, _, vx, vy, vz, qw, qx, qy, qz, wp, wq, wr_ = s[:13]
+            T, tx, ty, tz, omr = self.wrench(W)
+            # third column of R(q): body -z thrust direction in NED is -(R e3)
+            r02 = 2.0 * (qx * qz + qw * qy)
+            r12 = 2.0 * (qy * qz - qw * qx)
+            r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+            ax = (-T * r02 - ktx * vx + fx) * inv_m
+            ay = (-T * r12 - kty * vy + fy) * inv_m
+            az = g + (-T * r22 - ktz * vz + fz) * inv_m
+            hr = Jr * omr
+            # -w x I w - w x (0,0,hr)
+            dp = ((Iy - Iz) * wq * wr_ - wq * hr + tx - krx * wp + ex) / Ix
+            dq = ((Iz - Ix) * wp * wr_ + wp * hr + ty - kry * wq + ey) / Iy
+            dr = ((Ix - Iy) * wp * wq + tz - krz * wr_ + ez) / Iz
+            dqw = 0.5 * (-qx * wp - qy * wq - qz * wr_)
+            dqx = 0.5 * (qw * wp + qy * wr_ - qz * wq)
+            dqy = 0.5 * (qw * wq + qz * wp - qx * wr_)
+            dqz = 0.5 * (qw * wr_ + qx * wq - qy * wp)
+            return [vx, vy, vz, ax, ay, az, dqw, dqx, dqy, dqz, dp, dq, dr]
+
+        if lag > 0.0:
+            W0 = s[13:17]
+
+            def fw(W):
+                return [(c - w) / lag for c, w in zip(cmd, W)]
+
+            k1 = f(s, W0)
+            l1 = fw(W0)
+            s2 = [a + 0.5 * dt * b for a, b in zip(s, k1)]
+            W2 = [a + 0.5 * dt * b for a, b in zip(W0, l1)]
+            k2 = f(s2, W2)
+            l2 = fw(W2)
+            s3 = [a + 0.5 * dt * b for a, b in zip(s, k2)]
+            W3 = [a + 0.5 * dt * b for a, b in zip(W0, l2)]
+            k3 = f(s3, W3)
+            l3 = fw(W3)
+            s4 = [a + dt * b for a, b in zip(s, k3)]
+            W4 = [a + dt * b for a, b in zip(W0, l3)]
+            k4 = f(s4, W4)
+            l4 = fw(W4)
+            W_new = [
+                a + dt / 6.0 * (b1 + 2 * b2 + 2 * b3 + b4)
+                for a, b1, b2, b3, b4 in zip(W0, l1, l2, l3, l4)
+            ]
+            lo, hi = p.omega_min_rad_s, p.omega_max_rad_s
+            W_new = [hi if w > hi else lo if w < lo else w for w in W_new]
+        else:
+            W_new = cmd
+            k1 = f(s, cmd)
+            k2 = f([a + 0.5 * dt * b for a, b in zip(s, k1)], cmd)
+            k3 = f([a + 0.5 * dt * b for a, b in zip(s, k2)], cmd)
+            k4 = f([a + dt * b for a, b in zip(s, k3)], cmd)
+        h6 = dt / 6.0
+        n = [
+            a + h6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+            for a, b1, b2, b3, b4 in zip(s[:13], k1, k2, k3, k4)
+        ]
+        qn = math.sqrt(n[6] * n[6] + n[7] * n[7] + n[8] * n[8] + n[9] * n[9])
+        n[6] /= qn
+        n[7] /= qn
+        n[8] /= qn
+        n[9] /= qn
+        n.extend(W_new)
+        if n[2] >= 0.0:
+            self._ground_contact(n, W_new, fz)
+        return np.array(n)
+
+    def _ground_contact(self, n: list, W: list, fz: float) -> None:
+        """Ground at z = 0: never below it; at rest when the vehicle cannot lift off.
+
+        Inelastic contact: downward velocity is removed. If the thrust's vertical
+        component (plus any external force) does not exceed the weight, the vehicle rests:
+        zero velocity and rates, attitude levelled to its heading (a quadrotor on its legs).
+        """
+        p = self.params
+        n[2] = 0.0
+        if n[5] > 0.0:
+            n[5] = 0.0
+        T = self.wrench(W)[0]
+        qw, qx, qy, qz = n[6:10]
+        r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+        if T * r22 - fz <= p.mass_kg * p.gravity_m_s2:
+            n[3] = n[4] = n[5] = 0.0
+            n[10] = n[11] = n[12] = 0.0
+            yaw = math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
+            n[6], n[7], n[8], n[9] = math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)
+
+    def hover_state(self, pos_ned_m=(0.0, 0.0, -1.0), yaw_rad: float = 0.0) -> np.ndarray:
+        w = self.params.hover_omega_rad_s
+        return State.make(
+            pos_ned_m=pos_ned_m,
+            quat_wxyz=(math.cos(yaw_rad / 2), 0.0, 0.0, math.sin(yaw_rad / 2)),
+            rotor_rad_s=(w, w, w, w),
+        )

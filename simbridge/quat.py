@@ -1,0 +1,117 @@
+"""Hamilton quaternions (w, x, y, z), body FRD -> world NED, as MAVLink and PX4 use them.
+
+``rotate(q, v_body)`` gives the world-frame vector; ``to_dcm(q)`` is the matrix R with
+``v_ned = R @ v_frd``. Note that the paper's eq. (1) prints the transpose of this matrix
+(see docs/paper-typos.md); its component equations (9) and (11) use R as here.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
+
+
+def multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product a (x) b."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return np.array(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ]
+    )
+
+
+def conj(q: np.ndarray) -> np.ndarray:
+    return np.array([q[0], -q[1], -q[2], -q[3]])
+
+
+def normalize(q: np.ndarray) -> np.ndarray:
+    n = math.sqrt(float(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2))
+    if not math.isfinite(n) or n < 1e-12:
+        raise ValueError("quaternion has no direction (norm ~ 0 or non-finite)")
+    return np.asarray(q, dtype=float) / n
+
+
+def canonical(q: np.ndarray) -> np.ndarray:
+    """Same rotation with w >= 0 (q and -q are the same attitude)."""
+    return -q if q[0] < 0.0 else q
+
+
+def to_dcm(q: np.ndarray) -> np.ndarray:
+    """R(q): v_ned = R @ v_frd."""
+    w, x, y, z = q
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return to_dcm(q) @ v
+
+
+def from_axis_angle(axis: np.ndarray, angle_rad: float) -> np.ndarray:
+    axis = np.asarray(axis, dtype=float)
+    axis = axis / np.linalg.norm(axis)
+    s = math.sin(angle_rad / 2.0)
+    return np.array([math.cos(angle_rad / 2.0), *(axis * s)])
+
+
+def from_euler(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """ZYX (yaw, pitch, roll) Euler angles in radians, PX4's convention."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return np.array(
+        [
+            cr * cp * cy + sr * sp * sy,
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+        ]
+    )
+
+
+def to_euler(q: np.ndarray) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) in radians, ZYX."""
+    w, x, y, z = q
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    sp = max(-1.0, min(1.0, 2 * (w * y - x * z)))
+    pitch = math.asin(sp)
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+def from_dcm(R: np.ndarray) -> np.ndarray:
+    """Quaternion (w >= 0) of a rotation matrix (Shepperd's method, well defined everywhere)."""
+    tr = R[0, 0] + R[1, 1] + R[2, 2]
+    if tr > 0:
+        s = math.sqrt(tr + 1.0) * 2
+        q = [0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s]
+    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
+        s = math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2]) * 2
+        q = [(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s]
+    elif R[1, 1] > R[2, 2]:
+        s = math.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2]) * 2
+        q = [(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s]
+    else:
+        s = math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1]) * 2
+        q = [(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s]
+    return canonical(normalize(np.array(q)))
+
+
+def tilt_deg(q: np.ndarray) -> float:
+    """Angle between body z and world z, degrees (0 level, 180 inverted)."""
+    w, x, y, z = q
+    c = 1 - 2 * (x * x + y * y)
+    return math.degrees(math.acos(max(-1.0, min(1.0, c))))
