@@ -1,0 +1,20 @@
+# The paper's MPC exactly as configs/controllers/paper.yaml but without reference preview:
+# MATLAB's default. This is how Table 2 (step responses) is reproduced; the trajectory
+# missions lag badly without preview (see README "Reproducing the paper").
+name: paper_nopreview
+type: paper
+sample_time_s: 0.25
+prediction_horizon: 20
+control_horizon: 2
+preview: false                 # MATLAB MPC default: the current reference held over the horizon
+weights:                       # W_y and W_u of eq. (21), diagonal
+  position: [1.0, 1.0, 1.0]
+  velocity: [0.3, 0.3, 0.3]
+  attitude: [0.0, 0.0, 1.0]       # yaw held (eta_z); roll/pitch free as in a position MPC
+  rates: [0.0, 0.0, 0.0]
+  input: [0.1, 0.3, 0.3, 1.0]  # u1 (N), u2, u3 (N), u4 (N m), deviation from trim
+osqp:
+  eps_abs: 1.0e-6
+  eps_rel: 1.0e-6
+  max_iter: 4000
+  polish: false

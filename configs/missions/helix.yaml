@@ -1,0 +1,12 @@
+# Helix (paper Fig. 3; the paper gives no sizes, these are ours and stay fixed):
+# radius 2 m about the origin, one turn per 20 s (0.63 m/s), 2 turns in 40 s,
+# climbing from 1 m to 3 m altitude at 0.05 m/s. Starts at (2, 0, -1) NED.
+name: helix
+description: "r = 2 m, 20 s per turn, 2 turns, climb 1 -> 3 m"
+duration_s: 40.0
+yaw_deg: 0
+trajectory:
+  type: harmonic
+  x: {terms: [{amplitude_m: 2.0, frequency_hz: 0.05, phase_deg: 90}]}
+  y: {terms: [{amplitude_m: 2.0, frequency_hz: 0.05, phase_deg: 0}]}
+  z: {offset_m: -1.0, rate_m_s: -0.05}

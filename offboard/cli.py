@@ -1,0 +1,101 @@
+"""``offboard-mpc``: fly a mission with an MPC and report how well it tracked."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from rich.console import Console
+
+from simbridge.config import ConfigError, available
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="offboard-mpc",
+        description="Quaternion MPC for quadrotors: fly a mission and report the tracking.",
+    )
+    ap.add_argument("--mission", default="helix", help=f"mission name or YAML path ({', '.join(available('missions'))})")
+    ap.add_argument("--controller", default="paper", help=f"controller name or YAML path ({', '.join(available('controllers'))})")
+    ap.add_argument("--vehicle", default="paper_quad", help=f"vehicle the controller is built for ({', '.join(available('vehicles'))})")
+    ap.add_argument("--plant-vehicle", default=None, help="vehicle config of the simulated plant (default: --vehicle); for model-mismatch runs")
+    ap.add_argument("--disturbance", default="none", help=f"disturbance name or YAML path ({', '.join(available('disturbances'))})")
+    ap.add_argument("--seed", type=int, default=0, help="seed for every random draw (disturbances)")
+    ap.add_argument("--sim", choices=("inprocess",), default="inprocess", help="simulation path: inprocess = no sockets, the physics in this process")
+    ap.add_argument("--dt-ms", type=float, default=1.0, help="physics step in ms (RK4, default 1 = 1 kHz)")
+    ap.add_argument("--report-json", metavar="PATH", default=None, help="write the report as JSON ('-' for stdout)")
+    ap.add_argument("--quiet", action="store_true", help="no table, no progress bar")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    err = Console(stderr=True)
+    out = Console()
+    try:
+        return _run(args, out, err)
+    except ConfigError as e:
+        err.print(f"offboard-mpc: error: {e}", markup=False, highlight=False)
+        return 2
+    except KeyboardInterrupt:
+        err.print("offboard-mpc: interrupted", markup=False)
+        return 130
+
+
+def _run(args, out: Console, err: Console) -> int:
+    from offboard.controllers import make_controller
+    from offboard.missions import load_mission
+    from offboard.report import render, to_json
+    from offboard.runner import fly_inprocess
+    from simbridge.disturbances import make_disturbance
+    from simbridge.vehicle import load_vehicle
+
+    if not (0.05 <= args.dt_ms <= 10.0):
+        raise ConfigError("--dt-ms", "", "must be between 0.05 and 10 ms")
+    mission = load_mission(args.mission)
+    vehicle = load_vehicle(args.vehicle)
+    plant = load_vehicle(args.plant_vehicle) if args.plant_vehicle else vehicle
+    controller = make_controller(args.controller, vehicle)
+    disturbance = make_disturbance(args.disturbance, plant, args.seed)
+    dist_name = Path(args.disturbance).stem
+
+    show_progress = not args.quiet and err.is_terminal
+    if show_progress:
+        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+        with Progress(
+            TextColumn(f"{mission.name} · {controller.name}"),
+            BarColumn(),
+            TextColumn("{task.percentage:>5.1f} %"),
+            TimeElapsedColumn(),
+            console=err,
+            transient=True,
+        ) as bar:
+            task = bar.add_task("fly", total=1.0)
+            flight = fly_inprocess(
+                mission, controller, plant, disturbance, seed=args.seed, dt_s=args.dt_ms / 1e3,
+                disturbance_name=dist_name, progress=lambda f: bar.update(task, completed=f),
+            )
+    else:
+        flight = fly_inprocess(
+            mission, controller, plant, disturbance, seed=args.seed, dt_s=args.dt_ms / 1e3,
+            disturbance_name=dist_name,
+        )
+    report = flight.report
+    if not args.quiet:
+        out.print(render(report))
+    if args.report_json:
+        text = to_json(report)
+        if args.report_json == "-":
+            print(text)
+        else:
+            Path(args.report_json).write_text(text + "\n", encoding="utf-8")
+    if not report["completed"]:
+        err.print(f"offboard-mpc: mission not completed: {report['abort_reason']}", markup=False)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,205 @@
+"""Missions: analytic references with position and its derivatives (configs/missions/*.yaml).
+
+Contract: ``mission.sample(t_s) -> RefPoint`` for any t_s >= 0 (mission time, 0 = the start
+point), with position, velocity, acceleration, jerk and snap in world NED and yaw (FRD
+heading, radians) with its rate. Two trajectory types:
+
+- ``harmonic``: per axis ``p(t) = offset + rate t + sum(amplitude sin(2 pi f t + phase))``;
+  every derivative is analytic. Helix and Lissajous are of this type.
+- ``steps``: piecewise-constant set points (the paper's Table 2 experiment); derivatives 0.
+
+Missions start and end in the air; the runner takes off and flies to ``start_ned_m`` first.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from simbridge.config import ConfigError, Reader, open_config
+
+AXES = ("x", "y", "z")
+
+
+@dataclass(frozen=True)
+class RefPoint:
+    pos: np.ndarray
+    vel: np.ndarray
+    acc: np.ndarray
+    jerk: np.ndarray
+    snap: np.ndarray
+    yaw_rad: float = 0.0
+    yaw_rate_rad_s: float = 0.0
+    yaw_acc_rad_s2: float = 0.0
+
+
+def hold(pos, yaw_rad: float = 0.0) -> RefPoint:
+    z = np.zeros(3)
+    return RefPoint(np.asarray(pos, dtype=float), z, z, z, z, yaw_rad)
+
+
+class Reference:
+    """A reference trajectory: ``sample(t)`` one point; ``pos_vel(ts)`` many at once.
+
+    Controllers preview the reference over their horizon every step, so ``pos_vel`` is
+    vectorized where the trajectory allows it (the hot path of the paper MPC).
+    """
+
+    def sample(self, t_s: float) -> RefPoint:
+        raise NotImplementedError
+
+    def pos_vel(self, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        pts = [self.sample(float(t)) for t in ts]
+        return np.array([p.pos for p in pts]), np.array([p.vel for p in pts])
+
+    def shifted(self, t0_s: float) -> "Reference":
+        return Shifted(self, t0_s)
+
+
+class Shifted(Reference):
+    """``base`` with its time origin at ``t0_s`` (mission time = t - t0)."""
+
+    def __init__(self, base: Reference, t0_s: float):
+        self.base, self.t0 = base, t0_s
+
+    def sample(self, t_s: float) -> RefPoint:
+        return self.base.sample(t_s - self.t0)
+
+    def pos_vel(self, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self.base.pos_vel(np.asarray(ts) - self.t0)
+
+
+@dataclass(frozen=True)
+class Harmonic:
+    amplitude_m: float
+    frequency_hz: float
+    phase_rad: float
+
+
+@dataclass(frozen=True)
+class Axis:
+    offset_m: float
+    rate_m_s: float
+    terms: tuple[Harmonic, ...]
+
+    def derivs(self, t: float) -> list[float]:
+        """[p, p', p'', p''', p''''] at t."""
+        out = [self.offset_m + self.rate_m_s * t, self.rate_m_s, 0.0, 0.0, 0.0]
+        for h in self.terms:
+            w = 2 * math.pi * h.frequency_hz
+            arg = w * t + h.phase_rad
+            s, c = math.sin(arg), math.cos(arg)
+            a = h.amplitude_m
+            # d^n/dt^n sin(arg) cycles sin, cos, -sin, -cos with a factor w^n
+            out[0] += a * s
+            out[1] += a * w * c
+            out[2] -= a * w * w * s
+            out[3] -= a * w**3 * c
+            out[4] += a * w**4 * s
+        return out
+
+
+@dataclass(frozen=True)
+class Step:
+    time_s: float
+    axis: int
+    delta_m: float
+
+
+@dataclass(frozen=True)
+class Mission(Reference):
+    name: str
+    description: str
+    duration_s: float
+    yaw_rad: float
+    kind: str  # "harmonic" | "steps"
+    axes: tuple[Axis, ...] = ()
+    start_ned_m_: tuple[float, float, float] = (0.0, 0.0, -1.0)
+    steps: tuple[Step, ...] = ()
+    abort_error_m: float = 5.0
+    source: str = field(default="", compare=False)
+
+    @property
+    def start_ned_m(self) -> np.ndarray:
+        return self.sample(0.0).pos
+
+    def sample(self, t_s: float) -> RefPoint:
+        if self.kind == "steps":
+            p = np.array(self.start_ned_m_, dtype=float)
+            for s in self.steps:
+                if t_s >= s.time_s:
+                    p[s.axis] += s.delta_m
+            return hold(p, self.yaw_rad)
+        d = [a.derivs(t_s) for a in self.axes]
+        cols = np.array(d).T  # 5 x 3
+        return RefPoint(cols[0], cols[1], cols[2], cols[3], cols[4], self.yaw_rad)
+
+    def pos_vel(self, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        ts = np.asarray(ts, dtype=float)
+        if self.kind == "steps":
+            return super().pos_vel(ts)
+        P = np.empty((len(ts), 3))
+        V = np.empty((len(ts), 3))
+        for i, a in enumerate(self.axes):
+            P[:, i] = a.offset_m + a.rate_m_s * ts
+            V[:, i] = a.rate_m_s
+            for h in a.terms:
+                w = 2 * math.pi * h.frequency_hz
+                arg = w * ts + h.phase_rad
+                P[:, i] += h.amplitude_m * np.sin(arg)
+                V[:, i] += h.amplitude_m * w * np.cos(arg)
+        return P, V
+
+    def extent_m(self, t0: float = 0.0, t1: float | None = None, n: int = 2001) -> float:
+        """Largest extent (max - min) of the reference over all axes on [t0, t1]."""
+        t1 = self.duration_s if t1 is None else t1
+        P = np.array([self.sample(t).pos for t in np.linspace(t0, t1, n)])
+        return float((P.max(axis=0) - P.min(axis=0)).max())
+
+
+def _axis(r: Reader) -> Axis:
+    terms = []
+    if r.has("terms"):
+        for tr in r.items("terms"):
+            terms.append(
+                Harmonic(
+                    amplitude_m=tr.number("amplitude_m"),
+                    frequency_hz=tr.number("frequency_hz", ge=0.0),
+                    phase_rad=math.radians(tr.number("phase_deg", 0.0)),
+                )
+            )
+    return Axis(r.number("offset_m", 0.0), r.number("rate_m_s", 0.0), tuple(terms))
+
+
+def parse_mission(r: Reader) -> Mission:
+    tr = r.sub("trajectory")
+    kind = tr.string("type", choices=("harmonic", "steps"))
+    common = dict(
+        name=r.string("name"),
+        description=r.string("description", ""),
+        duration_s=r.number("duration_s", gt=0.0),
+        yaw_rad=math.radians(r.number("yaw_deg", 0.0)),
+        abort_error_m=r.number("abort_error_m", 5.0, gt=0.0),
+        source=r.source,
+        kind=kind,
+    )
+    if kind == "harmonic":
+        m = Mission(**common, axes=tuple(_axis(tr.sub(a, {})) for a in AXES))
+    else:
+        steps = []
+        for sr in tr.items("steps"):
+            ax = sr.string("axis", choices=AXES)
+            steps.append(Step(sr.number("time_s", ge=0.0), AXES.index(ax), sr.number("delta_m")))
+        m = Mission(**common, start_ned_m_=tr.vector("start_ned_m", 3), steps=tuple(steps))
+    if m.start_ned_m[2] > -0.3:
+        raise tr.fail("", "the mission must start at least 0.3 m above the ground (z <= -0.3 NED)")
+    return m
+
+
+def load_mission(name_or_path: str) -> Mission:
+    return parse_mission(open_config("missions", name_or_path))
+
+
+__all__ = ["ConfigError", "Mission", "RefPoint", "hold", "load_mission"]
