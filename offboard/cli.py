@@ -36,7 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return _run(args, out, err)
     except ConfigError as e:
-        err.print(f"offboard-mpc: error: {e}", markup=False, highlight=False)
+        print(f"offboard-mpc: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         err.print("offboard-mpc: interrupted", markup=False)
@@ -92,7 +92,7 @@ def _run(args, out: Console, err: Console) -> int:
         else:
             Path(args.report_json).write_text(text + "\n", encoding="utf-8")
     if not report["completed"]:
-        err.print(f"offboard-mpc: mission not completed: {report['abort_reason']}", markup=False)
+        print(f"offboard-mpc: mission not completed: {report['abort_reason']}", file=sys.stderr)
         return 1
     return 0
 

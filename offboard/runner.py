@@ -27,6 +27,7 @@ from simbridge.vehicle import VehicleParams
 START_TOL_M = 0.10
 START_TOL_M_S = 0.10
 HOLD_SETTLED_S = 10.0
+SETTLED_TOL_M = 1.5
 HOLD_MAX_S = 30.0
 
 
@@ -119,7 +120,7 @@ def fly_inprocess(
                 # Start at the start point; a controller with a steady offset (no integral
                 # action, e.g. the paper's under wind) starts once it has settled.
                 at_start = e < START_TOL_M and v < START_TOL_M_S
-                settled = t > climb_T + HOLD_SETTLED_S and v < START_TOL_M_S
+                settled = t > climb_T + HOLD_SETTLED_S and v < START_TOL_M_S and e < SETTLED_TOL_M
                 if t >= climb_T and (at_start or settled):
                     phase, t_mission0 = "mission", t
                     ref = mission.shifted(t_mission0)

@@ -156,6 +156,8 @@ class Plant:
         krx, kry, krz = p.drag_rotational_N_m_s
         fx, fy, fz = (float(v) for v in f_ext_ned)
         ex, ey, ez = (float(v) for v in tau_ext_frd)
+        if not all(map(math.isfinite, (fx, fy, fz, ex, ey, ez))):
+            fx = fy = fz = ex = ey = ez = 0.0  # a broken disturbance never poisons the state
         cmd = self.clip_cmd(omega_cmd)
         lag = self._lag
         s = x.tolist()

@@ -57,7 +57,7 @@ class PaperMPC:
             eps_abs=o.number("eps_abs", 1e-6, gt=0.0),
             eps_rel=o.number("eps_rel", 1e-6, gt=0.0),
             max_iter=o.integer("max_iter", 4000, ge=1),
-            polish=bool(o.raw("polish", False)),
+            polishing=bool(o.raw("polish", False)),
             warm_starting=True,
             verbose=False,
         )
@@ -144,7 +144,7 @@ class PaperMPC:
         U = None
         if np.all(np.isfinite(f)):
             self._solver.update(q=f)
-            res = self._solver.solve()
+            res = self._solver.solve(raise_error=False)
             if res.info.status_val in (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE):
                 U = res.x
             else:

@@ -1,0 +1,566 @@
+"""A PX4-like onboard control cascade, pure (no I/O, no clock): reusable in-process.
+
+    position P -> velocity PID -> thrust vector -> quaternion attitude P -> body-rate PID
+    -> control allocation with motor saturation -> thrust curve -> rotor speed command
+
+Each stage follows the PX4 module it is named after, simplified where PX4's complexity
+buys nothing in simulation (no estimator, no filters on truth data):
+
+* ``PositionController``  - ``src/modules/mc_pos_control/PositionControl/PositionControl.cpp``
+  (P on position, PID on velocity in acceleration units, NaN = "not controlled" per axis,
+  vertical-first thrust saturation, tilt limit, hover-thrust scaling).
+* ``AttitudeController``  - ``src/modules/mc_att_control/AttitudeControl/AttitudeControl.cpp``
+  (reduced-attitude tilt priority, yaw weight, rate limits).
+* ``RateController``      - ``src/modules/mc_rate_control`` + ``ControlAllocationSequentialDesaturation``
+  (airmode off: reduce thrust, then roll/pitch, then yaw, to keep motors in range).
+
+Gains are expressed in acceleration units (m/s^2 per m/s, rad/s^2 per rad/s) and turned
+into thrust and torque through the vehicle's mass, inertia, hover thrust and mixer, so the
+same defaults fly both ``paper_quad`` (hover 0.141) and ``iris_x`` (hover 0.521).
+
+Public, documented API (the offboard package uses ``RateController`` for ``--control rates``)::
+
+    rc = RateController(params)                      # params: simbridge.vehicle.VehicleParams
+    omega_cmd = rc.update(dt_s, rates_sp_frd_rad_s, thrust_norm, state)   # -> np.ndarray[4]
+
+``thrust_norm`` is the collective thrust normalized so that 1.0 = every motor at maximum
+(``params.max_thrust_N``); ``state`` is the 17-vector of ``simbridge.physics``.
+Written in scalar Python (faster than numpy for 3- and 4-vectors at 1 kHz).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .thrust_curve import ThrustCurve
+from .vehicle import VehicleParams
+
+G = 9.81  # PX4's CONSTANTS_ONE_G, used only to scale hover thrust
+
+
+# --------------------------------------------------------------------------------------
+# small quaternion / vector helpers on tuples (w, x, y, z), Hamilton, body FRD -> NED
+# --------------------------------------------------------------------------------------
+def qmul(a, b):
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    )
+
+
+def qconj(q):
+    return (q[0], -q[1], -q[2], -q[3])
+
+
+def qnormalize(q):
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
+
+
+def dcm_z(q):
+    """Third column of R(q): the body z axis expressed in NED."""
+    w, x, y, z = q
+    return (2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y))
+
+
+def yaw_of(q) -> float:
+    w, x, y, z = q
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def quat_between(src, dst):
+    """Shortest rotation taking unit vector src onto unit vector dst (PX4 ``Quatf(src, dst)``)."""
+    cx = src[1] * dst[2] - src[2] * dst[1]
+    cy = src[2] * dst[0] - src[0] * dst[2]
+    cz = src[0] * dst[1] - src[1] * dst[0]
+    d = src[0] * dst[0] + src[1] * dst[1] + src[2] * dst[2]
+    if d < -1.0 + 1e-6 and cx * cx + cy * cy + cz * cz < 1e-10:
+        # opposite vectors: half turn about any axis orthogonal to src
+        ax, ay, az = (0.0, -src[2], src[1]) if abs(src[0]) < 0.9 else (-src[1], src[0], 0.0)
+        n = math.sqrt(ax * ax + ay * ay + az * az)
+        return (0.0, ax / n, ay / n, az / n)
+    return qnormalize((1.0 + d, cx, cy, cz))
+
+
+def bodyz_to_attitude(body_z, yaw_sp: float):
+    """Attitude with body z axis ``body_z`` (NED, pointing down through the vehicle) and
+    heading ``yaw_sp`` (PX4 ``ControlMath::bodyzToAttitude``)."""
+    bx, by, bz = body_z
+    n = math.sqrt(bx * bx + by * by + bz * bz)
+    if n < 1e-9:
+        bx, by, bz, n = 0.0, 0.0, 1.0, 1.0
+    bx, by, bz = bx / n, by / n, bz / n
+    yc = (-math.sin(yaw_sp), math.cos(yaw_sp), 0.0)
+    # body_x = y_C x body_z
+    xx = yc[1] * bz - yc[2] * by
+    xy = yc[2] * bx - yc[0] * bz
+    xz = yc[0] * by - yc[1] * bx
+    if bz < 0.0:
+        xx, xy, xz = -xx, -xy, -xz
+    if abs(bz) < 1e-6:
+        xx, xy, xz = 0.0, 0.0, 1.0
+    m = math.sqrt(xx * xx + xy * xy + xz * xz)
+    xx, xy, xz = xx / m, xy / m, xz / m
+    # body_y = body_z x body_x
+    yx = by * xz - bz * xy
+    yy = bz * xx - bx * xz
+    yz = bx * xy - by * xx
+    return _quat_from_columns((xx, xy, xz), (yx, yy, yz), (bx, by, bz))
+
+
+def _quat_from_columns(c0, c1, c2):
+    r00, r10, r20 = c0
+    r01, r11, r21 = c1
+    r02, r12, r22 = c2
+    tr = r00 + r11 + r22
+    if tr > 0.0:
+        s = math.sqrt(tr + 1.0) * 2.0
+        q = (0.25 * s, (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s)
+    elif r00 > r11 and r00 > r22:
+        s = math.sqrt(1.0 + r00 - r11 - r22) * 2.0
+        q = ((r21 - r12) / s, 0.25 * s, (r01 + r10) / s, (r02 + r20) / s)
+    elif r11 > r22:
+        s = math.sqrt(1.0 + r11 - r00 - r22) * 2.0
+        q = ((r02 - r20) / s, (r01 + r10) / s, 0.25 * s, (r12 + r21) / s)
+    else:
+        s = math.sqrt(1.0 + r22 - r00 - r11) * 2.0
+        q = ((r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s)
+    q = qnormalize(q)
+    return q if q[0] >= 0.0 else (-q[0], -q[1], -q[2], -q[3])
+
+
+def _clip(v: float, lo: float, hi: float) -> float:
+    return lo if v < lo else hi if v > hi else v
+
+
+# --------------------------------------------------------------------------------------
+# gains
+# --------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Gains:
+    """Cascade gains in acceleration units (vehicle independent), PX4 defaults where PX4
+    has the same units (MPC_*), our own for the rate loop (PX4's are in normalized torque)."""
+
+    # body-rate PID, angular acceleration per rate error (1/s, 1/s^2, -)
+    rate_p: tuple[float, float, float] = (18.0, 18.0, 8.0)
+    rate_i: tuple[float, float, float] = (15.0, 15.0, 4.0)
+    rate_d: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rate_int_lim_frac: float = 0.3  # of the angular acceleration authority (MC_RR_INT_LIM 0.3)
+    # attitude P (MC_ROLL_P, MC_PITCH_P, MC_YAW_P) and rate limits (MC_*RATE_MAX, deg/s)
+    att_p: tuple[float, float, float] = (6.5, 6.5, 2.8)
+    rate_max_deg_s: tuple[float, float, float] = (220.0, 220.0, 200.0)
+    # position / velocity (MPC_XY_P, MPC_Z_P, MPC_XY_VEL_*_ACC, MPC_Z_VEL_*_ACC)
+    pos_p: tuple[float, float, float] = (0.95, 0.95, 1.0)
+    vel_p: tuple[float, float, float] = (1.8, 1.8, 4.0)
+    vel_i: tuple[float, float, float] = (0.4, 0.4, 2.0)
+    vel_d: tuple[float, float, float] = (0.2, 0.2, 0.0)
+    vel_max_xy_m_s: float = 12.0  # MPC_XY_VEL_MAX
+    vel_max_up_m_s: float = 3.0  # MPC_Z_VEL_MAX_UP
+    vel_max_down_m_s: float = 1.5  # MPC_Z_VEL_MAX_DN
+    tilt_max_deg: float = 45.0  # MPC_TILTMAX_AIR
+    thr_xy_margin: float = 0.3  # MPC_THR_XY_MARG
+    thr_max: float = 1.0  # MPC_THR_MAX
+
+    @staticmethod
+    def thr_min_for(hover_thrust: float) -> float:
+        """MPC_THR_MIN is 0.12 in PX4; a light vehicle hovering at 0.14 needs less to descend."""
+        return min(0.12, 0.3 * hover_thrust)
+
+
+# --------------------------------------------------------------------------------------
+# control allocation
+# --------------------------------------------------------------------------------------
+class Mixer:
+    """Wrench (T, tau) -> per-motor thrust fractions in [0, 1], with PX4's sequential
+    desaturation (airmode disabled): first only reduce collective thrust, then reduce roll
+    and pitch, then add as much yaw as fits (with 15 % headroom taken from thrust)."""
+
+    def __init__(self, params: VehicleParams, curve: ThrustCurve | None = None):
+        self.params = params
+        self.curve = curve or ThrustCurve.for_vehicle(params)
+        f_max = params.omega_max_rad_s**2
+        M = params.mixer * f_max  # wrench = M @ t
+        Minv = np.linalg.inv(M)
+        self._cols = [[float(Minv[i, j]) for i in range(4)] for j in range(4)]  # columns
+        self.t_min = (params.omega_min_rad_s / params.omega_max_rad_s) ** 2
+        self.saturated = False
+
+    def allocate(self, thrust_N: float, tx: float, ty: float, tz: float) -> list[float]:
+        cT, cR, cP, cY = self._cols
+        lo, hi = self.t_min, 1.0
+        sp = [cT[i] * thrust_N + cR[i] * tx + cP[i] * ty for i in range(4)]
+        self.saturated = False
+        _desaturate(sp, cT, lo, hi, reduce_only=True)
+        _desaturate(sp, cR, lo, hi)
+        _desaturate(sp, cP, lo, hi)
+        # yaw: add, then reduce yaw to fit; allow some response at full thrust
+        y = [cY[i] * tz for i in range(4)]
+        for i in range(4):
+            sp[i] += y[i]
+        _desaturate(sp, cY, lo, hi)
+        _desaturate(sp, cT, lo, hi + 0.15)
+        _desaturate(sp, cT, lo, hi, reduce_only=True)
+        out = []
+        for v in sp:
+            if v < lo or v > hi:
+                self.saturated = True
+            out.append(lo if v < lo else hi if v > hi else v)
+        return out
+
+
+def _desat_gain(d, sp, lo, hi) -> float:
+    k_min = k_max = 0.0
+    for di, si in zip(d, sp):
+        if abs(di) < 1e-12:
+            continue
+        if si < lo:
+            k = (lo - si) / di
+            k_min, k_max = min(k_min, k), max(k_max, k)
+        if si > hi:
+            k = (hi - si) / di
+            k_min, k_max = min(k_min, k), max(k_max, k)
+    return k_min + k_max
+
+
+def _desaturate(sp, d, lo, hi, reduce_only: bool = False) -> None:
+    """PX4 ``desaturateActuators``: move sp along d to minimise saturation."""
+    k1 = _desat_gain(d, sp, lo, hi)
+    if reduce_only and k1 > 0.0:
+        return
+    for i in range(4):
+        sp[i] += k1 * d[i]
+    k2 = 0.5 * _desat_gain(d, sp, lo, hi)
+    if reduce_only and k2 > 0.0:
+        return
+    for i in range(4):
+        sp[i] += k2 * d[i]
+
+
+# --------------------------------------------------------------------------------------
+# body-rate loop
+# --------------------------------------------------------------------------------------
+class RateController:
+    """Body-rate PID + allocation: ``update(dt, rates_sp, thrust_norm, state) -> omega_cmd``.
+
+    ``rates_sp_frd_rad_s``: desired p, q, r (body FRD). ``thrust_norm``: collective thrust,
+    0..1 of ``params.max_thrust_N``. Returns the rotor speed command (rad/s, np.ndarray[4],
+    vehicle-config motor order) for ``Plant.step``. After a call, ``motor_u`` holds the
+    normalized motor commands (what SERVO_OUTPUT_RAW reports) and ``saturated`` whether the
+    allocator had to clip.
+    """
+
+    def __init__(self, params: VehicleParams, curve: ThrustCurve | None = None, gains: Gains | None = None):
+        self.params = params
+        self.gains = gains or Gains()
+        self.mixer = Mixer(params, curve)
+        self.curve = self.mixer.curve
+        self._I = tuple(params.inertia_kg_m2)
+        lower, upper = params.wrench_bounds()
+        self._tau_max = tuple(float(min(-lower[i], upper[i])) for i in (1, 2, 3))
+        self._alpha_max = tuple(t / i for t, i in zip(self._tau_max, self._I))
+        self._int_lim = tuple(self.gains.rate_int_lim_frac * a for a in self._alpha_max)
+        self.reset()
+
+    def set_curve(self, curve: ThrustCurve) -> None:
+        self.mixer.curve = curve
+        self.curve = curve
+
+    def reset(self) -> None:
+        self._int = [0.0, 0.0, 0.0]
+        self._prev_rates: tuple[float, float, float] | None = None
+        self.motor_u = [0.0, 0.0, 0.0, 0.0]
+        self.saturated = False
+
+    def update(self, dt_s: float, rates_sp_frd_rad_s, thrust_norm: float, state) -> np.ndarray:
+        rates = (float(state[10]), float(state[11]), float(state[12]))
+        sp = tuple(float(v) for v in rates_sp_frd_rad_s)
+        return np.array(self.update_fast(dt_s, sp, float(thrust_norm), rates))
+
+    def update_fast(self, dt_s: float, sp, thrust_norm: float, rates) -> list[float]:
+        """Scalar fast path of ``update``: floats in, list of 4 rotor speeds out."""
+        g = self.gains
+        I = self._I
+        prev = self._prev_rates
+        self._prev_rates = rates
+        tau = [0.0, 0.0, 0.0]
+        for i in range(3):
+            e = sp[i] - rates[i]
+            d = 0.0
+            if prev is not None and dt_s > 0.0 and g.rate_d[i] != 0.0:
+                d = (rates[i] - prev[i]) / dt_s
+            alpha = g.rate_p[i] * e + self._int[i] - g.rate_d[i] * d
+            if not self.saturated:
+                lim = self._int_lim[i]
+                self._int[i] = _clip(self._int[i] + g.rate_i[i] * e * dt_s, -lim, lim)
+            tau[i] = I[i] * alpha
+        # gyroscopic compensation (w x I w): PX4 leaves it to the integrator; cheap here
+        p, q, r = rates
+        tau[0] += (I[2] - I[1]) * q * r
+        tau[1] += (I[0] - I[2]) * p * r
+        tau[2] += (I[1] - I[0]) * p * q
+        T = _clip(thrust_norm, 0.0, 1.0) * self.params.max_thrust_N
+        t = self.mixer.allocate(T, tau[0], tau[1], tau[2])
+        self.saturated = self.mixer.saturated
+        curve = self.curve
+        self.motor_u = [curve.command(ti) for ti in t]
+        return [curve.rotor_speed(u) for u in self.motor_u]
+
+
+# --------------------------------------------------------------------------------------
+# attitude loop
+# --------------------------------------------------------------------------------------
+class AttitudeController:
+    """Quaternion attitude P (PX4 AttitudeControl): ``update(q_sp, q, yawrate_ff) -> rates_sp``."""
+
+    def __init__(self, gains: Gains | None = None):
+        g = gains or Gains()
+        self.gains = g
+        kp = g.att_p
+        self._kp = (kp[0], kp[1], kp[0])  # yaw acts through the yaw weight below
+        self._yaw_w = _clip(kp[2] / kp[0], 0.0, 1.0) if kp[0] > 0 else 0.0
+        self._rate_lim = tuple(math.radians(v) for v in g.rate_max_deg_s)
+
+    def update(self, q_sp, q, yawrate_ff_rad_s: float = 0.0) -> tuple[float, float, float]:
+        qd = q_sp
+        e_z = dcm_z(q)
+        e_z_d = dcm_z(qd)
+        qd_red = quat_between(e_z, e_z_d)
+        if abs(qd_red[1]) > 1.0 - 1e-5 or abs(qd_red[2]) > 1.0 - 1e-5:
+            qd_red = qd
+        else:
+            qd_red = qmul(qd_red, q)
+        q_mix = qmul(qconj(qd_red), qd)
+        if q_mix[0] < 0.0:
+            q_mix = (-q_mix[0], -q_mix[1], -q_mix[2], -q_mix[3])
+        w0 = _clip(q_mix[0], -1.0, 1.0)
+        w3 = _clip(q_mix[3], -1.0, 1.0)
+        yw = self._yaw_w
+        qd = qmul(qd_red, (math.cos(yw * math.acos(w0)), 0.0, 0.0, math.sin(yw * math.asin(w3))))
+        qe = qmul(qconj(q), qd)
+        s = 2.0 if qe[0] >= 0.0 else -2.0
+        kp, lim = self._kp, self._rate_lim
+        rates = [s * qe[1] * kp[0], s * qe[2] * kp[1], s * qe[3] * kp[2]]
+        if yawrate_ff_rad_s:
+            # world-z yaw rate expressed in the body frame: R^T e3
+            w, x, y, z = q
+            rates[0] += 2.0 * (x * z - w * y) * yawrate_ff_rad_s
+            rates[1] += 2.0 * (y * z + w * x) * yawrate_ff_rad_s
+            rates[2] += (1.0 - 2.0 * (x * x + y * y)) * yawrate_ff_rad_s
+        return tuple(_clip(rates[i], -lim[i], lim[i]) for i in range(3))
+
+
+# --------------------------------------------------------------------------------------
+# position / velocity loop
+# --------------------------------------------------------------------------------------
+NAN = float("nan")
+
+
+def _finite(v: float) -> bool:
+    return v == v and v not in (math.inf, -math.inf)
+
+
+@dataclass
+class PositionSetpoint:
+    """Per-axis NED setpoints; NaN = that term not controlled (PX4 trajectory_setpoint)."""
+
+    pos_ned_m: tuple[float, float, float] = (NAN, NAN, NAN)
+    vel_ned_m_s: tuple[float, float, float] = (NAN, NAN, NAN)
+    acc_ned_m_s2: tuple[float, float, float] = (NAN, NAN, NAN)
+    yaw_rad: float = NAN
+    yawspeed_rad_s: float = NAN
+
+
+@dataclass
+class Limits:
+    vel_max_xy_m_s: float
+    vel_max_up_m_s: float
+    vel_max_down_m_s: float
+    tilt_max_rad: float
+    thr_min: float
+    thr_max: float
+
+
+class PositionController:
+    """PX4 PositionControl: ``update(dt, setpoint, pos, vel, hover_thrust) -> (thr_sp_ned)``
+    followed by ``attitude(thr_sp, yaw_sp) -> (q_sp, thrust_norm)``."""
+
+    def __init__(self, gains: Gains | None = None):
+        self.gains = gains or Gains()
+        self.limits_override: Limits | None = None
+        self.reset()
+
+    def reset(self, vel_int=(0.0, 0.0, 0.0)) -> None:
+        self.vel_int = list(vel_int)
+        self._prev_vel: tuple[float, float, float] | None = None
+        self._vel_dot = [0.0, 0.0, 0.0]
+        self.thr_sp = (0.0, 0.0, 0.0)
+
+    def default_limits(self, hover_thrust: float) -> Limits:
+        g = self.gains
+        return Limits(
+            g.vel_max_xy_m_s,
+            g.vel_max_up_m_s,
+            g.vel_max_down_m_s,
+            math.radians(g.tilt_max_deg),
+            Gains.thr_min_for(hover_thrust),
+            g.thr_max,
+        )
+
+    def update(self, dt_s: float, sp: PositionSetpoint, pos, vel, hover_thrust: float, limits: Limits | None = None):
+        g = self.gains
+        lim = limits or self.default_limits(hover_thrust)
+        # velocity derivative for the D term (truth velocity; light low-pass)
+        if self._prev_vel is not None and dt_s > 0:
+            for i in range(3):
+                raw = (vel[i] - self._prev_vel[i]) / dt_s
+                self._vel_dot[i] += 0.3 * (raw - self._vel_dot[i])
+        self._prev_vel = tuple(vel)
+
+        # position P -> velocity setpoint (addIfNotNan)
+        vel_sp = list(sp.vel_ned_m_s)
+        vsp_pos = [0.0, 0.0, 0.0]
+        for i in range(3):
+            if _finite(sp.pos_ned_m[i]):
+                v = (sp.pos_ned_m[i] - pos[i]) * g.pos_p[i]
+                vsp_pos[i] = v
+                vel_sp[i] = vel_sp[i] + v if _finite(vel_sp[i]) else v
+        if _finite(vel_sp[0]) and _finite(vel_sp[1]):
+            ff = (vel_sp[0] - vsp_pos[0], vel_sp[1] - vsp_pos[1])
+            vel_sp[0], vel_sp[1] = _constrain_xy(
+                (vsp_pos[0], vsp_pos[1]), ff, lim.vel_max_xy_m_s
+            )
+        if _finite(vel_sp[2]):
+            vel_sp[2] = _clip(vel_sp[2], -lim.vel_max_up_m_s, lim.vel_max_down_m_s)
+
+        # velocity PID -> acceleration setpoint
+        self.vel_int[2] = _clip(self.vel_int[2], -G, G)
+        acc_sp = list(sp.acc_ned_m_s2)
+        vel_err = [0.0, 0.0, 0.0]
+        for i in range(3):
+            if _finite(vel_sp[i]):
+                e = vel_sp[i] - vel[i]
+                vel_err[i] = e
+                a = e * g.vel_p[i] + self.vel_int[i] - self._vel_dot[i] * g.vel_d[i]
+                acc_sp[i] = acc_sp[i] + a if _finite(acc_sp[i]) else a
+        for i in range(3):
+            if not _finite(acc_sp[i]):
+                acc_sp[i] = 0.0  # validated upstream: an axis with nothing is held level
+
+        # acceleration -> thrust vector
+        thr = self._acceleration_control(acc_sp, hover_thrust, lim)
+
+        # vertical anti-windup
+        if (thr[2] >= -lim.thr_min and vel_err[2] >= 0.0) or (thr[2] <= -lim.thr_max and vel_err[2] <= 0.0):
+            vel_err[2] = 0.0
+        # vertical priority with horizontal margin
+        xy_norm = math.hypot(thr[0], thr[1])
+        tmax2 = lim.thr_max * lim.thr_max
+        alloc_xy = min(xy_norm, g.thr_xy_margin)
+        thr[2] = max(thr[2], -math.sqrt(max(tmax2 - alloc_xy * alloc_xy, 0.0)))
+        txy2 = tmax2 - thr[2] * thr[2]
+        txy = math.sqrt(txy2) if txy2 > 0 else 0.0
+        if xy_norm > txy and xy_norm > 0:
+            thr[0] *= txy / xy_norm
+            thr[1] *= txy / xy_norm
+        # horizontal tracking anti-windup
+        prod = (thr[0] * G / hover_thrust, thr[1] * G / hover_thrust)
+        axy = (acc_sp[0], acc_sp[1])
+        limited = prod if (axy[0] ** 2 + axy[1] ** 2) > (prod[0] ** 2 + prod[1] ** 2) else axy
+        arw = 2.0 / g.vel_p[0]
+        vel_err[0] -= arw * (axy[0] - limited[0])
+        vel_err[1] -= arw * (axy[1] - limited[1])
+        for i in range(3):
+            if _finite(vel_sp[i]):
+                self.vel_int[i] += vel_err[i] * g.vel_i[i] * dt_s
+        self.thr_sp = (thr[0], thr[1], thr[2])
+        self.vel_sp = tuple(vel_sp)
+        self.acc_sp = tuple(acc_sp)
+        return self.thr_sp
+
+    @staticmethod
+    def _acceleration_control(acc_sp, hover_thrust: float, lim: Limits) -> list[float]:
+        bz = [-acc_sp[0], -acc_sp[1], G - acc_sp[2]]
+        n = math.sqrt(bz[0] ** 2 + bz[1] ** 2 + bz[2] ** 2)
+        bz = [bz[0] / n, bz[1] / n, bz[2] / n] if n > 1e-9 else [0.0, 0.0, 1.0]
+        # limit tilt of body_z from world up (0, 0, 1) in "body_z up" convention
+        dot = _clip(bz[2], -1.0, 1.0)
+        ang = min(math.acos(dot), lim.tilt_max_rad)
+        rej = [bz[0], bz[1], 0.0]
+        rn = math.hypot(rej[0], rej[1])
+        if rn < 1e-7:
+            rej, rn = [1.0, 0.0, 0.0], 1.0
+        s, c = math.sin(ang), math.cos(ang)
+        bz = [s * rej[0] / rn, s * rej[1] / rn, c]
+        thrust_ned_z = acc_sp[2] * (hover_thrust / G) - hover_thrust
+        collective = min(thrust_ned_z / bz[2], -lim.thr_min)
+        return [bz[0] * collective, bz[1] * collective, bz[2] * collective]
+
+    @staticmethod
+    def attitude(thr_sp, yaw_sp: float):
+        """Thrust vector (NED, normalized) + yaw -> (q_sp, thrust_norm)."""
+        tn = math.sqrt(thr_sp[0] ** 2 + thr_sp[1] ** 2 + thr_sp[2] ** 2)
+        if tn < 1e-9:
+            return bodyz_to_attitude((0.0, 0.0, 1.0), yaw_sp), 0.0
+        body_z = (-thr_sp[0] / tn, -thr_sp[1] / tn, -thr_sp[2] / tn)
+        return bodyz_to_attitude(body_z, yaw_sp), tn
+
+
+def _constrain_xy(v0, v1, vmax: float):
+    sx, sy = v0[0] + v1[0], v0[1] + v1[1]
+    if math.hypot(sx, sy) <= vmax:
+        return sx, sy
+    n0 = math.hypot(v0[0], v0[1])
+    if n0 >= vmax:
+        return v0[0] / n0 * vmax, v0[1] / n0 * vmax
+    if math.hypot(v1[0] - v0[0], v1[1] - v0[1]) < 0.001:
+        return (v0[0] / n0 * vmax, v0[1] / n0 * vmax) if n0 > 0 else (0.0, 0.0)
+    n1 = math.hypot(v1[0], v1[1])
+    if n0 < 0.001:
+        return v1[0] / n1 * vmax, v1[1] / n1 * vmax
+    u1 = (v1[0] / n1, v1[1] / n1)
+    m = u1[0] * v0[0] + u1[1] * v0[1]
+    c = v0[0] ** 2 + v0[1] ** 2 - vmax * vmax
+    s = -m + math.sqrt(max(m * m - c, 0.0))
+    return v0[0] + u1[0] * s, v0[1] + u1[1] * s
+
+
+# --------------------------------------------------------------------------------------
+# the whole cascade, as the vehicle core uses it
+# --------------------------------------------------------------------------------------
+@dataclass
+class Cascade:
+    """Position -> attitude -> rate chain sharing one vehicle; the core picks the entry
+    point each tick (position setpoint, attitude setpoint, rate setpoint, or motors)."""
+
+    params: VehicleParams
+    gains: Gains = field(default_factory=Gains)
+
+    def __post_init__(self) -> None:
+        self.rate = RateController(self.params, gains=self.gains)
+        self.att = AttitudeController(self.gains)
+        self.pos = PositionController(self.gains)
+
+    def reset(self) -> None:
+        self.rate.reset()
+        self.pos.reset()
+
+
+__all__ = [
+    "AttitudeController",
+    "Cascade",
+    "Gains",
+    "Limits",
+    "Mixer",
+    "PositionController",
+    "PositionSetpoint",
+    "RateController",
+    "bodyz_to_attitude",
+    "yaw_of",
+]

@@ -1,0 +1,70 @@
+"""Motor command -> rotor speed, PX4's ``THR_MDL_FAC`` thrust model.
+
+PX4 models each motor's static thrust as a function of the normalized command
+``u in [0, 1]`` (``src/lib/mixer_module``, parameter ``THR_MDL_FAC``)::
+
+    t(u) = fac * u**2 + (1 - fac) * u          thrust fraction of one motor, in [0, 1]
+
+``fac = 0`` is a motor whose thrust is linear in its command, ``fac = 1`` one whose
+*speed* is linear in it (thrust ~ speed^2). PX4's allocator wants linear thrust, so it
+inverts this curve before writing the motor outputs; simbridge does the same, so
+
+* the collective thrust of attitude / rate setpoints is **linear in force**:
+  ``thrust_norm = 1.0`` means every motor at full speed, i.e. ``T = max_thrust_N``
+  (``n * k_f * omega_max^2``), and the hover thrust is ``weight / max_thrust_N``
+  (paper_quad 0.141, iris_x 0.521; see docs/simbridge.md);
+* a raw motor command ``u`` (SET_ACTUATOR_CONTROL_TARGET, the SERVO_OUTPUT_RAW stream)
+  follows the curve above, and the simulated ESC turns the resulting thrust fraction into a
+  rotor speed ``omega = omega_max * sqrt(t)`` (thrust ``k_f omega^2``), never below
+  ``omega_min``.
+
+Pure functions of floats; no numpy, because these run a few thousand times a second.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class ThrustCurve:
+    """The per-motor curve: command ``u`` <-> thrust fraction ``t`` <-> rotor speed."""
+
+    omega_min_rad_s: float
+    omega_max_rad_s: float
+    fac: float = 0.0  # THR_MDL_FAC, in [0, 1]
+
+    def __post_init__(self) -> None:
+        if not (0.0 <= self.fac <= 1.0):
+            raise ValueError(f"THR_MDL_FAC must be in [0, 1], got {self.fac!r}")
+
+    @classmethod
+    def for_vehicle(cls, params, fac: float = 0.0) -> "ThrustCurve":
+        return cls(params.omega_min_rad_s, params.omega_max_rad_s, fac)
+
+    def thrust_fraction(self, u: float) -> float:
+        """t(u) for a command u (clipped to [0, 1])."""
+        u = 0.0 if not u > 0.0 else 1.0 if u > 1.0 else u
+        return self.fac * u * u + (1.0 - self.fac) * u
+
+    def command(self, t: float) -> float:
+        """u(t): the inverse of ``thrust_fraction`` (t clipped to [0, 1])."""
+        t = 0.0 if not t > 0.0 else 1.0 if t > 1.0 else t
+        f = self.fac
+        if f < 1e-9:
+            return t
+        b = 1.0 - f
+        return (-b + math.sqrt(b * b + 4.0 * f * t)) / (2.0 * f)
+
+    def rotor_speed(self, u: float) -> float:
+        """Rotor speed (rad/s) the simulated ESC settles at for command u."""
+        return self.speed_for_fraction(self.thrust_fraction(u))
+
+    def speed_for_fraction(self, t: float) -> float:
+        w = self.omega_max_rad_s * math.sqrt(t if t > 0.0 else 0.0)
+        return w if w > self.omega_min_rad_s else self.omega_min_rad_s
+
+    def fraction_for_speed(self, omega_rad_s: float) -> float:
+        r = omega_rad_s / self.omega_max_rad_s
+        return r * r
