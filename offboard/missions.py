@@ -54,6 +54,12 @@ class Reference:
         pts = [self.sample(float(t)) for t in ts]
         return np.array([p.pos for p in pts]), np.array([p.vel for p in pts])
 
+    def derivs_many(self, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(D, yaw): D[k] = k-th derivative of position at ts, shape (5, n, 3); yaw (n,)."""
+        pts = [self.sample(float(t)) for t in ts]
+        D = np.array([[p.pos, p.vel, p.acc, p.jerk, p.snap] for p in pts]).transpose(1, 0, 2)
+        return D, np.array([p.yaw_rad for p in pts])
+
     def shifted(self, t0_s: float) -> "Reference":
         return Shifted(self, t0_s)
 
@@ -69,6 +75,9 @@ class Shifted(Reference):
 
     def pos_vel(self, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return self.base.pos_vel(np.asarray(ts) - self.t0)
+
+    def derivs_many(self, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self.base.derivs_many(np.asarray(ts) - self.t0)
 
 
 @dataclass(frozen=True)
@@ -119,6 +128,7 @@ class Mission(Reference):
     start_ned_m_: tuple[float, float, float] = (0.0, 0.0, -1.0)
     steps: tuple[Step, ...] = ()
     abort_error_m: float = 5.0
+    ramp_in_s: float = 0.0
     source: str = field(default="", compare=False)
 
     @property
@@ -132,25 +142,61 @@ class Mission(Reference):
                 if t_s >= s.time_s:
                     p[s.axis] += s.delta_m
             return hold(p, self.yaw_rad)
-        d = [a.derivs(t_s) for a in self.axes]
-        cols = np.array(d).T  # 5 x 3
-        return RefPoint(cols[0], cols[1], cols[2], cols[3], cols[4], self.yaw_rad)
+        D, _ = self.derivs_many(np.array([t_s]))
+        return RefPoint(D[0, 0], D[1, 0], D[2, 0], D[3, 0], D[4, 0], self.yaw_rad)
 
     def pos_vel(self, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        ts = np.asarray(ts, dtype=float)
         if self.kind == "steps":
             return super().pos_vel(ts)
-        P = np.empty((len(ts), 3))
-        V = np.empty((len(ts), 3))
+        D, _ = self.derivs_many(ts)
+        return D[0], D[1]
+
+    def _warp(self, ts: np.ndarray) -> np.ndarray:
+        """Smooth ramp-in: mission time t -> path time s(t), with ds/dt rising 0 -> 1 as a
+        quintic smoothstep over ramp_in_s, so the reference starts at rest. Rows: s and its
+        first four derivatives."""
+        T = self.ramp_in_s
+        S = np.zeros((5, len(ts)))
+        S[0], S[1] = ts, 1.0
+        if T <= 0:
+            return S
+        u = np.clip(ts / T, 0.0, 1.0)
+        r = ts < T
+        S[0] = np.where(r, T * (2.5 * u**4 - 3 * u**5 + u**6), ts - T / 2)
+        S[1] = np.where(r, 10 * u**3 - 15 * u**4 + 6 * u**5, 1.0)
+        S[2] = np.where(r, (30 * u**2 - 60 * u**3 + 30 * u**4) / T, 0.0)
+        S[3] = np.where(r, (60 * u - 180 * u**2 + 120 * u**3) / T**2, 0.0)
+        S[4] = np.where(r, (60 - 360 * u + 360 * u**2) / T**3, 0.0)
+        return S
+
+    def derivs_many(self, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        ts = np.asarray(ts, dtype=float)
+        if self.kind == "steps":
+            return super().derivs_many(ts)
+        S = self._warp(ts)
+        ss = S[0]
+        D = np.zeros((5, len(ts), 3))
         for i, a in enumerate(self.axes):
-            P[:, i] = a.offset_m + a.rate_m_s * ts
-            V[:, i] = a.rate_m_s
+            D[0, :, i] = a.offset_m + a.rate_m_s * ss
+            D[1, :, i] = a.rate_m_s
             for h in a.terms:
                 w = 2 * math.pi * h.frequency_hz
-                arg = w * ts + h.phase_rad
-                P[:, i] += h.amplitude_m * np.sin(arg)
-                V[:, i] += h.amplitude_m * w * np.cos(arg)
-        return P, V
+                arg = w * ss + h.phase_rad
+                s, c = np.sin(arg), np.cos(arg)
+                A = h.amplitude_m
+                D[0, :, i] += A * s
+                D[1, :, i] += A * w * c
+                D[2, :, i] -= A * w**2 * s
+                D[3, :, i] -= A * w**3 * c
+                D[4, :, i] += A * w**4 * s
+        if self.ramp_in_s > 0:  # chain rule (Faa di Bruno) through s(t)
+            f1, f2, f3, f4 = D[1].copy(), D[2].copy(), D[3].copy(), D[4].copy()
+            s1, s2, s3, s4 = (S[k][:, None] for k in range(1, 5))
+            D[1] = f1 * s1
+            D[2] = f2 * s1**2 + f1 * s2
+            D[3] = f3 * s1**3 + 3 * f2 * s1 * s2 + f1 * s3
+            D[4] = f4 * s1**4 + 6 * f3 * s1**2 * s2 + f2 * (3 * s2**2 + 4 * s1 * s3) + f1 * s4
+        return D, np.full(len(ts), self.yaw_rad)
 
     def extent_m(self, t0: float = 0.0, t1: float | None = None, n: int = 2001) -> float:
         """Largest extent (max - min) of the reference over all axes on [t0, t1]."""
@@ -186,7 +232,8 @@ def parse_mission(r: Reader) -> Mission:
         kind=kind,
     )
     if kind == "harmonic":
-        m = Mission(**common, axes=tuple(_axis(tr.sub(a, {})) for a in AXES))
+        m = Mission(**common, axes=tuple(_axis(tr.sub(a, {})) for a in AXES),
+                    ramp_in_s=tr.number("ramp_in_s", 0.0, ge=0.0))
     else:
         steps = []
         for sr in tr.items("steps"):

@@ -33,8 +33,9 @@ def test_vectorized_sampling_agrees(name):
 def test_documented_sizes():
     h = load_mission("helix")
     assert np.allclose(h.start_ned_m, [2.0, 0.0, -1.0])
-    assert np.allclose(h.sample(40.0).pos, [2.0, 0.0, -3.0], atol=1e-9)  # 2 turns, up 2 m
-    speed = np.linalg.norm(h.sample(3.0).vel[:2])
+    assert np.allclose(h.sample(42.0).pos, [2.0, 0.0, -3.0], atol=1e-9)  # 2 turns, up 2 m
+    assert np.allclose(h.sample(0.0).vel, 0.0) and np.allclose(h.sample(0.0).acc, 0.0)  # at rest
+    speed = np.linalg.norm(h.sample(10.0).vel[:2])
     assert speed == pytest.approx(2 * np.pi * 2 / 20)
     assert h.extent_m() == pytest.approx(4.0, abs=1e-3)
     lj = load_mission("lissajous")

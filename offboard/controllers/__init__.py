@@ -7,7 +7,7 @@ from simbridge.vehicle import VehicleParams
 
 from .base import Command, Controller
 
-TYPES = ("paper",)
+TYPES = ("paper", "tracking")
 
 
 def make_controller(name_or_path: str, vehicle: VehicleParams) -> Controller:
@@ -17,6 +17,10 @@ def make_controller(name_or_path: str, vehicle: VehicleParams) -> Controller:
         from .paper import PaperMPC
 
         return PaperMPC(vehicle, r)
+    if kind == "tracking":
+        from .tracking import TrackingMPC
+
+        return TrackingMPC(vehicle, r)
     raise AssertionError(kind)
 
 

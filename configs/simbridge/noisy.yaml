@@ -1,0 +1,11 @@
+# Example of imperfect telemetry: EKF-like noise and 20 ms latency (seeded by --seed).
+home:
+  lat_deg: 47.397742
+  lon_deg: 8.545594
+  alt_m: 488.0
+telemetry:
+  pos_noise_m: 0.02
+  vel_noise_m_s: 0.02
+  att_noise_rad: 0.005
+  gyro_noise_rad_s: 0.01
+  latency_ms: 20

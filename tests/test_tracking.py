@@ -1,0 +1,110 @@
+"""Tracking MPC (flatness + LTV error-state MPC + disturbance observer), in-process."""
+
+import math
+
+import numpy as np
+import pytest
+
+from offboard.controllers import make_controller
+from offboard.flatness import flat_reference
+from offboard.missions import Mission, Reference, RefPoint, load_mission
+from offboard.runner import fly_inprocess
+from simbridge import quat
+from simbridge.disturbances import Wind, make_disturbance
+from simbridge.physics import Plant, State
+from simbridge.vehicle import load_vehicle
+
+
+@pytest.fixture(scope="module")
+def wind_runs():
+    v = load_vehicle("paper_quad")
+    out = {}
+    for c in ("paper", "tracking"):
+        out[c] = fly_inprocess(load_mission("helix"), make_controller(c, v), v,
+                               make_disturbance("wind", v, 0), disturbance_name="wind").report
+    return out
+
+
+def test_helix_with_wind_centimetre_and_20x_better_than_paper(wind_runs):
+    t, p = wind_runs["tracking"], wind_runs["paper"]
+    assert t["completed"] and p["completed"]
+    for a in "xyz":
+        assert t["rmse_m"][a] <= 0.01, (a, t["rmse_m"])
+    assert p["rmse_m"]["norm"] >= 20 * t["rmse_m"]["norm"]
+    assert t["fallback_steps"] == 0
+    assert t["control_rate_hz"] == pytest.approx(100.0)
+
+
+def test_observer_converges_to_a_constant_disturbance():
+    v = load_vehicle("paper_quad")
+    c = make_controller("tracking", v)
+    wind = Wind(mean_force_ned_N=(0.25, -0.15, 0.05), gust_amplitude_N=0.0, gust_period_s=1.0, gust_phase_rad=0.0)
+    m = load_mission("step")  # hover at the start, then steps; 5 s of hover is enough
+    plant = Plant(v)
+    x = plant.hover_state(tuple(m.start_ned_m))
+    ref = m
+    for k in range(500):  # 5 s at 100 Hz
+        cmd = c.update(k * 0.01, x[:13].copy(), ref)
+        for _ in range(10):
+            f, tau = wind.update(0.0, x)
+            x = plant.step(x, cmd.omega_cmd_rad_s, f, tau)
+    assert np.allclose(c.d_force, wind.mean_force_ned_N, atol=0.01)
+    assert np.allclose(c.d_torque, 0.0, atol=1e-3)
+    # offset-free: the position error is gone although the force is steady
+    assert np.linalg.norm(x[0:3] - m.start_ned_m) < 2e-3
+
+
+def test_flat_reference_reproduces_its_trajectory_open_loop():
+    """Feedforward motor speeds alone fly the nominal model along the reference."""
+    v = load_vehicle("paper_quad")
+    m = load_mission("lissajous")
+    ts = np.arange(0.0, 3.0, 1e-3)
+    fr, _ = flat_reference(m, ts, v)
+    G_inv = np.linalg.inv(v.mixer)
+    plant = Plant(v)
+    x = State.make(fr.pos[0], fr.vel[0], fr.q[0], fr.omega[0])
+    for k in range(len(ts) - 1):
+        # command at the middle of the step (ZOH of a smooth input: second-order accurate)
+        w2 = G_inv @ np.concatenate([[0.5 * (fr.thrust_N[k] + fr.thrust_N[k + 1])],
+                                     0.5 * (fr.torque_Nm[k] + fr.torque_Nm[k + 1])])
+        x = plant.step(x, np.sqrt(np.clip(w2, 0, None)))
+    assert np.linalg.norm(x[0:3] - fr.pos[-1]) < 0.02
+    assert np.linalg.norm(x[3:6] - fr.vel[-1]) < 0.02
+
+
+class VerticalLoop(Reference):
+    """A loop in the x-z plane, radius r at speed V: inverted at the top."""
+
+    def __init__(self, r=1.5, V=5.0):
+        self.r, self.w = r, V / r
+
+    def sample(self, t):
+        D, _ = self.derivs_many(np.array([t]))
+        return RefPoint(*(D[k, 0] for k in range(5)))
+
+    def derivs_many(self, ts):
+        r, w = self.r, self.w
+        a = w * np.asarray(ts)
+        D = np.zeros((5, len(ts), 3))
+        # x = r sin(a), z = -2 - r (1 - cos(a))... start at the bottom moving +x, going up
+        D[0, :, 0], D[0, :, 2] = r * np.sin(a), -2.0 - r * (1 - np.cos(a))
+        for k in range(1, 5):
+            D[k, :, 0] = r * w**k * np.sin(a + k * np.pi / 2)
+            D[k, :, 2] = r * w**k * np.cos(a + k * np.pi / 2)
+        return D, np.zeros(len(ts))
+
+
+def test_flatness_is_well_defined_through_90_and_180_degrees():
+    v = load_vehicle("paper_quad")
+    loop = VerticalLoop()
+    ts = np.linspace(0, 2 * math.pi / loop.w, 2001)
+    fr, cons = flat_reference(loop, ts, v)
+    assert cons == "y"  # the x construction is singular when b3 is along +-x
+    assert np.all(np.isfinite(fr.q)) and np.all(np.isfinite(fr.omega))
+    tilts = np.array([quat.tilt_deg(q) for q in fr.q])
+    assert tilts.max() > 170 and np.any(np.abs(tilts - 90) < 2)
+    # the attitude is continuous: neighbouring samples differ by a small rotation
+    dots = np.abs(np.einsum("ni,ni->n", fr.q[1:], fr.q[:-1]))
+    assert dots.min() > math.cos(math.radians(2.0))
+    # body rate of a pure pitch loop: |q| = dtheta/dt, no roll or yaw rate
+    assert np.allclose(fr.omega[:, [0, 2]], 0.0, atol=1e-6)
