@@ -142,13 +142,27 @@ class Mission(Reference):
                 if t_s >= s.time_s:
                     p[s.axis] += s.delta_m
             return hold(p, self.yaw_rad)
-        D, _ = self.derivs_many(np.array([t_s]))
-        return RefPoint(D[0, 0], D[1, 0], D[2, 0], D[3, 0], D[4, 0], self.yaw_rad)
+        # scalar path (cheaper than numpy for one point): path time and its derivatives
+        T = self.ramp_in_s
+        if T > 0 and t_s < T:
+            u = max(t_s, 0.0) / T
+            sv = [T * (2.5 * u**4 - 3 * u**5 + u**6), 10 * u**3 - 15 * u**4 + 6 * u**5,
+                  (30 * u**2 - 60 * u**3 + 30 * u**4) / T, (60 * u - 180 * u**2 + 120 * u**3) / T**2,
+                  (60 - 360 * u + 360 * u**2) / T**3]
+        else:
+            sv = [t_s - T / 2, 1.0, 0.0, 0.0, 0.0]
+        out = np.empty((5, 3))
+        for i, a in enumerate(self.axes):
+            f0, f1, f2, f3, f4 = a.derivs(sv[0])
+            _, s1, s2, s3, s4 = sv
+            out[:, i] = (f0, f1 * s1, f2 * s1**2 + f1 * s2, f3 * s1**3 + 3 * f2 * s1 * s2 + f1 * s3,
+                         f4 * s1**4 + 6 * f3 * s1**2 * s2 + f2 * (3 * s2**2 + 4 * s1 * s3) + f1 * s4)
+        return RefPoint(out[0], out[1], out[2], out[3], out[4], self.yaw_rad)
 
     def pos_vel(self, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if self.kind == "steps":
             return super().pos_vel(ts)
-        D, _ = self.derivs_many(ts)
+        D, _ = self.derivs_many(ts, order=1)
         return D[0], D[1]
 
     def _warp(self, ts: np.ndarray) -> np.ndarray:
@@ -169,7 +183,8 @@ class Mission(Reference):
         S[4] = np.where(r, (60 - 360 * u + 360 * u**2) / T**3, 0.0)
         return S
 
-    def derivs_many(self, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def derivs_many(self, ts: np.ndarray, order: int = 4) -> tuple[np.ndarray, np.ndarray]:
+        """As Reference.derivs_many; rows above ``order`` are left zero (cheaper previews)."""
         ts = np.asarray(ts, dtype=float)
         if self.kind == "steps":
             return super().derivs_many(ts)
@@ -186,9 +201,10 @@ class Mission(Reference):
                 A = h.amplitude_m
                 D[0, :, i] += A * s
                 D[1, :, i] += A * w * c
-                D[2, :, i] -= A * w**2 * s
-                D[3, :, i] -= A * w**3 * c
-                D[4, :, i] += A * w**4 * s
+                if order > 1:
+                    D[2, :, i] -= A * w**2 * s
+                    D[3, :, i] -= A * w**3 * c
+                    D[4, :, i] += A * w**4 * s
         if self.ramp_in_s > 0:  # chain rule (Faa di Bruno) through s(t)
             f1, f2, f3, f4 = D[1].copy(), D[2].copy(), D[3].copy(), D[4].copy()
             s1, s2, s3, s4 = (S[k][:, None] for k in range(1, 5))
