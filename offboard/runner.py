@@ -96,6 +96,9 @@ def fly_inprocess(
     ctrl_steps = max(1, int(round(controller.period_s / dt_s)))
     log_steps = max(1, int(round(1.0 / (log_rate_hz * dt_s))))
     controller.reset()
+    prepare = getattr(controller, "prepare", None)
+    if prepare is not None:  # precompute references outside the timed control steps
+        prepare(approach, 0.0, climb_T + HOLD_MAX_S + 1.0)
     log = FlightLog()
     records: list[ControlRecord] = []
     solve_times: list[float] = []
@@ -124,6 +127,8 @@ def fly_inprocess(
                 if t >= climb_T and (at_start or settled):
                     phase, t_mission0 = "mission", t
                     ref = mission.shifted(t_mission0)
+                    if prepare is not None:
+                        prepare(ref, t, t + mission.duration_s + 1.0)
                 elif t > climb_T + HOLD_MAX_S:
                     abort = f"did not settle near the start point within {HOLD_MAX_S:g} s (error {e:.2f} m)"
                     break

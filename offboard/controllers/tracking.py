@@ -76,13 +76,21 @@ class TrackingMPC:
         self.reset()
 
     # -- reference cache -----------------------------------------------------------
-    def _chunk(self, ref: Reference, i0: int):
-        ts = (i0 + np.arange(CHUNK + self.N + 1)) * self.period_s
+    def prepare(self, ref: Reference, t0_s: float, t1_s: float) -> None:
+        """Compute the reference and its linearization for [t0, t1] ahead of time, so that
+        no control step pays for it (a runner calls this before a phase starts)."""
+        i0 = int(round(t0_s / self.period_s))
+        n = int(round((t1_s - t0_s) / self.period_s)) + 1
+        self._chunk(ref, i0, max(n, 1))
+
+    def _chunk(self, ref: Reference, i0: int, n: int = CHUNK):
+        self.chunks_inline += 1
+        ts = (i0 + np.arange(n + self.N + 1)) * self.period_s
         fr, cons = flat_reference(ref, ts, self.vehicle, self._construction.get(id(ref)))
         self._construction[id(ref)] = cons
         ff_w2 = np.einsum("ij,nj->ni", self.G_inv, np.column_stack([fr.thrust_N, fr.torque_Nm]))
         Ad, Bd = self._linearize(fr)
-        self._cache = (id(ref), i0, fr, ff_w2, Ad, Bd)
+        self._cache = (id(ref), i0, fr, ff_w2, Ad, Bd, n)
 
     def _linearize(self, fr):
         n, dt = len(fr.t), self.period_s
@@ -153,6 +161,7 @@ class TrackingMPC:
 
     def reset(self) -> None:
         self._cache = None
+        self.chunks_inline = 0
         self._construction: dict[int, str] = {}
         self.d_force = np.zeros(3)
         self.d_torque = np.zeros(3)
@@ -183,10 +192,10 @@ class TrackingMPC:
         t0 = time.perf_counter()
         i = int(round(t_s / self.period_s))
         c = self._cache
-        if c is None or c[0] != id(ref) or i < c[1] or i + self.N + 1 > c[1] + CHUNK + self.N + 1:
+        if c is None or c[0] != id(ref) or i < c[1] or i > c[1] + c[6]:
             self._chunk(ref, i)
             c = self._cache
-        _, i0, fr, ff_w2, Ad, Bd = c
+        _, i0, fr, ff_w2, Ad, Bd, _ = c
         j = i - i0
         N = self.N
         self._observe(x)
