@@ -21,6 +21,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--vehicle", default="paper_quad", help=f"vehicle the controller is built for ({', '.join(available('vehicles'))})")
     ap.add_argument("--plant-vehicle", default=None, help="vehicle config of the simulated plant (default: --vehicle); for model-mismatch runs")
     ap.add_argument("--disturbance", default="none", help=f"disturbance name or YAML path ({', '.join(available('disturbances'))})")
+    ap.add_argument("--plant-mass-scale", type=float, default=1.0, help="model mismatch: plant mass x this")
+    ap.add_argument("--plant-inertia-scale", type=float, default=1.0, help="model mismatch: plant inertia x this")
+    ap.add_argument("--plant-motor-lag-ms", type=float, default=None, help="model mismatch: plant motor time constant (ms)")
+    ap.add_argument("--latency-ms", type=float, default=0.0, help="telemetry latency: the controller sees the state this late")
     ap.add_argument("--seed", type=int, default=0, help="seed for every random draw (disturbances)")
     ap.add_argument("--sim", choices=("inprocess",), default="inprocess", help="simulation path: inprocess = no sockets, the physics in this process")
     ap.add_argument("--dt-ms", type=float, default=1.0, help="physics step in ms (RK4, default 1 = 1 kHz)")
@@ -56,6 +60,22 @@ def _run(args, out: Console, err: Console) -> int:
     mission = load_mission(args.mission)
     vehicle = load_vehicle(args.vehicle)
     plant = load_vehicle(args.plant_vehicle) if args.plant_vehicle else vehicle
+    for flag, v in (("--plant-mass-scale", args.plant_mass_scale), ("--plant-inertia-scale", args.plant_inertia_scale)):
+        if not (0.2 <= v <= 5.0):
+            raise ConfigError(flag, "", "must be between 0.2 and 5")
+    if not (0.0 <= args.latency_ms <= 500.0):
+        raise ConfigError("--latency-ms", "", "must be between 0 and 500")
+    changes = {}
+    if args.plant_mass_scale != 1.0:
+        changes["mass_kg"] = plant.mass_kg * args.plant_mass_scale
+    if args.plant_inertia_scale != 1.0:
+        changes["inertia_kg_m2"] = tuple(i * args.plant_inertia_scale for i in plant.inertia_kg_m2)
+    if args.plant_motor_lag_ms is not None:
+        if not (0.0 <= args.plant_motor_lag_ms <= 500.0):
+            raise ConfigError("--plant-motor-lag-ms", "", "must be between 0 and 500")
+        changes["motor_time_constant_s"] = args.plant_motor_lag_ms / 1e3
+    if changes:
+        plant = plant.with_changes(**changes)
     controller = make_controller(args.controller, vehicle)
     disturbance = make_disturbance(args.disturbance, plant, args.seed)
     dist_name = Path(args.disturbance).stem
@@ -76,11 +96,12 @@ def _run(args, out: Console, err: Console) -> int:
             flight = fly_inprocess(
                 mission, controller, plant, disturbance, seed=args.seed, dt_s=args.dt_ms / 1e3,
                 disturbance_name=dist_name, progress=lambda f: bar.update(task, completed=f),
+                latency_s=args.latency_ms / 1e3,
             )
     else:
         flight = fly_inprocess(
             mission, controller, plant, disturbance, seed=args.seed, dt_s=args.dt_ms / 1e3,
-            disturbance_name=dist_name,
+            disturbance_name=dist_name, latency_s=args.latency_ms / 1e3,
         )
     report = flight.report
     if not args.quiet:

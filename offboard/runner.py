@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -85,17 +86,26 @@ def fly_inprocess(
     disturbance_name: str = "none",
     progress: Callable[[float], None] | None = None,
     keep_records: bool = False,
+    latency_s: float = 0.0,
 ) -> Flight:
+    """Fly ``mission``; ``latency_s`` delays the state the controller sees (telemetry latency)."""
     plant = Plant(plant_params, dt_s)
+    delay = int(round(latency_s / dt_s))
+    history: deque = deque(maxlen=delay + 1)
     start = mission.start_ned_m
     spawn = np.array([start[0], start[1], 0.0])
     x = State.make(pos_ned_m=spawn, quat_wxyz=quat.from_euler(0, 0, mission.yaw_rad))
+    for _ in range(delay):
+        history.append(x)
     climb_T = max(3.0, 2.5 * float(np.linalg.norm(start - spawn)))
     approach = MinJerk(spawn, start, climb_T, mission.yaw_rad)
 
     ctrl_steps = max(1, int(round(controller.period_s / dt_s)))
     log_steps = max(1, int(round(1.0 / (log_rate_hz * dt_s))))
     controller.reset()
+    if latency_s and hasattr(controller, "set_state_delay"):
+        # over MAVLink the client measures this from the message timestamps
+        controller.set_state_delay(latency_s)
     prepare = getattr(controller, "prepare", None)
     if prepare is not None:  # precompute references outside the timed control steps
         prepare(approach, 0.0, climb_T + HOLD_MAX_S + 1.0)
@@ -135,7 +145,8 @@ def fly_inprocess(
             tm = t - t_mission0
             if phase == "mission" and tm >= mission.duration_s - 1e-9:
                 break
-            cmd = controller.update(t, x[:13].copy(), ref)
+            seen = history[0] if delay else x  # the oldest kept = delay steps ago
+            cmd = controller.update(t, seen[:13].copy(), ref)
             solve_times.append(cmd.solve_time_s)
             saturated += int(cmd.saturated)
             fallbacks += int(cmd.status != "ok")
@@ -153,6 +164,8 @@ def fly_inprocess(
             if x[2] >= 0.0 and r.pos[2] < -0.2:
                 abort = "hit the ground"
                 break
+        if delay:
+            history.append(x)
         f, tau = disturbance.update(t, x)
         x = plant.step(x, cmd.omega_cmd_rad_s, f, tau)
         k += 1
@@ -178,6 +191,7 @@ def fly_inprocess(
         "fallback_steps": int(fallbacks),
         "vehicle": plant_params.name,
         "abort_reason": abort,
+        "latency_ms": float(latency_s * 1e3),
     }
     if "step" in metrics:
         report["step"] = metrics["step"]

@@ -108,3 +108,36 @@ def test_flatness_is_well_defined_through_90_and_180_degrees():
     assert dots.min() > math.cos(math.radians(2.0))
     # body rate of a pure pitch loop: |q| = dtheta/dt, no roll or yaw rate
     assert np.allclose(fr.omega[:, [0, 2]], 0.0, atol=1e-6)
+
+
+def _fly(mission, controller, disturbance="none", **kw):
+    v = load_vehicle("paper_quad")
+    plant = kw.pop("plant", v)
+    return fly_inprocess(load_mission(mission), make_controller(controller, v), plant,
+                         make_disturbance(disturbance, plant, 0), disturbance_name=disturbance, **kw).report
+
+
+def test_loop_inverted_tracking_completes_euler_cannot():
+    t = _fly("loop", "tracking")
+    assert t["completed"] and t["max_tilt_deg"] > 170 and t["rmse_m"]["norm"] <= 0.10
+    e = _fly("loop", "euler")
+    assert not e["completed"] or e["rmse_m"]["norm"] > 0.10
+
+
+@pytest.mark.parametrize("mission", ["circle_fast", "figure8"])
+def test_fast_missions_with_turbulence_within_5_cm(mission):
+    r = _fly(mission, "tracking", "turbulence")
+    assert r["completed"] and r["rmse_m"]["norm"] <= 0.05
+
+
+def test_latency_is_compensated():
+    r = _fly("helix", "tracking", latency_s=0.02)
+    assert r["completed"] and r["rmse_m"]["norm"] < 0.005 and r["latency_ms"] == 20.0
+
+
+def test_model_mismatch_still_completes():
+    v = load_vehicle("paper_quad")
+    plant = v.with_changes(mass_kg=1.2 * v.mass_kg, inertia_kg_m2=tuple(0.8 * i for i in v.inertia_kg_m2),
+                           motor_time_constant_s=0.03)
+    r = _fly("helix", "tracking", plant=plant, latency_s=0.02)
+    assert r["completed"] and r["rmse_m"]["norm"] < 0.03  # measured 7.4 mm (nominal 0.03 mm)

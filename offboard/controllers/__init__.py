@@ -7,7 +7,7 @@ from simbridge.vehicle import VehicleParams
 
 from .base import Command, Controller
 
-TYPES = ("paper", "tracking")
+TYPES = ("paper", "tracking", "euler")
 
 
 def make_controller(name_or_path: str, vehicle: VehicleParams) -> Controller:
@@ -21,6 +21,10 @@ def make_controller(name_or_path: str, vehicle: VehicleParams) -> Controller:
         from .tracking import TrackingMPC
 
         return TrackingMPC(vehicle, r)
+    if kind == "euler":
+        from .tracking import EulerMPC
+
+        return EulerMPC(vehicle, r)
     raise AssertionError(kind)
 
 

@@ -64,6 +64,7 @@ class TrackingMPC:
         dob = cfg.sub("observer", {})
         self.dob_on = bool(dob.raw("enabled", True))
         self.dob_tau_s = dob.number("time_constant_s", 0.1, gt=0.0)
+        self.state_delay_s = cfg.number("state_delay_s", 0.0, ge=0.0)
         self.G = p.mixer
         self.G_inv = np.linalg.inv(self.G)
         self.w2max = p.omega_max_rad_s**2
@@ -165,14 +166,39 @@ class TrackingMPC:
         self._construction: dict[int, str] = {}
         self.d_force = np.zeros(3)
         self.d_torque = np.zeros(3)
-        self._prev = None  # (x, applied W^2) for the observer
+        self._x_seen_prev = None
+        self.set_state_delay(self.state_delay_s)
         self.fallbacks = 0
+
+    def set_state_delay(self, delay_s: float) -> None:
+        """Telemetry latency to compensate: the state seen is this old. The controller
+        predicts it forward through its own commands of that interval (nominal model plus
+        the disturbance estimate) before solving; the observer pairs each measured interval
+        with the command that acted in it."""
+        from collections import deque
+
+        self.state_delay_s = float(delay_s)
+        self.delay_steps = max(0, int(round(delay_s / self.period_s)))
+        self._cmds = deque(maxlen=self.delay_steps + 1)
+        if not hasattr(self, "_pred_plant"):
+            from simbridge.physics import Plant
+
+            self._pred_plant = Plant(self.vehicle.with_changes(motor_time_constant_s=0.0),
+                                     self.period_s / 2)
+
+    def error_state(self, x: np.ndarray, fr, j: int) -> np.ndarray:
+        """dp, dv, d_theta = 2 vec(q_ref^-1 (x) q) (multiplicative, body frame), dw."""
+        dq = quat.canonical(quat.multiply(quat.conj(fr.q[j]), x[6:10]))
+        return np.concatenate([x[0:3] - fr.pos[j], x[3:6] - fr.vel[j], 2.0 * dq[1:4],
+                               x[10:13] - fr.omega[j]])
 
     # -- observer ------------------------------------------------------------------
     def _observe(self, x: np.ndarray) -> None:
-        if self._prev is None or not self.dob_on:
+        x0 = self._x_seen_prev
+        self._x_seen_prev = x.copy()
+        if x0 is None or not self.dob_on or len(self._cmds) < self._cmds.maxlen:
             return
-        x0, w2 = self._prev
+        w2 = self._cmds[0]  # the command that acted between the two seen states
         dt = self.period_s
         T, tx, ty, tz = self.G @ w2
         R0 = quat.to_dcm(x0[6:10])
@@ -187,6 +213,19 @@ class TrackingMPC:
         self.d_force += k * (self.m * (a_meas - a_model) - self.d_force)
         self.d_torque += k * (self.I * (al_meas - al_model) - self.d_torque)
 
+    def _predict(self, x13: np.ndarray, cmds: list) -> np.ndarray:
+        """Nominal model forward through the commands issued while the telemetry travelled."""
+        x = np.concatenate([x13, np.zeros(4)])
+        R = quat.to_dcm(x13[6:10])
+        f = self.d_force
+        tau = self.d_torque
+        for w2 in cmds:
+            w = np.sqrt(np.clip(w2, self.w2min, self.w2max))
+            x = self._pred_plant.step(x, w, f, tau)
+            x = self._pred_plant.step(x, w, f, tau)
+        del R
+        return x[:13]
+
     # -- the step ------------------------------------------------------------------
     def update(self, t_s: float, x: np.ndarray, ref: Reference) -> Command:
         t0 = time.perf_counter()
@@ -199,11 +238,9 @@ class TrackingMPC:
         j = i - i0
         N = self.N
         self._observe(x)
-        # error state at the current time
-        q_ref = fr.q[j]
-        dq = quat.canonical(quat.multiply(quat.conj(q_ref), x[6:10]))
-        dx0 = np.concatenate([x[0:3] - fr.pos[j], x[3:6] - fr.vel[j], 2.0 * dq[1:4],
-                              x[10:13] - fr.omega[j]])
+        if self.delay_steps and len(self._cmds) == self._cmds.maxlen and np.all(np.isfinite(x)):
+            x = self._predict(x, list(self._cmds)[1:])
+        dx0 = self.error_state(x, fr, j)
         status = "ok"
         if not np.all(np.isfinite(dx0)):
             return self._fallback(t0, "non-finite state", ff_w2[j], None)
@@ -231,7 +268,7 @@ class TrackingMPC:
         w2 = ff_w2[j] + du * self.w2max
         w2c = np.clip(w2, self.w2min, self.w2max)
         saturated = bool(np.any(np.abs(w2c - w2) > 1e-6 * self.w2max))
-        self._prev = (x.copy(), w2c)
+        self._cmds.append(w2c)
         omega = np.sqrt(w2c)
         return Command(omega_cmd_rad_s=omega, u=self.G @ w2c, saturated=saturated, status=status,
                        solve_time_s=time.perf_counter() - t0)
@@ -240,6 +277,37 @@ class TrackingMPC:
         """Explicit fallback: the reference's feedforward (open loop for one period)."""
         self.fallbacks += 1
         omega = np.sqrt(np.clip(ff, self.w2min, self.w2max))
-        self._prev = (x.copy(), omega**2) if x is not None else None
+        self._cmds.append(omega**2)
         return Command(omega_cmd_rad_s=omega, u=self.G @ (omega**2), saturated=False, status=why,
                        solve_time_s=time.perf_counter() - t0)
+
+
+class EulerMPC(TrackingMPC):
+    """Baseline (controller type ``euler``): the same MPC, but linearized once at hover with
+    Euler angles (roll, pitch, yaw; ZYX) as the attitude state and their difference as the
+    attitude error. It shares the flatness feedforward, the observer and the motor
+    constraints, so side by side it shows what the quaternion error and the LTV model buy:
+    near 90 degrees of pitch the Euler angles are singular and the hover model is wrong."""
+
+    def _linearize(self, fr):
+        n, dt = len(fr.t), self.period_s
+        g = self.vehicle.gravity_m_s2
+        A = np.zeros((NX, NX))
+        A[0:3, 3:6] = np.eye(3)
+        A[3:6, 3:6] = -np.diag(self.kt / self.m)
+        A[3, 7] = -g  # x'' = -g pitch
+        A[4, 6] = g  # y'' = g roll
+        A[6:9, 9:12] = np.eye(3)  # Euler rates = body rates at hover
+        A[9:12, 9:12] = -np.diag(self.kr / self.I)
+        Bw = np.zeros((NX, 4))
+        Bw[5, 0] = -1.0 / self.m
+        Bw[9:12, 1:4] = np.diag(1.0 / self.I)
+        B = Bw @ (self.G * self.w2max)
+        Ad = np.eye(NX) + A * dt + A @ A * (dt * dt / 2)
+        Bd = (np.eye(NX) * dt + A * (dt * dt / 2)) @ B
+        return np.broadcast_to(Ad, (n, NX, NX)), np.broadcast_to(Bd, (n, NX, NU))
+
+    def error_state(self, x: np.ndarray, fr, j: int) -> np.ndarray:
+        e = np.array(quat.to_euler(x[6:10])) - np.array(quat.to_euler(fr.q[j]))
+        e = (e + np.pi) % (2 * np.pi) - np.pi
+        return np.concatenate([x[0:3] - fr.pos[j], x[3:6] - fr.vel[j], e, x[10:13] - fr.omega[j]])
