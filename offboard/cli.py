@@ -18,6 +18,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--mission", default="helix", help=f"mission name or YAML path ({', '.join(available('missions'))})")
     ap.add_argument("--controller", default="paper", help=f"controller name or YAML path ({', '.join(available('controllers'))})")
+    ap.add_argument("--control", choices=("motors", "rates"), default="motors",
+                    help="motors: per-motor commands; rates: collective thrust + body rates to the autopilot's rate loop")
     ap.add_argument("--vehicle", default="paper_quad", help=f"vehicle the controller is built for ({', '.join(available('vehicles'))})")
     ap.add_argument("--plant-vehicle", default=None, help="vehicle config of the simulated plant (default: --vehicle); for model-mismatch runs")
     ap.add_argument("--disturbance", default="none", help=f"disturbance name or YAML path ({', '.join(available('disturbances'))})")
@@ -76,7 +78,7 @@ def _run(args, out: Console, err: Console) -> int:
         changes["motor_time_constant_s"] = args.plant_motor_lag_ms / 1e3
     if changes:
         plant = plant.with_changes(**changes)
-    controller = make_controller(args.controller, vehicle)
+    controller = make_controller(args.controller, vehicle, args.control)
     disturbance = make_disturbance(args.disturbance, plant, args.seed)
     dist_name = Path(args.disturbance).stem
 

@@ -90,6 +90,13 @@ def fly_inprocess(
 ) -> Flight:
     """Fly ``mission``; ``latency_s`` delays the state the controller sees (telemetry latency)."""
     plant = Plant(plant_params, dt_s)
+    rate_loop = None
+    if controller.control == "rates":
+        # the autopilot's side of a rates interface: PX4-like body-rate PID + allocation,
+        # run at the physics rate like an onboard rate loop
+        from simbridge.onboard import RateController
+
+        rate_loop = RateController(plant_params)
     delay = int(round(latency_s / dt_s))
     history: deque = deque(maxlen=delay + 1)
     start = mission.start_ned_m
@@ -167,7 +174,12 @@ def fly_inprocess(
         if delay:
             history.append(x)
         f, tau = disturbance.update(t, x)
-        x = plant.step(x, cmd.omega_cmd_rad_s, f, tau)
+        if rate_loop is not None:
+            omega_cmd = rate_loop.update_fast(dt_s, cmd.rates_frd_rad_s, cmd.thrust_norm,
+                                              (x[10], x[11], x[12]))
+        else:
+            omega_cmd = cmd.omega_cmd_rad_s
+        x = plant.step(x, omega_cmd, f, tau)
         k += 1
     wall = time.perf_counter() - wall0
     completed = not abort and phase == "mission"

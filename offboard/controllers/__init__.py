@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from simbridge.config import available, open_config
+from simbridge.config import ConfigError, available, open_config
 from simbridge.vehicle import VehicleParams
 
 from .base import Command, Controller
@@ -10,21 +10,30 @@ from .base import Command, Controller
 TYPES = ("paper", "tracking", "euler")
 
 
-def make_controller(name_or_path: str, vehicle: VehicleParams) -> Controller:
+CONTROLS = ("motors", "rates")
+
+
+def make_controller(name_or_path: str, vehicle: VehicleParams, control: str = "motors") -> Controller:
+    """``control``: ``motors`` (per-motor commands) or ``rates`` (thrust + body rates)."""
     r = open_config("controllers", name_or_path)
     kind = r.string("type", choices=TYPES)
+    if control not in CONTROLS:
+        raise ConfigError("--control", "", f"must be one of {', '.join(CONTROLS)}, got {control!r}")
     if kind == "paper":
         from .paper import PaperMPC
 
+        if control != "motors":
+            raise ConfigError(r.source, "type", "the paper controller drives motors (u1..u4); "
+                              "use --control motors")
         return PaperMPC(vehicle, r)
     if kind == "tracking":
         from .tracking import TrackingMPC
 
-        return TrackingMPC(vehicle, r)
+        return TrackingMPC(vehicle, r, control)
     if kind == "euler":
         from .tracking import EulerMPC
 
-        return EulerMPC(vehicle, r)
+        return EulerMPC(vehicle, r, control)
     raise AssertionError(kind)
 
 

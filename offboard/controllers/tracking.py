@@ -46,9 +46,15 @@ def _skew(v: np.ndarray) -> np.ndarray:
 
 
 class TrackingMPC:
-    control = "motors"
+    """``control="motors"``: inputs are per-motor W^2 / W_max^2. ``control="rates"``: inputs
+    are normalized collective thrust (1.0 = all motors at max) and body-rate setpoints / the
+    rate limit, for an autopilot whose rate loop is modelled as first order with time
+    constant ``rate_loop_time_constant_s`` (its error is left to the observer)."""
 
-    def __init__(self, vehicle: VehicleParams, cfg: Reader):
+    def __init__(self, vehicle: VehicleParams, cfg: Reader, control: str = "motors"):
+        if control not in ("motors", "rates"):
+            raise ValueError(f"control must be motors or rates, got {control!r}")
+        self.control = control
         self.vehicle = p = vehicle
         self.name = cfg.string("name", "tracking")
         self.period_s = cfg.number("period_s", 0.01, gt=0.0)
@@ -65,6 +71,8 @@ class TrackingMPC:
         self.dob_on = bool(dob.raw("enabled", True))
         self.dob_tau_s = dob.number("time_constant_s", 0.1, gt=0.0)
         self.state_delay_s = cfg.number("state_delay_s", 0.0, ge=0.0)
+        self.keep_qp = False
+        self.last_qp: dict | None = None
         self.G = p.mixer
         self.G_inv = np.linalg.inv(self.G)
         self.w2max = p.omega_max_rad_s**2
@@ -73,6 +81,19 @@ class TrackingMPC:
         self.I = np.asarray(p.inertia_kg_m2)
         self.kt = np.asarray(p.drag_translational_N_s_m)
         self.kr = np.asarray(p.drag_rotational_N_m_s)
+        rl = cfg.sub("rates_interface", {})
+        self.tau_r = rl.number("rate_loop_time_constant_s", 0.03, gt=0.0)
+        self.rate_lim = rl.number("rate_limit_rad_s", 6.0, gt=0.0)
+        self.thr_min = rl.number("thrust_min", 0.02, ge=0.0, le=1.0)
+        self.T_max = p.max_thrust_N
+        if control == "motors":
+            self.u_scale = np.full(NU, self.w2max)
+            self.u_lo = np.full(NU, self.w2min)
+            self.u_hi = np.full(NU, self.w2max)
+        else:
+            self.u_scale = np.array([1.0, self.rate_lim, self.rate_lim, self.rate_lim])
+            self.u_lo = np.array([self.thr_min, -self.rate_lim, -self.rate_lim, -self.rate_lim])
+            self.u_hi = np.array([1.0, self.rate_lim, self.rate_lim, self.rate_lim])
         self._build()
         self.reset()
 
@@ -89,7 +110,10 @@ class TrackingMPC:
         ts = (i0 + np.arange(n + self.N + 1)) * self.period_s
         fr, cons = flat_reference(ref, ts, self.vehicle, self._construction.get(id(ref)))
         self._construction[id(ref)] = cons
-        ff_w2 = np.einsum("ij,nj->ni", self.G_inv, np.column_stack([fr.thrust_N, fr.torque_Nm]))
+        if self.control == "motors":
+            ff_w2 = np.einsum("ij,nj->ni", self.G_inv, np.column_stack([fr.thrust_N, fr.torque_Nm]))
+        else:  # thrust fraction and rate setpoints that make a first-order loop follow w_ref
+            ff_w2 = np.column_stack([fr.thrust_N / self.T_max, fr.omega + self.tau_r * fr.alpha])
         Ad, Bd = self._linearize(fr)
         self._cache = (id(ref), i0, fr, ff_w2, Ad, Bd, n)
 
@@ -102,14 +126,20 @@ class TrackingMPC:
         A[:, 3:6, 6:9] = (fr.thrust_N / self.m)[:, None, None] * np.einsum("nij,njk->nik", fr.R, e3x)
         A[:, 6:9, 6:9] = -_skew(fr.omega)
         A[:, 6:9, 9:12] = np.eye(3)
-        Iw = fr.omega * self.I
-        A[:, 9:12, 9:12] = (
-            -np.einsum("nij,j->nij", _skew(fr.omega), self.I) + _skew(Iw) - np.diag(self.kr)
-        ) / self.I[None, :, None]
-        Bw = np.zeros((n, NX, 4))  # wrench (T, tau) -> error rates
-        Bw[:, 3:6, 0] = -fr.R[:, :, 2] / self.m
-        Bw[:, 9:12, 1:4] = np.diag(1.0 / self.I)
-        B = Bw @ (self.G * self.w2max)  # normalized dW^2 inputs
+        if self.control == "motors":
+            Iw = fr.omega * self.I
+            A[:, 9:12, 9:12] = (
+                -np.einsum("nij,j->nij", _skew(fr.omega), self.I) + _skew(Iw) - np.diag(self.kr)
+            ) / self.I[None, :, None]
+            Bw = np.zeros((n, NX, 4))  # wrench (T, tau) -> error rates
+            Bw[:, 3:6, 0] = -fr.R[:, :, 2] / self.m
+            Bw[:, 9:12, 1:4] = np.diag(1.0 / self.I)
+            B = Bw @ (self.G * self.w2max)  # normalized dW^2 inputs
+        else:
+            A[:, 9:12, 9:12] = -np.eye(3) / self.tau_r
+            B = np.zeros((n, NX, 4))
+            B[:, 3:6, 0] = -fr.R[:, :, 2] * (self.T_max / self.m)
+            B[:, 9:12, 1:4] = np.eye(3) * (self.rate_lim / self.tau_r)
         Ad = np.eye(NX) + A * dt + np.einsum("nij,njk->nik", A, A) * (dt * dt / 2)
         Bd = np.einsum("nij,njk->nik", np.eye(NX) * dt + A * (dt * dt / 2), B)
         return Ad, Bd
@@ -198,16 +228,22 @@ class TrackingMPC:
         self._x_seen_prev = x.copy()
         if x0 is None or not self.dob_on or len(self._cmds) < self._cmds.maxlen:
             return
-        w2 = self._cmds[0]  # the command that acted between the two seen states
+        u = self._cmds[0]  # the command that acted between the two seen states
         dt = self.period_s
-        T, tx, ty, tz = self.G @ w2
+        if self.control == "motors":
+            T, tx, ty, tz = self.G @ u
+        else:
+            T = u[0] * self.T_max
         R0 = quat.to_dcm(x0[6:10])
         g = self.vehicle.gravity_m_s2
         v_mid = 0.5 * (x0[3:6] + x[3:6])
         a_model = g * np.array([0, 0, 1.0]) - (T / self.m) * R0[:, 2] - self.kt * v_mid / self.m
         a_meas = (x[3:6] - x0[3:6]) / dt
         w_mid = 0.5 * (x0[10:13] + x[10:13])
-        al_model = (np.array([tx, ty, tz]) - np.cross(w_mid, self.I * w_mid) - self.kr * w_mid) / self.I
+        if self.control == "motors":
+            al_model = (np.array([tx, ty, tz]) - np.cross(w_mid, self.I * w_mid) - self.kr * w_mid) / self.I
+        else:
+            al_model = (u[1:4] - w_mid) / self.tau_r
         al_meas = (x[10:13] - x0[10:13]) / dt
         k = dt / (self.dob_tau_s + dt)
         self.d_force += k * (self.m * (a_meas - a_model) - self.d_force)
@@ -238,7 +274,8 @@ class TrackingMPC:
         j = i - i0
         N = self.N
         self._observe(x)
-        if self.delay_steps and len(self._cmds) == self._cmds.maxlen and np.all(np.isfinite(x)):
+        if (self.delay_steps and self.control == "motors" and len(self._cmds) == self._cmds.maxlen
+                and np.all(np.isfinite(x))):
             x = self._predict(x, list(self._cmds)[1:])
         dx0 = self.error_state(x, fr, j)
         status = "ok"
@@ -256,30 +293,39 @@ class TrackingMPC:
         rhs = cdist.copy()
         rhs[0] += Ad[j] @ dx0
         l[:nxv] = u[:nxv] = rhs.ravel()
-        ffn = ff_w2[j:j + N] / self.w2max
-        l[nxv:] = (self.w2min / self.w2max - ffn).ravel()
-        u[nxv:] = (1.0 - ffn).ravel()
+        ff = ff_w2[j:j + N]
+        l[nxv:] = ((self.u_lo - ff) / self.u_scale).ravel()
+        u[nxv:] = ((self.u_hi - ff) / self.u_scale).ravel()
         self._solver.update(Ax=self._Adata, l=l, u=u)
+        if self.keep_qp:  # for tools/bench_mpc.py: the same QP handed to another modelling tool
+            self.last_qp = dict(Ad=Ad[j:j + N], Bd=Bd[j:j + N], dx0=dx0, c=cdist,
+                                lb=l[nxv:].reshape(N, NU).copy(), ub=u[nxv:].reshape(N, NU).copy())
         res = self._solver.solve(raise_error=False)
+        self.last_solution = res.x
         if res.info.status_val not in (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE,
                                        osqp.SolverStatus.OSQP_MAX_ITER_REACHED) or not np.all(np.isfinite(res.x)):
             return self._fallback(t0, f"osqp: {res.info.status}", ff_w2[j], x)
         du = res.x[nxv:nxv + NU]
-        w2 = ff_w2[j] + du * self.w2max
-        w2c = np.clip(w2, self.w2min, self.w2max)
-        saturated = bool(np.any(np.abs(w2c - w2) > 1e-6 * self.w2max))
-        self._cmds.append(w2c)
-        omega = np.sqrt(w2c)
-        return Command(omega_cmd_rad_s=omega, u=self.G @ w2c, saturated=saturated, status=status,
-                       solve_time_s=time.perf_counter() - t0)
+        ua = ff_w2[j] + du * self.u_scale
+        uc = np.clip(ua, self.u_lo, self.u_hi)
+        saturated = bool(np.any(np.abs(uc - ua) > 1e-6 * self.u_scale))
+        self._cmds.append(uc)
+        return self._command(uc, saturated, status, t0)
+
+    def _command(self, uc: np.ndarray, saturated: bool, status: str, t0: float) -> Command:
+        if self.control == "motors":
+            return Command(omega_cmd_rad_s=np.sqrt(uc), u=self.G @ uc, saturated=saturated,
+                           status=status, solve_time_s=time.perf_counter() - t0)
+        return Command(thrust_norm=float(uc[0]), rates_frd_rad_s=uc[1:4].copy(),
+                       u=np.array([uc[0] * self.T_max, *uc[1:4]]), saturated=saturated,
+                       status=status, solve_time_s=time.perf_counter() - t0)
 
     def _fallback(self, t0: float, why: str, ff: np.ndarray, x: np.ndarray | None) -> Command:
         """Explicit fallback: the reference's feedforward (open loop for one period)."""
         self.fallbacks += 1
-        omega = np.sqrt(np.clip(ff, self.w2min, self.w2max))
-        self._cmds.append(omega**2)
-        return Command(omega_cmd_rad_s=omega, u=self.G @ (omega**2), saturated=False, status=why,
-                       solve_time_s=time.perf_counter() - t0)
+        uc = np.clip(ff, self.u_lo, self.u_hi)
+        self._cmds.append(uc)
+        return self._command(uc, False, why, t0)
 
 
 class EulerMPC(TrackingMPC):
@@ -290,22 +336,14 @@ class EulerMPC(TrackingMPC):
     near 90 degrees of pitch the Euler angles are singular and the hover model is wrong."""
 
     def _linearize(self, fr):
-        n, dt = len(fr.t), self.period_s
-        g = self.vehicle.gravity_m_s2
-        A = np.zeros((NX, NX))
-        A[0:3, 3:6] = np.eye(3)
-        A[3:6, 3:6] = -np.diag(self.kt / self.m)
-        A[3, 7] = -g  # x'' = -g pitch
-        A[4, 6] = g  # y'' = g roll
-        A[6:9, 9:12] = np.eye(3)  # Euler rates = body rates at hover
-        A[9:12, 9:12] = -np.diag(self.kr / self.I)
-        Bw = np.zeros((NX, 4))
-        Bw[5, 0] = -1.0 / self.m
-        Bw[9:12, 1:4] = np.diag(1.0 / self.I)
-        B = Bw @ (self.G * self.w2max)
-        Ad = np.eye(NX) + A * dt + A @ A * (dt * dt / 2)
-        Bd = (np.eye(NX) * dt + A * (dt * dt / 2)) @ B
-        return np.broadcast_to(Ad, (n, NX, NX)), np.broadcast_to(Bd, (n, NX, NU))
+        """The base linearization at hover for every stage: R = 1, w = 0, T = m g. At hover
+        small Euler angles equal the rotation vector, so x'' = -g pitch, y'' = g roll."""
+        from types import SimpleNamespace
+
+        n = len(fr.t)
+        hover = SimpleNamespace(t=fr.t, R=np.broadcast_to(np.eye(3), (n, 3, 3)),
+                                omega=np.zeros((n, 3)), thrust_N=np.full(n, self.vehicle.weight_N))
+        return super()._linearize(hover)
 
     def error_state(self, x: np.ndarray, fr, j: int) -> np.ndarray:
         e = np.array(quat.to_euler(x[6:10])) - np.array(quat.to_euler(fr.q[j]))
