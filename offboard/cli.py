@@ -30,6 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--seed", type=int, default=0, help="seed for every random draw (disturbances)")
     ap.add_argument("--sim", choices=("inprocess",), default="inprocess", help="simulation path: inprocess = no sockets, the physics in this process")
     ap.add_argument("--dt-ms", type=float, default=1.0, help="physics step in ms (RK4, default 1 = 1 kHz)")
+    ap.add_argument("--log", metavar="DIR", default=None, help="write a CSV flight log (one row per control step) into DIR")
     ap.add_argument("--report-json", metavar="PATH", default=None, help="write the report as JSON ('-' for stdout)")
     ap.add_argument("--quiet", action="store_true", help="no table, no progress bar")
     return ap
@@ -98,14 +99,20 @@ def _run(args, out: Console, err: Console) -> int:
             flight = fly_inprocess(
                 mission, controller, plant, disturbance, seed=args.seed, dt_s=args.dt_ms / 1e3,
                 disturbance_name=dist_name, progress=lambda f: bar.update(task, completed=f),
-                latency_s=args.latency_ms / 1e3,
+                latency_s=args.latency_ms / 1e3, keep_records=bool(args.log),
             )
     else:
         flight = fly_inprocess(
             mission, controller, plant, disturbance, seed=args.seed, dt_s=args.dt_ms / 1e3,
-            disturbance_name=dist_name, latency_s=args.latency_ms / 1e3,
+            disturbance_name=dist_name, latency_s=args.latency_ms / 1e3, keep_records=bool(args.log),
         )
     report = flight.report
+    if args.log:
+        from offboard.logs import write_flight_csv
+
+        csv_path = Path(args.log) / f"{mission.name}-{controller.name}-{args.control}-{dist_name}-s{args.seed}.csv"
+        write_flight_csv(csv_path, flight)
+        report["log_csv"] = str(csv_path)
     if not args.quiet:
         out.print(render(report))
     if args.report_json:
