@@ -137,7 +137,7 @@ def _quat_from_columns(c0, c1, c2):
 
 
 def _clip(v: float, lo: float, hi: float) -> float:
-    return lo if v < lo else hi if v > hi else v
+    return lo if v < lo else min(v, hi)
 
 
 # --------------------------------------------------------------------------------------
@@ -197,6 +197,10 @@ class Mixer:
         lo, hi = self.t_min, 1.0
         sp = [cT[i] * thrust_N + cR[i] * tx + cP[i] * ty for i in range(4)]
         self.saturated = False
+        full = [sp[i] + cY[i] * tz for i in range(4)]
+        if min(full) >= lo and max(full) <= hi:
+            return full  # nothing saturates: the exact allocation (the common case)
+        self.saturated = True  # the demand had to be changed to fit the motors
         _desaturate(sp, cT, lo, hi, reduce_only=True)
         _desaturate(sp, cR, lo, hi)
         _desaturate(sp, cP, lo, hi)
@@ -207,12 +211,7 @@ class Mixer:
         _desaturate(sp, cY, lo, hi)
         _desaturate(sp, cT, lo, hi + 0.15)
         _desaturate(sp, cT, lo, hi, reduce_only=True)
-        out = []
-        for v in sp:
-            if v < lo or v > hi:
-                self.saturated = True
-            out.append(lo if v < lo else hi if v > hi else v)
-        return out
+        return [lo if v < lo else min(v, hi) for v in sp]
 
 
 def _desat_gain(d, sp, lo, hi) -> float:

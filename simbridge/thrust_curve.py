@@ -40,30 +40,34 @@ class ThrustCurve:
             raise ValueError(f"THR_MDL_FAC must be in [0, 1], got {self.fac!r}")
 
     @classmethod
-    def for_vehicle(cls, params, fac: float = 0.0) -> "ThrustCurve":
+    def for_vehicle(cls, params, fac: float = 0.0) -> ThrustCurve:
         return cls(params.omega_min_rad_s, params.omega_max_rad_s, fac)
 
     def thrust_fraction(self, u: float) -> float:
         """t(u) for a command u (clipped to [0, 1])."""
-        u = 0.0 if not u > 0.0 else 1.0 if u > 1.0 else u
+        u = 0.0 if not u > 0.0 else min(u, 1.0)
         return self.fac * u * u + (1.0 - self.fac) * u
 
     def command(self, t: float) -> float:
         """u(t): the inverse of ``thrust_fraction`` (t clipped to [0, 1])."""
-        t = 0.0 if not t > 0.0 else 1.0 if t > 1.0 else t
+        if not t > 0.0:
+            return 0.0
+        t = min(t, 1.0)
         f = self.fac
         if f < 1e-9:
             return t
         b = 1.0 - f
-        return (-b + math.sqrt(b * b + 4.0 * f * t)) / (2.0 * f)
+        # the stable form of the quadratic root (no cancellation for small fac)
+        u = 2.0 * t / (b + math.sqrt(b * b + 4.0 * f * t))
+        return min(u, 1.0)
 
     def rotor_speed(self, u: float) -> float:
         """Rotor speed (rad/s) the simulated ESC settles at for command u."""
         return self.speed_for_fraction(self.thrust_fraction(u))
 
     def speed_for_fraction(self, t: float) -> float:
-        w = self.omega_max_rad_s * math.sqrt(t if t > 0.0 else 0.0)
-        return w if w > self.omega_min_rad_s else self.omega_min_rad_s
+        w = self.omega_max_rad_s * math.sqrt(max(0.0, t))
+        return max(self.omega_min_rad_s, w)
 
     def fraction_for_speed(self, omega_rad_s: float) -> float:
         r = omega_rad_s / self.omega_max_rad_s

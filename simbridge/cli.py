@@ -1,0 +1,145 @@
+"""``simbridge``: a PX4-compatible SITL quadrotor on MAVLink/UDP.
+
+    simbridge [--udp 14550] [--api-udp 14540] [--vehicle paper_quad] [--speed-factor K]
+              [--lockstep [--lockstep-step-ms 10]] [--instance N] [--bind 127.0.0.1]
+              [--disturbance NAME] [--seed N] [--sim-config NAME]
+
+Bad arguments or configs print one line naming the file and key and exit 2. SIGINT and
+SIGTERM stop it cleanly (exit 0) after a one-line summary on stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import gc
+import signal
+import sys
+import time
+
+from .config import ConfigError
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line, exit 2 (argparse prints usage + 2 lines)
+        sys.stderr.write(f"simbridge: error: {message}\n")
+        raise SystemExit(2)
+
+
+def _port(s: str) -> int:
+    v = int(s)
+    if not 0 <= v <= 65535:
+        raise argparse.ArgumentTypeError(f"port {v} not in 0..65535")
+    return v
+
+
+def _positive(s: str) -> float:
+    v = float(s)
+    if not v > 0 or v != v or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {s}")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="simbridge", description="PX4-compatible SITL quadrotor over MAVLink/UDP")
+    p.add_argument("--udp", type=_port, default=14550, help="GCS link remote port (QGroundControl), default 14550")
+    p.add_argument("--api-udp", type=_port, default=None, help="API/offboard link remote port, default 14540+instance")
+    p.add_argument("--gcs-local-port", type=_port, default=None, help="GCS link local port, default 18570+instance (0: any)")
+    p.add_argument("--api-local-port", type=_port, default=None, help="API link local port, default 14580+instance (0: any)")
+    p.add_argument("--vehicle", default="paper_quad", help="vehicle config name or YAML path")
+    p.add_argument("--speed-factor", type=_positive, default=1.0, help="run K times faster than real time")
+    p.add_argument("--lockstep", action="store_true", help="advance time only on offboard setpoints")
+    p.add_argument("--lockstep-step-ms", type=int, default=10, help="simulated ms per lockstep setpoint (default 10)")
+    p.add_argument("--instance", type=int, default=0, help="multi-vehicle instance: sysid 1+N, ports +N")
+    p.add_argument("--bind", default="127.0.0.1", help="local address (default loopback; others only explicitly)")
+    p.add_argument("--disturbance", default=None, help="disturbance config name (configs/disturbances)")
+    p.add_argument("--seed", type=int, default=0, help="seed of every random generator")
+    p.add_argument("--sim-config", default=None, help="home / telemetry config (configs/simbridge)")
+    return p
+
+
+def make_bridge(args):
+    """Build core + bridge from parsed args; raises ConfigError / ValueError on bad input."""
+    from .core import CoreConfig, VehicleCore
+    from .simconfig import SimConfig, load_sim_config
+    from .udp import UdpBridge
+    from .vehicle import load_vehicle
+
+    if not 0 <= args.instance <= 200:
+        raise ValueError(f"--instance {args.instance} not in 0..200")
+    if not 1 <= args.lockstep_step_ms <= 1000:
+        raise ValueError(f"--lockstep-step-ms {args.lockstep_step_ms} not in 1..1000")
+    vehicle = load_vehicle(args.vehicle)
+    sim = load_sim_config(args.sim_config) if args.sim_config else SimConfig()
+    disturbance = None
+    if args.disturbance:
+        from .disturbances import make_disturbance
+
+        disturbance = make_disturbance(args.disturbance, vehicle, args.seed)
+    i = args.instance
+    cfg = CoreConfig(
+        vehicle=vehicle,
+        sysid=1 + i,
+        home_lat_deg=sim.home_lat_deg,
+        home_lon_deg=sim.home_lon_deg,
+        home_alt_m=sim.home_alt_m,
+        lockstep_step_us=args.lockstep_step_ms * 1000,
+        seed=args.seed,
+        telemetry=sim.telemetry,
+        # lockstep runs must be bit-identical, so their SYSTEM_TIME epoch is fixed
+        **({} if args.lockstep else {"unix_time_origin_us": int(time.time() * 1e6)}),
+        disturbance=disturbance,
+    )
+    core = VehicleCore(cfg)
+    bridge = UdpBridge(
+        core,
+        bind_host=args.bind,
+        gcs_local_port=18570 + i if args.gcs_local_port is None else args.gcs_local_port,
+        gcs_remote_port=args.udp,
+        api_local_port=14580 + i if args.api_local_port is None else args.api_local_port,
+        api_remote_port=(14540 + i) if args.api_udp is None else args.api_udp,
+        speed_factor=args.speed_factor,
+        lockstep=args.lockstep,
+    )
+    return bridge
+
+
+async def _serve(bridge) -> None:
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, bridge.stop)
+    await bridge.open()
+    # The 1 kHz loop allocates a few thousand short-lived messages per second; move the
+    # startup objects out of the collector's way so that full collections stay short.
+    gc.collect()
+    gc.freeze()
+    print(f"simbridge: ready: {bridge.core.vehicle.name}, {bridge.describe()}", file=sys.stderr, flush=True)
+    await bridge.run()
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        bridge = make_bridge(args)
+    except (ConfigError, ValueError) as e:
+        print(f"simbridge: error: {e}", file=sys.stderr)
+        return 2
+    try:
+        asyncio.run(_serve(bridge))
+    except OSError as e:
+        print(f"simbridge: error: cannot open UDP links on {args.bind}: {e.strerror or e}", file=sys.stderr)
+        return 1
+    s = bridge.stats
+    core = bridge.core
+    rej = ", ".join(f"{k} {v}" for k, v in sorted(core.rejections.items())) or "none"
+    print(
+        f"simbridge: stopped at t={core.time_s:.3f} s, {s.steps} real-time steps, "
+        f"{100 * s.late_fraction:.2f} % late (max {1000 * s.max_lateness_s:.1f} ms), rejections: {rej}",
+        file=sys.stderr,
+        flush=True,
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,115 @@
+"""MAVLink framing for one link, sans-IO: datagram bytes -> messages, messages -> bytes.
+
+One ``LinkCodec`` per link keeps that link's outgoing sequence number. Every datagram is
+parsed on its own (UDP keeps message boundaries; a truncated frame must not swallow the
+start of the next datagram), and everything that is not a good frame is classified and
+counted rather than raised:
+
+============== ==========================================================
+kind           meaning
+============== ==========================================================
+garbage        bytes that do not start a MAVLink frame (bad magic)
+bad_crc        a complete frame whose checksum does not match
+unknown_id     a well-formed frame of a message id this dialect lacks
+truncated      a datagram ending inside a frame
+malformed      anything else the decoder refused (bad length, flags)
+============== ==========================================================
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass, field
+
+from pymavlink.dialects.v20 import common as mavlink
+
+BAD_KINDS = ("garbage", "bad_crc", "unknown_id", "truncated", "malformed")
+
+
+def classify_bad(reason: str) -> str:
+    r = reason.lower()
+    if "prefix" in r:
+        return "garbage"
+    if "crc" in r:
+        return "bad_crc"
+    if "unknown mavlink message id" in r:
+        return "unknown_id"
+    return "malformed"
+
+
+@dataclass
+class Decoded:
+    messages: list = field(default_factory=list)
+    errors: list[str] = field(default_factory=list)  # one BAD_KINDS entry per bad frame
+
+
+class LinkCodec:
+    """Frames for one link; all frames go out from (sysid, compid)."""
+
+    def __init__(self, sysid: int, compid: int):
+        self._mav = mavlink.MAVLink(None, sysid, compid)
+        self._mav.robust_parsing = True
+        self._rx = mavlink.MAVLink(None, 0, 0)
+        self._rx.robust_parsing = True
+
+    def encode(self, msg) -> bytes:
+        buf = msg.pack(self._mav)
+        self._mav.seq = (self._mav.seq + 1) % 256
+        return bytes(buf)
+
+    def decode(self, data: bytes) -> Decoded:
+        out = Decoded()
+        rx = self._rx
+        try:
+            msgs = rx.parse_buffer(data) or []
+        except Exception:  # noqa: BLE001 - hostile input must never escape the codec
+            msgs = []
+            out.errors.append("malformed")
+        for m in msgs:
+            if m.get_type() == "BAD_DATA":
+                out.errors.append(classify_bad(str(getattr(m, "reason", ""))))
+            elif isinstance(m, mavlink.MAVLink_unknown):  # an id this dialect lacks
+                out.errors.append("unknown_id")
+            else:
+                out.messages.append(m)
+        if rx.buf_len() > 0:
+            out.errors.append("truncated")
+        # drop any partial frame: the next datagram starts afresh
+        rx.buf = bytearray()
+        rx.buf_index = 0
+        rx.expected_length = mavlink.HEADER_LEN_V1 + 2
+        rx.have_prefix_error = False
+        return out
+
+
+def payload_of(msg) -> bytes:
+    """The raw (possibly zero-truncated) payload of a decoded MAVLink 2 message."""
+    buf = msg.get_msgbuf()
+    if not buf:
+        return b""
+    if buf[0] == mavlink.PROTOCOL_MARKER_V2:
+        return bytes(buf[10 : 10 + buf[1]])
+    return bytes(buf[6 : 6 + buf[1]])
+
+
+def thrust_body_of(msg) -> tuple[float, float, float] | None:
+    """SET_ATTITUDE_TARGET's ``thrust_body[3]`` extension (bytes 39..50 of the payload).
+
+    pymavlink's bundled common.xml predates this extension and drops it on decode, so it
+    is read from the raw payload; MAVLink 2 trims trailing zeros, hence the padding.
+    Returns None when the sender did not include the extension at all.
+    """
+    p = payload_of(msg)
+    if len(p) <= 39:
+        return None
+    p = p[39:51].ljust(12, b"\0")
+    return struct.unpack("<3f", p)
+
+
+def float_bits_from_int(v: int) -> float:
+    """PX4's bytewise encoding of an int32 param in PARAM_VALUE's float field."""
+    return struct.unpack("<f", struct.pack("<i", int(v)))[0]
+
+
+def int_from_float_bits(f: float) -> int:
+    return struct.unpack("<i", struct.pack("<f", f))[0]

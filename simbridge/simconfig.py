@@ -1,0 +1,44 @@
+"""simbridge's own config (``configs/simbridge/<name>.yaml``): home and telemetry imperfections."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from .config import Reader, open_config
+from .core import TelemetryConfig
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    home_lat_deg: float = 47.397742
+    home_lon_deg: float = 8.545594
+    home_alt_m: float = 488.0
+    telemetry: TelemetryConfig = field(default_factory=TelemetryConfig)
+
+
+def parse_sim_config(r: Reader) -> SimConfig:
+    d = SimConfig()
+    h = r.sub("home", {})
+    lat = h.number("lat_deg", d.home_lat_deg, ge=-89.0, le=89.0)
+    lon = h.number("lon_deg", d.home_lon_deg, ge=-180.0, le=180.0)
+    alt = h.number("alt_m", d.home_alt_m, ge=-500.0, le=9000.0)
+    t = r.sub("telemetry", {})
+    lat_ms = t.integer("latency_ms", 0, ge=0)
+    if lat_ms > 500:
+        raise t.fail("latency_ms", "must be <= 500")
+    tel = TelemetryConfig(
+        pos_noise_m=t.number("pos_noise_m", 0.0, ge=0.0, le=10.0),
+        vel_noise_m_s=t.number("vel_noise_m_s", 0.0, ge=0.0, le=10.0),
+        att_noise_rad=t.number("att_noise_rad", 0.0, ge=0.0, le=0.5),
+        gyro_noise_rad_s=t.number("gyro_noise_rad_s", 0.0, ge=0.0, le=5.0),
+        latency_ms=lat_ms,
+    )
+    known = {"home", "telemetry"}
+    for key in r.data:
+        if key not in known:
+            raise r.fail(str(key), f"unknown key; valid keys: {', '.join(sorted(known))}")
+    return SimConfig(lat, lon, alt, tel)
+
+
+def load_sim_config(name_or_path: str) -> SimConfig:
+    return parse_sim_config(open_config("simbridge", name_or_path))

@@ -1,0 +1,217 @@
+"""Thin asyncio UDP adapter: two PX4 SITL links around one ``VehicleCore``.
+
+Per PX4 SITL (``ROMFS/px4fmu_common/init.d-posix/px4-rc.mavlink``) each link has its own
+bound local port and sends to a default remote port on loopback until the first datagram
+it receives fixes the partner address (``mavlink_receiver.cpp``). Datagrams from anyone are
+processed; replies and streams go to the partner.
+
+The adapter owns the clocks (the core has none):
+
+* real time: the physics runs at 1 kHz scheduled on ``loop.time() * speed_factor``,
+  catching up without drift; a step executed more than ``LATE_TOLERANCE_S`` of wall time
+  after its scheduled instant counts as late (``stats.late_steps``);
+* lockstep: simulated time advances one quantum per valid offboard setpoint (the core's
+  ``lockstep_quantum``); with no setpoint for ``LOCKSTEP_IDLE_S`` of wall time, one of each
+  enabled stream goes out once per wall second at the frozen time (``keepalive``); and a
+  HEARTBEAT is sent whenever none went out for a wall second, so that clients which do not
+  know about lockstep (heartbeat timeouts of 3 s) stay connected at any setpoint rate.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+import time
+from dataclasses import dataclass, field
+
+from .codec import LinkCodec
+from .core import API, GCS, LINK_NAMES, VehicleCore
+
+LATE_TOLERANCE_S = 0.005
+LOCKSTEP_IDLE_S = 0.5
+TICK_S = 0.001
+MAX_BATCH_STEPS = 20  # re-read the clock and serve the sockets at least this often
+
+
+@dataclass
+class Stats:
+    steps: int = 0
+    late_steps: int = 0
+    max_lateness_s: float = 0.0
+    rx_datagrams: list = field(default_factory=lambda: [0, 0])
+    tx_datagrams: list = field(default_factory=lambda: [0, 0])
+    tx_errors: int = 0
+
+    @property
+    def late_fraction(self) -> float:
+        return self.late_steps / self.steps if self.steps else 0.0
+
+
+class _Endpoint(asyncio.DatagramProtocol):
+    def __init__(self, bridge: UdpBridge, link: int, default_remote: tuple):
+        self.bridge = bridge
+        self.link = link
+        self.remote = default_remote
+        self.partner_learned = False
+        self.transport: asyncio.DatagramTransport | None = None
+        self.closed = asyncio.get_running_loop().create_future()
+
+    def connection_made(self, transport) -> None:
+        self.transport = transport
+
+    def datagram_received(self, data: bytes, addr) -> None:
+        if not self.partner_learned:
+            self.remote = addr[:2]
+            self.partner_learned = True
+        self.bridge.on_datagram(self.link, data)
+
+    def error_received(self, exc) -> None:  # e.g. ICMP port unreachable before a client listens
+        self.bridge.stats.tx_errors += 1
+
+    def connection_lost(self, exc) -> None:
+        if not self.closed.done():
+            self.closed.set_result(None)
+
+
+class UdpBridge:
+    """Runs a core over two UDP links until ``stop()``."""
+
+    def __init__(
+        self,
+        core: VehicleCore,
+        *,
+        bind_host: str = "127.0.0.1",
+        gcs_local_port: int = 18570,
+        gcs_remote_port: int = 14550,
+        api_local_port: int = 14580,
+        api_remote_port: int = 14540,
+        remote_host: str | None = None,
+        speed_factor: float = 1.0,
+        lockstep: bool = False,
+    ):
+        if not speed_factor > 0:
+            raise ValueError("speed_factor must be > 0")
+        self.core = core
+        self.bind_host = bind_host
+        self.remote_host = remote_host or ("::1" if ":" in bind_host else "127.0.0.1")
+        self.local_ports = [gcs_local_port, api_local_port]
+        self.remote_ports = [gcs_remote_port, api_remote_port]
+        self.speed_factor = float(speed_factor)
+        self.lockstep = lockstep
+        self.codecs = [LinkCodec(core.sysid, core.compid), LinkCodec(core.sysid, core.compid)]
+        self.endpoints: list[_Endpoint] = []
+        self.stats = Stats()
+        self._stop = asyncio.Event()
+        self._last_setpoint_wall = -1e9
+        self._last_keepalive_wall = -1e9
+        self._last_heartbeat_wall = -1e9
+
+    # ------------------------------------------------------------------ sockets
+    async def open(self) -> None:
+        loop = asyncio.get_running_loop()
+        family = socket.AF_INET6 if ":" in self.bind_host else socket.AF_INET
+        for link in (GCS, API):
+            ep_factory = lambda link=link: _Endpoint(self, link, (self.remote_host, self.remote_ports[link]))
+            _, ep = await loop.create_datagram_endpoint(
+                ep_factory, local_addr=(self.bind_host, self.local_ports[link]), family=family
+            )
+            self.endpoints.append(ep)
+            self.local_ports[link] = ep.transport.get_extra_info("sockname")[1]
+
+    def describe(self) -> str:
+        mode = "lockstep" if self.lockstep else f"real time x{self.speed_factor:g}"
+        parts = [
+            f"{LINK_NAMES[link]} {self.bind_host}:{self.local_ports[link]} -> "
+            f"{self.endpoints[link].remote[0]}:{self.endpoints[link].remote[1]}"
+            for link in (GCS, API)
+        ]
+        return f"sysid {self.core.sysid}, " + ", ".join(parts) + f", {mode}"
+
+    def _send(self, out: list) -> None:
+        for link, msg in out:
+            if msg.get_type() == "HEARTBEAT" and link == GCS:
+                self._last_heartbeat_wall = time.monotonic()
+            ep = self.endpoints[link]
+            try:
+                ep.transport.sendto(self.codecs[link].encode(msg), ep.remote)
+                self.stats.tx_datagrams[link] += 1
+            except OSError:
+                self.stats.tx_errors += 1
+
+    def on_datagram(self, link: int, data: bytes) -> None:
+        self.stats.rx_datagrams[link] += 1
+        core = self.core
+        dec = self.codecs[link].decode(data)
+        out: list = []
+        for kind in dec.errors:
+            out += core.bad_frame(link, kind)
+        for msg in dec.messages:
+            out += core.receive(link, msg)
+            if core.last_setpoint_accepted:
+                self._last_setpoint_wall = time.monotonic()
+                if self.lockstep:
+                    out += core.lockstep_quantum()
+        self._send(out)
+
+    # ------------------------------------------------------------------ running
+    def stop(self) -> None:
+        self._stop.set()
+
+    async def run(self) -> None:
+        if not self.endpoints:
+            await self.open()
+        try:
+            if self.lockstep:
+                await self._run_lockstep()
+            else:
+                await self._run_realtime()
+        finally:
+            for ep in self.endpoints:
+                ep.transport.close()
+            for ep in self.endpoints:
+                await ep.closed
+
+    async def _run_realtime(self) -> None:
+        core = self.core
+        k = self.speed_factor
+        dt_us = core.dt_us
+        loop = asyncio.get_running_loop()
+        wall0 = loop.time()
+        sim0 = core.time_us
+        self._send(core.advance(0))
+        while not self._stop.is_set():
+            now = loop.time()
+            target_us = sim0 + int((now - wall0) * k * 1e6)
+            n = 0
+            while core.time_us + dt_us <= target_us and n < MAX_BATCH_STEPS:
+                sched = wall0 + (core.time_us + dt_us - sim0) / (k * 1e6)
+                late = now - sched
+                if late > LATE_TOLERANCE_S:
+                    self.stats.late_steps += 1
+                self.stats.max_lateness_s = max(self.stats.max_lateness_s, late)
+                self._send(core.advance(1))
+                self.stats.steps += 1
+                n += 1
+            if n == MAX_BATCH_STEPS:
+                await asyncio.sleep(0)  # behind: serve the sockets, then catch up
+                continue
+            next_sched = wall0 + (core.time_us + dt_us - sim0) / (k * 1e6)
+            await asyncio.sleep(max(0.0, min(TICK_S, next_sched - loop.time())))
+
+    async def _run_lockstep(self) -> None:
+        core = self.core
+        self._send(core.advance(0))
+        self._send(core.keepalive())
+        self._last_keepalive_wall = time.monotonic()
+        while not self._stop.is_set():
+            try:
+                await asyncio.wait_for(self._stop.wait(), timeout=0.05)
+            except TimeoutError:
+                pass
+            now = time.monotonic()
+            idle = now - self._last_setpoint_wall >= LOCKSTEP_IDLE_S
+            if idle and now - self._last_keepalive_wall >= 1.0:
+                self._last_keepalive_wall = now
+                self._send(core.keepalive())
+            elif now - self._last_heartbeat_wall >= 1.0:
+                self._send(core.heartbeat())
