@@ -74,6 +74,104 @@ class Flight:
     records: list = field(default_factory=list)
 
 
+class FlightPlan:
+    """Take off to the mission's start point, settle there, fly the mission: the phase logic
+    shared by the in-process and the MAVLink runners (times are the vehicle's clock).
+
+    ``control_tick(t, x)`` at every control step switches phases and returns False when the
+    flight is over (mission done or aborted); ``log_tick(t, x)`` records the tracking window
+    and returns False on an abort (divergence, ground contact).
+    """
+
+    def __init__(self, mission: Mission, controller: Controller, takeoff_from: np.ndarray, t0_s: float = 0.0):
+        self.mission = mission
+        self.start = mission.start_ned_m
+        self.t0 = t0_s
+        self.climb_T = max(3.0, 2.5 * float(np.linalg.norm(self.start - takeoff_from)))
+        approach: Reference = MinJerk(np.asarray(takeoff_from, dtype=float), self.start, self.climb_T, mission.yaw_rad)
+        self.ref: Reference = approach if t0_s == 0.0 else approach.shifted(t0_s)
+        self.phase = "approach"
+        self.t_mission0 = math.inf
+        self.abort = ""
+        self.log = FlightLog()
+        self._prepare = getattr(controller, "prepare", None)
+        if self._prepare is not None:  # precompute references outside the timed control steps
+            self._prepare(self.ref, t0_s, t0_s + self.climb_T + HOLD_MAX_S + 1.0)
+
+    def mission_time(self, t: float) -> float:
+        """Mission time (negative during take-off: time relative to the end of the climb)."""
+        return t - self.t_mission0 if self.phase == "mission" else t - self.t0 - self.climb_T
+
+    def control_tick(self, t: float, x: np.ndarray) -> bool:
+        if self.phase == "approach":
+            tr = t - self.t0
+            e = np.linalg.norm(x[0:3] - self.start)
+            v = np.linalg.norm(x[3:6])
+            # Start at the start point; a controller with a steady offset (no integral
+            # action, e.g. the paper's under wind) starts once it has settled.
+            at_start = e < START_TOL_M and v < START_TOL_M_S
+            settled = tr > self.climb_T + HOLD_SETTLED_S and v < START_TOL_M_S and e < SETTLED_TOL_M
+            if tr >= self.climb_T and (at_start or settled):
+                self.phase, self.t_mission0 = "mission", t
+                self.ref = self.mission.shifted(t)
+                if self._prepare is not None:
+                    self._prepare(self.ref, t, t + self.mission.duration_s + 1.0)
+            elif tr > self.climb_T + HOLD_MAX_S:
+                self.abort = f"did not settle near the start point within {HOLD_MAX_S:g} s (error {e:.2f} m)"
+                return False
+        if self.phase == "mission" and t - self.t_mission0 >= self.mission.duration_s - 1e-9:
+            return False
+        return True
+
+    def log_tick(self, t: float, x: np.ndarray) -> bool:
+        if self.phase != "mission":
+            return True
+        r = self.mission.sample(t - self.t_mission0)
+        self.log.add(t - self.t_mission0, x, r.pos, quat.tilt_deg(x[6:10]))
+        err = float(np.linalg.norm(x[0:3] - r.pos))
+        if not math.isfinite(err) or err > self.mission.abort_error_m:
+            self.abort = f"tracking error {err:.2f} m exceeded abort_error_m {self.mission.abort_error_m:g}"
+            return False
+        if x[2] >= 0.0 and r.pos[2] < -0.2:
+            self.abort = "hit the ground"
+            return False
+        return True
+
+    @property
+    def completed(self) -> bool:
+        return not self.abort and self.phase == "mission"
+
+
+def build_report(plan: FlightPlan, controller: Controller, *, transport: str, disturbance_name: str,
+                 seed: int, sim_time_s: float, wall_time_s: float, solve_times: list, saturated: int,
+                 fallbacks: int, vehicle_name: str, latency_s: float = 0.0) -> dict:
+    metrics = compute_metrics(plan.log, plan.mission)
+    report = {
+        "mission": plan.mission.name,
+        "controller": controller.name,
+        "control": controller.control,
+        "transport": transport,
+        "disturbance": disturbance_name,
+        "seed": int(seed),
+        "completed": bool(plan.completed),
+        "sim_time_s": float(sim_time_s),
+        "wall_time_s": float(wall_time_s),
+        "realtime_factor": float(sim_time_s / wall_time_s) if wall_time_s > 0 else float("inf"),
+        **{k_: metrics[k_] for k_ in ("rmse_m", "rmse_pct", "max_error_m")},
+        "solve_time_ms": timing_stats(solve_times),
+        "control_rate_hz": 1.0 / controller.period_s,
+        "saturated_steps": int(saturated),
+        "max_tilt_deg": metrics["max_tilt_deg"],
+        "fallback_steps": int(fallbacks),
+        "vehicle": vehicle_name,
+        "abort_reason": plan.abort,
+        "latency_ms": float(latency_s * 1e3),
+    }
+    if "step" in metrics:
+        report["step"] = metrics["step"]
+    return report
+
+
 def fly_inprocess(
     mission: Mission,
     controller: Controller,
@@ -104,73 +202,37 @@ def fly_inprocess(
     x = State.make(pos_ned_m=spawn, quat_wxyz=quat.from_euler(0, 0, mission.yaw_rad))
     for _ in range(delay):
         history.append(x)
-    climb_T = max(3.0, 2.5 * float(np.linalg.norm(start - spawn)))
-    approach = MinJerk(spawn, start, climb_T, mission.yaw_rad)
-
     ctrl_steps = max(1, int(round(controller.period_s / dt_s)))
     log_steps = max(1, int(round(1.0 / (log_rate_hz * dt_s))))
     controller.reset()
     if latency_s and hasattr(controller, "set_state_delay"):
         # over MAVLink the client measures this from the message timestamps
         controller.set_state_delay(latency_s)
-    prepare = getattr(controller, "prepare", None)
-    if prepare is not None:  # precompute references outside the timed control steps
-        prepare(approach, 0.0, climb_T + HOLD_MAX_S + 1.0)
-    log = FlightLog()
+    plan = FlightPlan(mission, controller, spawn)
     records: list[ControlRecord] = []
     solve_times: list[float] = []
     saturated = 0
     fallbacks = 0
-    phase = "approach"
-    t_mission0 = math.inf
-    abort = ""
     cmd: Command | None = None
     k = 0
     wall0 = time.perf_counter()
     t = 0.0
-
-    ref: Reference = approach
-
     while True:
         t = k * dt_s
         if k % ctrl_steps == 0:
-            if phase == "approach":
-                e = np.linalg.norm(x[0:3] - start)
-                v = np.linalg.norm(x[3:6])
-                # Start at the start point; a controller with a steady offset (no integral
-                # action, e.g. the paper's under wind) starts once it has settled.
-                at_start = e < START_TOL_M and v < START_TOL_M_S
-                settled = t > climb_T + HOLD_SETTLED_S and v < START_TOL_M_S and e < SETTLED_TOL_M
-                if t >= climb_T and (at_start or settled):
-                    phase, t_mission0 = "mission", t
-                    ref = mission.shifted(t_mission0)
-                    if prepare is not None:
-                        prepare(ref, t, t + mission.duration_s + 1.0)
-                elif t > climb_T + HOLD_MAX_S:
-                    abort = f"did not settle near the start point within {HOLD_MAX_S:g} s (error {e:.2f} m)"
-                    break
-            tm = t - t_mission0
-            if phase == "mission" and tm >= mission.duration_s - 1e-9:
+            if not plan.control_tick(t, x):
                 break
             seen = history[0] if delay else x  # the oldest kept = delay steps ago
-            cmd = controller.update(t, seen[:13].copy(), ref)
+            cmd = controller.update(t, seen[:13].copy(), plan.ref)
             solve_times.append(cmd.solve_time_s)
             saturated += int(cmd.saturated)
             fallbacks += int(cmd.status != "ok")
             if keep_records:
-                records.append(ControlRecord(tm if phase == "mission" else t - climb_T, x.copy(), ref.sample(t), cmd))
-            if progress is not None and phase == "mission":
-                progress(tm / mission.duration_s)
-        if phase == "mission" and k % log_steps == 0:
-            r = mission.sample(t - t_mission0)
-            log.add(t - t_mission0, x, r.pos, quat.tilt_deg(x[6:10]))
-            err = float(np.linalg.norm(x[0:3] - r.pos))
-            if not math.isfinite(err) or err > mission.abort_error_m:
-                abort = f"tracking error {err:.2f} m exceeded abort_error_m {mission.abort_error_m:g}"
-                break
-            if x[2] >= 0.0 and r.pos[2] < -0.2:
-                abort = "hit the ground"
-                break
+                records.append(ControlRecord(plan.mission_time(t), x.copy(), plan.ref.sample(t), cmd))
+            if progress is not None and plan.phase == "mission":
+                progress(plan.mission_time(t) / mission.duration_s)
+        if k % log_steps == 0 and not plan.log_tick(t, x):
+            break
         if delay:
             history.append(x)
         f, tau = disturbance.update(t, x)
@@ -182,29 +244,8 @@ def fly_inprocess(
         x = plant.step(x, omega_cmd, f, tau)
         k += 1
     wall = time.perf_counter() - wall0
-    completed = not abort and phase == "mission"
-    metrics = compute_metrics(log, mission)
-    report = {
-        "mission": mission.name,
-        "controller": controller.name,
-        "control": controller.control,
-        "transport": "inprocess",
-        "disturbance": disturbance_name,
-        "seed": int(seed),
-        "completed": bool(completed),
-        "sim_time_s": float(t),
-        "wall_time_s": float(wall),
-        "realtime_factor": float(t / wall) if wall > 0 else float("inf"),
-        **{k_: metrics[k_] for k_ in ("rmse_m", "rmse_pct", "max_error_m")},
-        "solve_time_ms": timing_stats(solve_times),
-        "control_rate_hz": 1.0 / controller.period_s,
-        "saturated_steps": int(saturated),
-        "max_tilt_deg": metrics["max_tilt_deg"],
-        "fallback_steps": int(fallbacks),
-        "vehicle": plant_params.name,
-        "abort_reason": abort,
-        "latency_ms": float(latency_s * 1e3),
-    }
-    if "step" in metrics:
-        report["step"] = metrics["step"]
-    return Flight(report, log, records)
+    report = build_report(plan, controller, transport="inprocess", disturbance_name=disturbance_name,
+                          seed=seed, sim_time_s=t, wall_time_s=wall, solve_times=solve_times,
+                          saturated=saturated, fallbacks=fallbacks, vehicle_name=plant_params.name,
+                          latency_s=latency_s)
+    return Flight(report, plan.log, records)

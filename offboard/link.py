@@ -1,0 +1,215 @@
+"""The offboard client's MAVLink logic, sans-IO: datagrams in, messages out, no sockets.
+
+``ClientLink.receive(data, wall_s)`` parses one datagram (each on its own: UDP keeps
+boundaries), counts what is wrong with it, and updates what the client knows of the vehicle:
+identity and mode from HEARTBEAT, state from ATTITUDE_QUATERNION and LOCAL_POSITION_NED by
+their timestamps (older or repeated samples are counted as stale and ignored; a clock that
+runs backwards by more than a second is a vehicle reboot), COMMAND_ACKs, PARAM_VALUEs and
+STATUSTEXTs. ``pack(msg)`` turns a message into bytes from this client's ids. Sequence
+gaps per sender give the number of messages lost. A thin socket adapter lives in
+``offboard.mavclient``.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass, field
+
+import numpy as np
+from pymavlink.dialects.v20 import common as M
+
+PX4_MAIN = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED"}
+PX4_AUTO_SUB = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND"}
+MODE_OFFBOARD = (6, 0)
+MODE_HOLD = (4, 3)
+MODE_LAND = (4, 6)
+
+
+def px4_mode_name(custom_mode: int) -> str:
+    main = (custom_mode >> 16) & 0xFF
+    sub = (custom_mode >> 24) & 0xFF
+    name = PX4_MAIN.get(main, f"MODE{main}")
+    if main == 4:
+        name = f"AUTO_{PX4_AUTO_SUB.get(sub, sub)}"
+    return name
+
+
+@dataclass
+class VehicleView:
+    sysid: int | None = None
+    compid: int | None = None
+    mav_type: int | None = None
+    autopilot: int | None = None
+    base_mode: int = 0
+    custom_mode: int = 0
+    system_status: int = 0
+    heartbeat_wall_s: float | None = None
+    landed_state: int = 0
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+
+    @property
+    def mode(self) -> str:
+        return px4_mode_name(self.custom_mode)
+
+    @property
+    def is_px4_quad(self) -> bool:
+        return self.autopilot == M.MAV_AUTOPILOT_PX4 and self.mav_type == M.MAV_TYPE_QUADROTOR
+
+
+@dataclass
+class LinkStats:
+    rx_messages: int = 0
+    rx_by_type: dict = field(default_factory=dict)
+    bad_frames: int = 0
+    lost: int = 0  # sequence gaps of the vehicle's messages
+    stale: int = 0  # samples older than (or as old as) the newest of their kind
+    reboots: int = 0
+    tx_messages: int = 0
+
+
+def _finite(*vals) -> bool:
+    return all(math.isfinite(v) for v in vals)
+
+
+class ClientLink:
+    def __init__(self, sysid: int = 245, compid: int = 190):
+        self._tx = M.MAVLink(None, sysid, compid)
+        self._rx = M.MAVLink(None, 0, 0)
+        self._rx.robust_parsing = True
+        self.vehicle = VehicleView()
+        self.stats = LinkStats()
+        self.att_ms: int | None = None
+        self.pos_ms: int | None = None
+        self.q = np.array([1.0, 0.0, 0.0, 0.0])
+        self.rates = np.zeros(3)
+        self.pos = np.zeros(3)
+        self.vel = np.zeros(3)
+        self.acks: dict[int, tuple[int, float]] = {}  # command -> (result, wall time)
+        self.params: dict[str, float] = {}
+        self.statustexts: list[tuple[float, int, str]] = []
+        self._seq: dict[tuple[int, int], int] = {}
+        self._last_boot_ms: int | None = None
+
+    # -- out -----------------------------------------------------------------------
+    def pack(self, msg) -> bytes:
+        buf = bytes(msg.pack(self._tx))
+        self._tx.seq = (self._tx.seq + 1) % 256
+        self.stats.tx_messages += 1
+        return buf
+
+    @property
+    def target(self) -> tuple[int, int]:
+        return (self.vehicle.sysid or 1, self.vehicle.compid or 1)
+
+    def command_long(self, command: int, *params: float) -> bytes:
+        p = [float(v) for v in params] + [0.0] * (7 - len(params))
+        self.acks.pop(command, None)
+        return self.pack(M.MAVLink_command_long_message(*self.target, command, 0, *p))
+
+    def set_mode(self, main: int, sub: int) -> bytes:
+        base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (M.MAV_MODE_FLAG_SAFETY_ARMED if self.vehicle.armed else 0)
+        return self.command_long(M.MAV_CMD_DO_SET_MODE, base, main, sub)
+
+    def param_read(self, name: str) -> bytes:
+        return self.pack(M.MAVLink_param_request_read_message(*self.target, name.encode(), -1))
+
+    def message_interval(self, msg_id: int, hz: float) -> bytes:
+        return self.command_long(M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
+
+    def rates_setpoint(self, t_ms: int, thrust_norm: float, rates) -> bytes:
+        return self.pack(M.MAVLink_set_attitude_target_message(
+            t_ms & 0xFFFFFFFF, *self.target, 0x80, [1.0, 0.0, 0.0, 0.0],
+            float(rates[0]), float(rates[1]), float(rates[2]), float(thrust_norm)))
+
+    def motors_setpoint(self, t_us: int, u) -> bytes:
+        controls = [float(v) for v in u] + [0.0] * (8 - len(u))
+        return self.pack(M.MAVLink_set_actuator_control_target_message(t_us, 0, *self.target, controls))
+
+    # -- in ------------------------------------------------------------------------
+    def receive(self, data: bytes, wall_s: float) -> list:
+        out = []
+        try:
+            msgs = self._rx.parse_buffer(data) or []
+        except Exception:  # noqa: BLE001 - pymavlink raises bare MAVError and friends
+            self.stats.bad_frames += 1
+            msgs = []
+        for m in msgs:
+            if m.get_type() == "BAD_DATA":
+                self.stats.bad_frames += 1
+                continue
+            self._on_message(m, wall_s)
+            out.append(m)
+        return out
+
+    def _on_message(self, m, wall_s: float) -> None:
+        s = self.stats
+        s.rx_messages += 1
+        t = m.get_type()
+        s.rx_by_type[t] = s.rx_by_type.get(t, 0) + 1
+        src = (m.get_srcSystem(), m.get_srcComponent())
+        seq = m.get_seq()
+        if src in self._seq:
+            gap = (seq - self._seq[src] - 1) % 256
+            if gap < 128:  # a large "gap" is reordering or a restart, not loss
+                s.lost += gap
+        self._seq[src] = seq
+        if t == "HEARTBEAT":
+            if src[1] != 1 and self.vehicle.sysid is not None:
+                return  # the autopilot is component 1
+            v = self.vehicle
+            v.sysid, v.compid = src
+            v.mav_type, v.autopilot = m.type, m.autopilot
+            v.base_mode, v.custom_mode, v.system_status = m.base_mode, m.custom_mode, m.system_status
+            v.heartbeat_wall_s = wall_s
+        elif t == "ATTITUDE_QUATERNION":
+            if not self._fresh("att_ms", m.time_boot_ms):
+                return
+            q = np.array([m.q1, m.q2, m.q3, m.q4])
+            if _finite(*q, m.rollspeed, m.pitchspeed, m.yawspeed) and abs(np.linalg.norm(q) - 1) < 0.01:
+                self.q = q / np.linalg.norm(q)
+                self.rates = np.array([m.rollspeed, m.pitchspeed, m.yawspeed])
+                self.att_ms = m.time_boot_ms
+        elif t == "LOCAL_POSITION_NED":
+            if not self._fresh("pos_ms", m.time_boot_ms):
+                return
+            if _finite(m.x, m.y, m.z, m.vx, m.vy, m.vz):
+                self.pos = np.array([m.x, m.y, m.z])
+                self.vel = np.array([m.vx, m.vy, m.vz])
+                self.pos_ms = m.time_boot_ms
+        elif t == "COMMAND_ACK":
+            self.acks[m.command] = (m.result, wall_s)
+        elif t == "PARAM_VALUE":
+            name = m.param_id if isinstance(m.param_id, str) else m.param_id.decode(errors="replace")
+            v = m.param_value
+            if m.param_type == M.MAV_PARAM_TYPE_INT32:  # PX4: bytewise in the float
+                v = float(struct.unpack("<i", struct.pack("<f", v))[0])
+            self.params[name.rstrip("\x00")] = v
+        elif t == "STATUSTEXT":
+            self.statustexts.append((wall_s, m.severity, m.text))
+        elif t == "EXTENDED_SYS_STATE":
+            self.vehicle.landed_state = m.landed_state
+
+    def _fresh(self, attr: str, t_ms: int) -> bool:
+        """Reject stale samples; detect a vehicle reboot (its clock restarts)."""
+        last = getattr(self, attr)
+        if last is not None and t_ms < last - 1000:
+            self.stats.reboots += 1
+            self.att_ms = self.pos_ms = None
+            return True
+        if last is not None and t_ms <= last:
+            self.stats.stale += 1
+            return False
+        return True
+
+    # -- state -----------------------------------------------------------------------
+    def state(self) -> tuple[float, np.ndarray] | None:
+        """(vehicle time s, 13-state) once both attitude and position have arrived; the
+        time is that of the older of the two samples."""
+        if self.att_ms is None or self.pos_ms is None:
+            return None
+        x = np.concatenate([self.pos, self.vel, self.q, self.rates])
+        return min(self.att_ms, self.pos_ms) / 1e3, x
