@@ -10,6 +10,9 @@ from rich.console import Console
 
 from simbridge.config import ConfigError, available
 
+DEFAULT_CONNECT = "udpin:127.0.0.1:14540"
+PROBE_S = 3.0
+
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
@@ -28,9 +31,18 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--plant-motor-lag-ms", type=float, default=None, help="model mismatch: plant motor time constant (ms)")
     ap.add_argument("--latency-ms", type=float, default=0.0, help="telemetry latency: the controller sees the state this late")
     ap.add_argument("--seed", type=int, default=0, help="seed for every random draw (disturbances)")
-    ap.add_argument("--sim", choices=("inprocess",), default="inprocess", help="simulation path: inprocess = no sockets, the physics in this process")
+    ap.add_argument("--connect", metavar="URL", default=None,
+                    help="vehicle to fly, pymavlink-style udpin:HOST:PORT (listen) or udpout:HOST:PORT; "
+                         f"default: listen on {DEFAULT_CONNECT} and, if no heartbeat comes within "
+                         f"{PROBE_S:g} s, start an embedded simbridge")
+    ap.add_argument("--sim", choices=("auto", "embedded", "inprocess"), default="auto",
+                    help="auto: --connect, else the default port, else embedded; embedded: always start a "
+                         "simbridge child process; inprocess: no sockets, the physics in this process")
+    ap.add_argument("--realtime", action="store_true", help="embedded simbridge in real time instead of lockstep")
+    ap.add_argument("--speed-factor", type=float, default=1.0, help="embedded simbridge speed factor with --realtime")
     ap.add_argument("--dt-ms", type=float, default=1.0, help="physics step in ms (RK4, default 1 = 1 kHz)")
-    ap.add_argument("--log", metavar="DIR", default=None, help="write a CSV flight log (one row per control step) into DIR")
+    ap.add_argument("--log", metavar="DIR", default=None,
+                    help="write a CSV flight log (one row per control step) into DIR, and over MAVLink a .tlog")
     ap.add_argument("--report-json", metavar="PATH", default=None, help="write the report as JSON ('-' for stdout)")
     ap.add_argument("--quiet", action="store_true", help="no table, no progress bar")
     return ap
@@ -46,14 +58,22 @@ def main(argv: list[str] | None = None) -> int:
         print(f"offboard-mpc: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        err.print("offboard-mpc: interrupted", markup=False)
+        print("offboard-mpc: interrupted", file=sys.stderr)
         return 130
+    except _flight_error() as e:
+        print(f"offboard-mpc: error: {e}", file=sys.stderr)
+        return 1
+
+
+def _flight_error():
+    from offboard.mavclient import FlightError
+
+    return FlightError
 
 
 def _run(args, out: Console, err: Console) -> int:
     from offboard.controllers import make_controller
     from offboard.missions import load_mission
-    from offboard.report import render, to_json
     from offboard.runner import fly_inprocess
     from simbridge.disturbances import make_disturbance
     from simbridge.vehicle import load_vehicle
@@ -83,6 +103,14 @@ def _run(args, out: Console, err: Console) -> int:
     disturbance = make_disturbance(args.disturbance, plant, args.seed)
     dist_name = Path(args.disturbance).stem
 
+    if args.sim == "inprocess" and args.connect:
+        raise ConfigError("--connect", "", "cannot be used with --sim inprocess")
+    base = f"{mission.name}-{controller.name}-{args.control}-{dist_name}-s{args.seed}"
+    log_dir = Path(args.log) if args.log else None
+    if args.sim != "inprocess":
+        if changes or args.plant_vehicle or args.latency_ms:
+            raise ConfigError("--plant-*/--latency-ms", "", "model-mismatch options are for --sim inprocess")
+        return _run_mavlink(args, out, err, mission, vehicle, controller, dist_name, base, log_dir)
     show_progress = not args.quiet and err.is_terminal
     if show_progress:
         from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
@@ -107,12 +135,18 @@ def _run(args, out: Console, err: Console) -> int:
             disturbance_name=dist_name, latency_s=args.latency_ms / 1e3, keep_records=bool(args.log),
         )
     report = flight.report
-    if args.log:
+    if log_dir is not None:
         from offboard.logs import write_flight_csv
 
-        csv_path = Path(args.log) / f"{mission.name}-{controller.name}-{args.control}-{dist_name}-s{args.seed}.csv"
+        csv_path = log_dir / f"{base}.csv"
         write_flight_csv(csv_path, flight)
         report["log_csv"] = str(csv_path)
+    return _output(args, out, report, 0)
+
+
+def _output(args, out: Console, report: dict, code: int) -> int:
+    from offboard.report import render, to_json
+
     if not args.quiet:
         out.print(render(report))
     if args.report_json:
@@ -123,8 +157,59 @@ def _run(args, out: Console, err: Console) -> int:
             Path(args.report_json).write_text(text + "\n", encoding="utf-8")
     if not report["completed"]:
         print(f"offboard-mpc: mission not completed: {report['abort_reason']}", file=sys.stderr)
-        return 1
-    return 0
+        return code or 1
+    return code
+
+
+def _run_mavlink(args, out, err, mission, vehicle, controller, dist_name, base, log_dir) -> int:
+    from offboard.mavclient import EmbeddedSim, MavlinkFlight, Tlog, UdpTransport, probe_heartbeat
+
+    sim = None
+    url = args.connect
+    if url is None and args.sim == "auto" and probe_heartbeat(DEFAULT_CONNECT, PROBE_S):
+        url = DEFAULT_CONNECT
+    lockstep = False
+    if url is None:  # embedded: our socket first, then the child sends its API link to it
+        transport = UdpTransport("udpin:127.0.0.1:0")
+        lockstep = not args.realtime
+        try:
+            sim = EmbeddedSim(transport.port, vehicle=args.vehicle, disturbance=args.disturbance, seed=args.seed,
+                              lockstep=lockstep, speed_factor=args.speed_factor)
+        except BaseException:
+            transport.close()
+            raise
+    else:
+        transport = UdpTransport(url)
+    tlog = Tlog(log_dir / f"{base}.tlog") if log_dir else None
+    try:
+        flight = _with_progress(args, err, mission, controller, lambda progress: MavlinkFlight(
+            transport, mission, controller, vehicle, lockstep=lockstep, disturbance_name=dist_name,
+            seed=args.seed, progress=progress, tlog=tlog,
+            csv_path=(log_dir / f"{base}.csv") if log_dir else None).run())
+    finally:
+        if tlog:
+            tlog.close()
+        transport.close()
+        if sim is not None:
+            sim.stop()
+    (flight, code) = flight
+    report = flight.report
+    report["embedded_sim"] = sim is not None
+    if tlog:
+        report["log_tlog"] = str(log_dir / f"{base}.tlog")
+    return _output(args, out, report, code)
+
+
+def _with_progress(args, err, mission, controller, fn):
+    if args.quiet or not err.is_terminal:
+        return fn(None)
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    with Progress(TextColumn(f"{mission.name} · {controller.name}"), BarColumn(),
+                  TextColumn("{task.percentage:>5.1f} %"), TimeElapsedColumn(), console=err,
+                  transient=True) as bar:
+        task = bar.add_task("fly", total=1.0)
+        return fn(lambda f: bar.update(task, completed=f))
 
 
 if __name__ == "__main__":

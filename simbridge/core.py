@@ -340,6 +340,7 @@ class VehicleCore:
         self._meas = self.x
         # streams: per link, msg id -> [interval_us, next_due_us]
         self.streams: list[dict[int, list[int]]] = [{}, {}]
+        self.link_heard = [False, False]  # has anyone sent us a valid message on this link
         self._defaults = ({STREAM_IDS[k]: v for k, v in GCS_RATES_HZ.items()}, {STREAM_IDS[k]: v for k, v in API_RATES_HZ.items()})
         for link in LINKS:
             for mid, hz in self._defaults[link].items():
@@ -379,6 +380,7 @@ class VehicleCore:
     def receive(self, link: int, msg) -> list:
         """Process one decoded message at the current simulated time."""
         self.last_setpoint_accepted = False
+        self.link_heard[link] = True
         mtype = msg.get_type()
         self.rx_counts[mtype] += 1
         h = self._handlers.get(mtype)
@@ -1222,12 +1224,17 @@ class VehicleCore:
         self._refresh_meas()
         nxt = now + 10_000_000
         for link in LINKS:
+            # Until a ground station has spoken on the GCS link only HEARTBEAT goes out there
+            # (QGC and MAVProxy answer heartbeats, then get every stream); PX4 streams blindly,
+            # which costs the encoding of ~200 messages/s that nobody reads.
+            quiet = link == GCS and not self.link_heard[GCS]
             for mid, st in self.streams[link].items():
                 interval = st[0]
                 if interval <= 0:
                     continue
                 if st[1] <= now:
-                    self._emit(link, self._builders[mid]())
+                    if not quiet or mid == M.MAVLINK_MSG_ID_HEARTBEAT:
+                        self._emit(link, self._builders[mid]())
                     # keep the schedule without drift; skip missed slots after a long gap
                     st[1] += interval
                     if st[1] <= now:

@@ -162,9 +162,9 @@ class Plant:
         lag = self._lag
         s = x.tolist()
 
-        def f(s, W):
+        def f(s, wrench):
             _, _, _, vx, vy, vz, qw, qx, qy, qz, wp, wq, wr_ = s[:13]
-            T, tx, ty, tz, omr = self.wrench(W)
+            T, tx, ty, tz, omr = wrench
             # third column of R(q): body -z thrust direction in NED is -(R e3)
             r02 = 2.0 * (qx * qz + qw * qy)
             r12 = 2.0 * (qy * qz - qw * qx)
@@ -189,19 +189,20 @@ class Plant:
             def fw(W):
                 return [(c - w) / lag for c, w in zip(cmd, W)]
 
-            k1 = f(s, W0)
+            wrench = self.wrench
+            k1 = f(s, wrench(W0))
             l1 = fw(W0)
             s2 = [a + 0.5 * dt * b for a, b in zip(s, k1)]
             W2 = [a + 0.5 * dt * b for a, b in zip(W0, l1)]
-            k2 = f(s2, W2)
+            k2 = f(s2, wrench(W2))
             l2 = fw(W2)
             s3 = [a + 0.5 * dt * b for a, b in zip(s, k2)]
             W3 = [a + 0.5 * dt * b for a, b in zip(W0, l2)]
-            k3 = f(s3, W3)
+            k3 = f(s3, wrench(W3))
             l3 = fw(W3)
             s4 = [a + dt * b for a, b in zip(s, k3)]
             W4 = [a + dt * b for a, b in zip(W0, l3)]
-            k4 = f(s4, W4)
+            k4 = f(s4, wrench(W4))
             l4 = fw(W4)
             W_new = [
                 a + dt / 6.0 * (b1 + 2 * b2 + 2 * b3 + b4)
@@ -211,10 +212,12 @@ class Plant:
             W_new = [hi if w > hi else lo if w < lo else w for w in W_new]
         else:
             W_new = cmd
-            k1 = f(s, cmd)
-            k2 = f([a + 0.5 * dt * b for a, b in zip(s, k1)], cmd)
-            k3 = f([a + 0.5 * dt * b for a, b in zip(s, k2)], cmd)
-            k4 = f([a + dt * b for a, b in zip(s, k3)], cmd)
+            wr = self.wrench(cmd)  # rotor speeds, hence the wrench, are constant over the step
+            h2 = 0.5 * dt
+            k1 = f(s, wr)
+            k2 = f([a + h2 * b for a, b in zip(s, k1)], wr)
+            k3 = f([a + h2 * b for a, b in zip(s, k2)], wr)
+            k4 = f([a + dt * b for a, b in zip(s, k3)], wr)
         h6 = dt / 6.0
         n = [
             a + h6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)

@@ -438,8 +438,23 @@ def test_return_to_launch_flies_home_and_lands():
 
 
 # ------------------------------------------------------------------ streams, time
+def _gcs_hello(core) -> None:
+    """A ground station's heartbeat on the GCS link (QGC sends one every second)."""
+    Client(core).send(M.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3), link=GCS)
+
+
+def test_gcs_link_is_quiet_until_a_ground_station_speaks():
+    core = make_core()
+    out = core.advance(2000)
+    assert len(of_type(out, "HEARTBEAT", GCS)) >= 2
+    assert of_type(out, "ATTITUDE", GCS) == [] and len(of_type(out, "ATTITUDE", API)) > 100
+    _gcs_hello(core)
+    assert len(of_type(core.advance(1000), "ATTITUDE", GCS)) >= 45
+
+
 def test_stream_rates_match_px4_within_10_percent():
     core = make_core()
+    _gcs_hello(core)
     core.advance(1)  # t = 0 burst
     out = core.advance(10_000)
     for link, table in ((API, API_RATES_HZ), (GCS, GCS_RATES_HZ)):
@@ -451,6 +466,7 @@ def test_stream_rates_match_px4_within_10_percent():
 def test_set_message_interval_changes_rate_and_can_stop_a_stream():
     core = make_core()
     cl = Client(core)
+    _gcs_hello(core)
     cl.command(511, STREAM_IDS["ATTITUDE"], 5000)  # 200 Hz on the API link
     cl.command(511, STREAM_IDS["ODOMETRY"], -1)
     out = core.advance(1000)

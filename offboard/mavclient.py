@@ -1,0 +1,450 @@
+"""Fly a mission over MAVLink: a thin UDP adapter around ``offboard.link.ClientLink`` and the
+flight sequence, plus the embedded simbridge child process.
+
+Sequence (as a PX4 offboard user does it): wait for a heartbeat (refuse anything but a PX4
+quadrotor) -> read MPC_THR_HOVER and THR_MDL_FAC -> set the attitude and position stream
+rates to the loop rate -> start the setpoint stream -> arm -> OFFBOARD (retrying on
+TEMPORARILY_REJECTED) -> take off to the start point with the MPC -> the mission -> Hold ->
+Land -> wait for the auto-disarm -> report. If the vehicle leaves OFFBOARD by itself
+(failsafe, operator), the client stops commanding and says why. Ctrl-C: Hold, Land, exit.
+
+Timing is the vehicle's: the loop ticks every ``quantum_s`` of vehicle time (10 ms), read
+from the telemetry timestamps, and the controller runs every ``period_s`` of it (holding
+its command in between). In lockstep (see docs/simbridge.md) each setpoint advances the
+simulation by one quantum and the client waits for the state stamped at its end, so a run
+is deterministic; in real time (any speed factor) ticks follow the telemetry, and ticks the
+client could not serve in time are counted as deadline misses.
+"""
+
+from __future__ import annotations
+
+import os
+import select
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+from pymavlink.dialects.v20 import common as M
+
+from offboard.controllers.base import Command, Controller
+from offboard.link import MODE_HOLD, MODE_OFFBOARD, ClientLink
+from offboard.logs import record_row, write_csv
+from offboard.missions import Mission
+from offboard.runner import Flight, FlightPlan, build_report
+from simbridge.thrust_curve import ThrustCurve
+from simbridge.vehicle import VehicleParams
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+UNUSED_STREAMS = (M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_HIGHRES_IMU, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                  M.MAVLINK_MSG_ID_ODOMETRY)
+
+
+class FlightError(RuntimeError):
+    """The flight could not be flown (refused vehicle, timeouts, denied commands)."""
+
+
+# ---------------------------------------------------------------------------------------
+# transport
+# ---------------------------------------------------------------------------------------
+def parse_url(url: str) -> tuple[str, str, int]:
+    """pymavlink-style ``udpin:HOST:PORT`` (listen), ``udp:`` (= udpin), ``udpout:HOST:PORT``."""
+    try:
+        kind, rest = url.split(":", 1)
+        host, port_s = rest.rsplit(":", 1)
+        port = int(port_s)
+    except ValueError:
+        raise FlightError(f"--connect {url!r}: expected udpin:HOST:PORT or udpout:HOST:PORT") from None
+    host = host.strip("[]")
+    if kind == "udp":
+        kind = "udpin"
+    if kind not in ("udpin", "udpout") or not (0 <= port <= 65535):
+        raise FlightError(f"--connect {url!r}: expected udpin:HOST:PORT or udpout:HOST:PORT")
+    return kind, host, port
+
+
+class UdpTransport:
+    """One UDP socket: ``udpin`` binds and answers whoever sent last; ``udpout`` sends first."""
+
+    def __init__(self, url: str):
+        kind, host, port = parse_url(url)
+        fam = socket.AF_INET6 if ":" in host else socket.AF_INET
+        self.sock = socket.socket(fam, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        self.peer = None
+        if kind == "udpin":
+            try:
+                self.sock.bind((host, port))
+            except OSError as e:
+                self.sock.close()
+                raise FlightError(f"cannot listen on {host}:{port}: {e.strerror}") from None
+        else:
+            self.peer = (host, port)
+            self.sock.bind(("::1" if fam == socket.AF_INET6 else "127.0.0.1", 0))
+        self.sock.setblocking(False)
+
+    @property
+    def port(self) -> int:
+        return self.sock.getsockname()[1]
+
+    def send(self, data: bytes) -> None:
+        if self.peer is None:
+            return  # nobody to answer yet (udpin before the first datagram)
+        try:
+            self.sock.sendto(data, self.peer)
+        except OSError:
+            pass  # e.g. ICMP port unreachable; counted by the vehicle side as loss
+
+    def recv(self, timeout_s: float) -> list[bytes]:
+        out = []
+        r, _, _ = select.select([self.sock], [], [], max(0.0, timeout_s))
+        if not r:
+            return out
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                break
+            if self.peer is None or addr[:2] != self.peer[:2]:
+                self.peer = addr[:2]
+            out.append(data)
+        return out
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class Tlog:
+    """MAVLink telemetry log (.tlog): each message prefixed with its time, big-endian us."""
+
+    def __init__(self, path: Path):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.f = open(path, "wb")
+
+    def write(self, msgbuf: bytes) -> None:
+        self.f.write(struct.pack(">Q", int(time.time() * 1e6)) + msgbuf)
+
+    def close(self) -> None:
+        self.f.close()
+
+
+# ---------------------------------------------------------------------------------------
+# embedded simbridge
+# ---------------------------------------------------------------------------------------
+def _free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+class EmbeddedSim:
+    """A simbridge child process sending its API link to ``api_port`` on loopback."""
+
+    def __init__(self, api_port: int, *, vehicle: str, disturbance: str, seed: int, lockstep: bool,
+                 speed_factor: float = 1.0, extra: tuple[str, ...] = ()):
+        cmd = [sys.executable, "-m", "simbridge", "--udp", str(_free_udp_port()), "--api-udp", str(api_port),
+               "--gcs-local-port", "0", "--api-local-port", "0", "--vehicle", vehicle,
+               "--disturbance", disturbance, "--seed", str(seed), *extra]
+        cmd += ["--lockstep"] if lockstep else ["--speed-factor", repr(speed_factor)]
+        env = dict(os.environ)
+        env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+        self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                     stderr=subprocess.PIPE, text=True, env=env, cwd=str(ROOT))
+        line = self.proc.stderr.readline()
+        if "ready" not in line:
+            rest = self.proc.stderr.read() if self.proc.poll() is not None else ""
+            self.stop()
+            raise FlightError(f"embedded simbridge did not start: {(line + rest).strip()}")
+
+    def stop(self, timeout_s: float = 10.0) -> int | None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        if self.proc.stderr:
+            self.proc.stderr.close()
+        return self.proc.returncode
+
+
+# ---------------------------------------------------------------------------------------
+# the flight
+# ---------------------------------------------------------------------------------------
+@dataclass
+class LinkFigures:
+    deadline_misses: int = 0
+    ticks: int = 0
+    jitter_ms: list = field(default_factory=list)
+
+
+class MavlinkFlight:
+    def __init__(self, transport: UdpTransport, mission: Mission, controller: Controller,
+                 vehicle: VehicleParams, *, lockstep: bool, quantum_s: float = 0.01,
+                 disturbance_name: str = "none", seed: int = 0, heartbeat_timeout_s: float = 10.0,
+                 progress: Callable[[float], None] | None = None, tlog: Tlog | None = None,
+                 csv_path: Path | None = None, wait_timeout_s: float = 5.0):
+        self.tr, self.mission, self.ctrl, self.vehicle = transport, mission, controller, vehicle
+        self.lockstep, self.q = lockstep, quantum_s
+        self.dist_name, self.seed = disturbance_name, seed
+        self.hb_timeout, self.wait_timeout = heartbeat_timeout_s, wait_timeout_s
+        self.progress, self.tlog, self.csv_path = progress, tlog, csv_path
+        self.link = ClientLink()
+        self.curve = ThrustCurve.for_vehicle(vehicle)
+        self.figs = LinkFigures()
+        self.rows: list = []
+        self.notes: list[str] = []
+        self.interrupted = False
+
+    # -- I/O helpers -----------------------------------------------------------------
+    def _send(self, data: bytes) -> None:
+        self.tr.send(data)
+        if self.tlog:
+            self.tlog.write(data)
+
+    def _pump(self, timeout_s: float) -> None:
+        now = time.monotonic()
+        for d in self.tr.recv(timeout_s):
+            msgs = self.link.receive(d, now)
+            if self.tlog:
+                for m in msgs:
+                    self.tlog.write(bytes(m.get_msgbuf()))
+
+    def _wait(self, cond: Callable[[], bool], timeout_s: float, what: str) -> None:
+        end = time.monotonic() + timeout_s
+        while not cond():
+            left = end - time.monotonic()
+            if left <= 0:
+                raise FlightError(f"timed out after {timeout_s:g} s waiting for {what}")
+            self._pump(min(left, 0.05))
+
+    def _state_t(self) -> float | None:
+        s = self.link.state()
+        return None if s is None else s[0]
+
+    # -- setpoints -------------------------------------------------------------------
+    def _setpoint(self, cmd: Command | None, t_s: float) -> bytes:
+        t_ms = int(round(t_s * 1e3))
+        if self.ctrl.control == "rates":
+            if cmd is None:
+                return self.link.rates_setpoint(t_ms, 0.0, (0.0, 0.0, 0.0))
+            return self.link.rates_setpoint(t_ms, cmd.thrust_norm, cmd.rates_frd_rad_s)
+        if cmd is None:
+            return self.link.motors_setpoint(t_ms * 1000, [0.0] * 4)
+        wmax = self.vehicle.omega_max_rad_s
+        u = [self.curve.command((w / wmax) ** 2) for w in cmd.omega_cmd_rad_s]
+        return self.link.motors_setpoint(t_ms * 1000, u)
+
+    def _tick(self, cmd: Command | None) -> tuple[float, np.ndarray]:
+        """Send one setpoint, then wait for the state of the next tick."""
+        t_before = self._state_t()
+        self._send(self._setpoint(cmd, t_before or 0.0))
+        self.figs.ticks += 1
+        target = (t_before or 0.0) + self.q - 5e-4
+        self._wait(lambda: (self._state_t() or -1.0) >= target, self.wait_timeout, "the next vehicle state")
+        t, x = self.link.state()
+        if not self.lockstep and t - target > self.q:
+            self.figs.deadline_misses += int((t - target) // self.q)
+        return t, x
+
+    def _command(self, data_fn: Callable[[], bytes], command: int, accept=(M.MAV_RESULT_ACCEPTED,),
+                 retry_on=(M.MAV_RESULT_TEMPORARILY_REJECTED,), tries: int = 10, spacing_s: float = 0.2,
+                 cmd_during: Command | None = None) -> None:
+        """Send a command, keep streaming, wait for its ACK; retry while temporarily rejected
+        (and, as MAVSDK, when no ACK came within 0.5 s of vehicle time)."""
+        for _ in range(tries):
+            self._send(data_fn())
+            t_sent = self._state_t() or 0.0
+            while True:
+                ack = self.link.acks.get(command)
+                if ack is not None:
+                    break
+                t, _ = self._tick(cmd_during)
+                if t - t_sent > 0.5:
+                    break
+            if ack is None:
+                continue
+            if ack[0] in accept:
+                return
+            if ack[0] not in retry_on:
+                raise FlightError(f"command {command} refused: result {ack[0]}{self._last_text()}")
+            t0 = self._state_t() or 0.0
+            while (self._state_t() or 0.0) - t0 < spacing_s:
+                self._tick(cmd_during)
+        raise FlightError(f"command {command} not accepted after {tries} tries{self._last_text()}")
+
+    def _last_text(self) -> str:
+        return f" ({self.link.statustexts[-1][2]})" if self.link.statustexts else ""
+
+    # -- the sequence -----------------------------------------------------------------
+    def run(self) -> tuple[Flight, int]:
+        wall0 = time.perf_counter()
+        link = self.link
+        self._wait(lambda: link.vehicle.heartbeat_wall_s is not None, self.hb_timeout, "a HEARTBEAT")
+        v = link.vehicle
+        if not v.is_px4_quad:
+            raise FlightError(f"refusing to fly: autopilot {v.autopilot}, type {v.mav_type} is not a PX4 "
+                              f"quadrotor (MAV_AUTOPILOT_PX4 = 12, MAV_TYPE_QUADROTOR = 2)")
+        # parameters: the thrust curve and hover thrust tell how to scale commands
+        for name in ("MPC_THR_HOVER", "THR_MDL_FAC"):
+            for _ in range(3):
+                self._send(link.param_read(name))
+                try:
+                    self._wait(lambda: name in link.params, 1.0, f"parameter {name}")
+                    break
+                except FlightError:
+                    continue
+        if "THR_MDL_FAC" in link.params:
+            self.curve = ThrustCurve.for_vehicle(self.vehicle, min(1.0, max(0.0, link.params["THR_MDL_FAC"])))
+        if "MPC_THR_HOVER" in link.params and hasattr(self.ctrl, "T_max"):
+            h = link.params["MPC_THR_HOVER"]
+            if 0.02 < h < 0.98:  # max thrust from the vehicle's own hover thrust
+                self.ctrl.T_max = self.vehicle.weight_N / h
+        # the loop's inputs at the loop rate (in lockstep they come at every quantum anyway);
+        # high-rate streams the controller does not read are switched off on this link
+        if not self.lockstep:
+            for msg_id in (M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED):
+                self._send(link.message_interval(msg_id, 1.0 / self.q))
+        for msg_id in UNUSED_STREAMS:
+            self._send(link.command_long(M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, -1))
+        # the setpoint stream (proof of life) before arming and OFFBOARD, as PX4 requires
+        self._send(self._setpoint(None, 0.0))
+        self._wait(lambda: link.state() is not None, self.wait_timeout, "attitude and local position")
+        t0 = self._state_t()
+        while (self._state_t() or 0.0) - t0 < 0.5:
+            self._tick(None)
+        if not link.vehicle.armed:
+            self._command(lambda: link.command_long(M.MAV_CMD_COMPONENT_ARM_DISARM, 1), M.MAV_CMD_COMPONENT_ARM_DISARM)
+        self._command(lambda: link.set_mode(*MODE_OFFBOARD), M.MAV_CMD_DO_SET_MODE)
+        self._wait_mode("OFFBOARD")
+        exit_code = self._fly(wall0)
+        return self._finish(wall0), exit_code
+
+    def _wait_mode(self, name: str) -> None:
+        t0 = self._state_t() or 0.0
+        while self.link.vehicle.mode != name:
+            t, _ = self._tick(None)
+            if t - t0 > 3.0:
+                raise FlightError(f"vehicle did not enter {name} (mode {self.link.vehicle.mode})")
+
+    def _fly(self, wall0: float) -> int:
+        link, ctrl = self.link, self.ctrl
+        t, x = link.state()
+        ctrl.reset()
+        self.plan = plan = FlightPlan(self.mission, ctrl, x[0:3].copy(), t)
+        every = max(1, int(round(ctrl.period_s / self.q)))
+        self.solve_times, self.saturated, self.fallbacks = [], 0, 0
+        self.t_first = t
+        cmd = None
+        k = 0
+        last_ctrl_t = None
+        exit_code = 0
+        try:
+            while True:
+                if link.vehicle.mode != "OFFBOARD" or not link.vehicle.armed:
+                    why = self._last_text()
+                    plan.abort = f"vehicle left OFFBOARD (now {link.vehicle.mode}, armed {link.vehicle.armed}){why}"
+                    return 3  # stop commanding: the vehicle (or its operator) took over
+                if k % every == 0:
+                    if not plan.control_tick(t, x):
+                        break
+                    if last_ctrl_t is not None:
+                        self.figs.jitter_ms.append(abs((t - last_ctrl_t) - ctrl.period_s) * 1e3)
+                    last_ctrl_t = t
+                    cmd = ctrl.update(t, x, plan.ref)
+                    self.solve_times.append(cmd.solve_time_s)
+                    self.saturated += int(cmd.saturated)
+                    self.fallbacks += int(cmd.status != "ok")
+                    if self.csv_path is not None:
+                        self.rows.append(record_row(plan.mission_time(t), "mission" if plan.phase == "mission" else "takeoff",
+                                                    x, plan.ref.sample(t), cmd))
+                    if self.progress is not None and plan.phase == "mission":
+                        self.progress(plan.mission_time(t) / self.mission.duration_s)
+                if not plan.log_tick(t, x):
+                    break
+                t, x = self._tick(cmd)
+                k += 1
+        except KeyboardInterrupt:
+            self.interrupted = True
+            plan.abort = "interrupted (Ctrl-C): Hold, then Land"
+            exit_code = 130
+        self.t_last = t
+        self._hold_and_land()
+        if plan.abort and exit_code == 0:
+            exit_code = 1
+        return exit_code
+
+    def _hold_and_land(self) -> None:
+        link = self.link
+        try:
+            self._command(lambda: link.set_mode(*MODE_HOLD), M.MAV_CMD_DO_SET_MODE, tries=5)
+            self._command(lambda: link.command_long(M.MAV_CMD_NAV_LAND), M.MAV_CMD_NAV_LAND, tries=5)
+            t0 = self._state_t() or 0.0
+            while link.vehicle.armed:
+                t, _ = self._tick(None)  # keeps lockstep time moving; ignored outside OFFBOARD
+                if t - t0 > 60.0:
+                    self.notes.append("vehicle did not disarm within 60 s of landing")
+                    break
+        except FlightError as e:
+            self.notes.append(f"landing: {e}")
+
+    def _finish(self, wall0: float) -> Flight:
+        wall = time.perf_counter() - wall0
+        sim = (self.t_last - self.t_first) if hasattr(self, "t_last") else 0.0
+        report = build_report(self.plan, self.ctrl, transport="mavlink", disturbance_name=self.dist_name,
+                              seed=self.seed, sim_time_s=sim, wall_time_s=wall, solve_times=self.solve_times,
+                              saturated=self.saturated, fallbacks=self.fallbacks, vehicle_name=self.vehicle.name)
+        s = self.link.stats
+        jit = np.array(self.figs.jitter_ms) if self.figs.jitter_ms else np.zeros(1)
+        report["link"] = {
+            "lockstep": self.lockstep,
+            "messages_received": s.rx_messages,
+            "messages_sent": s.tx_messages,
+            "messages_lost": s.lost,
+            "bad_frames": s.bad_frames,
+            "stale_samples": s.stale,
+            "vehicle_reboots": s.reboots,
+            "loop_jitter_p99_ms": float(np.percentile(jit, 99)),
+            "deadline_misses": self.figs.deadline_misses,
+            "deadline_miss_pct": 100.0 * self.figs.deadline_misses / max(1, self.figs.ticks),
+            "ticks": self.figs.ticks,
+        }
+        report["vehicle_landed_disarmed"] = not self.link.vehicle.armed
+        if self.notes:
+            report["notes"] = self.notes
+        if self.csv_path is not None:
+            write_csv(self.csv_path, self.rows)
+            report["log_csv"] = str(self.csv_path)
+        return Flight(report, self.plan.log, [])
+
+
+def probe_heartbeat(url: str, timeout_s: float) -> bool:
+    """Is a vehicle sending heartbeats to ``url`` (udpin) right now?"""
+    try:
+        tr = UdpTransport(url)
+    except FlightError:
+        return False
+    link = ClientLink()
+    end = time.monotonic() + timeout_s
+    try:
+        while time.monotonic() < end:
+            for d in tr.recv(min(0.1, end - time.monotonic())):
+                link.receive(d, time.monotonic())
+            if link.vehicle.heartbeat_wall_s is not None:
+                return True
+        return False
+    finally:
+        tr.close()
