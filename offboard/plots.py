@@ -28,9 +28,10 @@ from __future__ import annotations
 
 import csv
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Mapping, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -42,7 +43,7 @@ if TYPE_CHECKING:
 
 FLIGHT_FIGURES = ("path3d", "error", "effort", "motors")
 CONVENTIONS = ("wrench", "paper", "rates")
-BOUND_STYLE = dict(color="tab:red", linestyle="--", linewidth=1.0)
+BOUND_STYLE = {"color": "tab:red", "linestyle": "--", "linewidth": 1.0}
 REQUIRED = ("t_s", "pos_n_m", "pos_e_m", "pos_d_m", "ref_n_m", "ref_e_m", "ref_d_m")
 _CONV_NAME = {"wrench": "wrench: T, tau", "paper": "the paper's u: T, tau_x/l, tau_y/l, tau_z",
               "rates": "rates interface: T, p, q, r"}
@@ -131,6 +132,26 @@ def input_spec(convention: str, vehicle: VehicleParams | None = None, *,
                      tuple(float(v) for v in lo_a), tuple(float(v) for v in hi_a))
 
 
+# ---------------------------------------------------------------------------- in-process flights
+
+
+def columns_from_records(records: Sequence[Any]) -> dict[str, np.ndarray]:
+    """The columns ``read_csv`` would give for the CSV ``logs.write_flight_csv`` writes from
+    ``flight.records`` (``fly_inprocess(..., keep_records=True)``), without the file."""
+    from offboard.logs import COLUMNS, record_row
+
+    rows = [record_row(r.t_s, "mission" if r.t_s >= 0 else "takeoff", r.x, r.ref, r.cmd)
+            for r in records]
+    out: dict[str, np.ndarray] = {}
+    for i, name in enumerate(COLUMNS):
+        col = [row[i] for row in rows]
+        if name in ("phase", "status"):
+            out[name] = np.array(col, dtype=str)
+        else:
+            out[name] = np.array([float(v) if v != "" else np.nan for v in col])
+    return out
+
+
 # ---------------------------------------------------------------------------- helpers
 
 
@@ -186,7 +207,8 @@ class _Row:
     ref_line: tuple[str, float] | None = None  # (label, y) dotted reference, e.g. hover
 
 
-def _margin_text(y: np.ndarray, lo: float | None, hi: float | None) -> str:
+def _margin_text(y: np.ndarray, lo: float | None, hi: float | None, unit: str = "") -> str:
+    """Closest approach to a bound and the share of steps at one (saturation)."""
     y = y[np.isfinite(y)]
     if len(y) == 0:
         return ""
@@ -199,7 +221,7 @@ def _margin_text(y: np.ndarray, lo: float | None, hi: float | None) -> str:
     if hi is not None:
         margins.append(float(np.min(hi - y)))
     if margins:
-        parts.append(f"min margin {min(margins):.3g}")
+        parts.append(f"min margin {min(margins):.3g} {unit}".rstrip())
         at = np.zeros(len(y), dtype=bool)
         if lo is not None:
             at |= y <= lo + tol
@@ -247,7 +269,7 @@ def _bounded_figure(t: np.ndarray, mission: np.ndarray, rows: Sequence[_Row], ti
             vals = [v for v in (r.lo, r.hi) if v is not None]
             vals += [float(ys.min()), float(ys.max())] if len(ys) else []
             ax.set_ylim(*_padded(min(vals), max(vals)))
-            txt = _margin_text(r.y, r.lo, r.hi)
+            txt = _margin_text(r.y, r.lo, r.hi, "" if r.unit == "0..1" else r.unit)
             if txt:
                 ax.set_title(txt, loc="right", fontsize=7.5, color="0.3")
             # zoom: the mission phase's range (the take-off transient would set the scale)
@@ -262,11 +284,11 @@ def _bounded_figure(t: np.ndarray, mission: np.ndarray, rows: Sequence[_Row], ti
     if with_bounds:
         axes[0, 0].set_title("against bounds (dashed)", loc="left", fontsize=9)
         axes[0, 1].set_title("zoom on the mission phase", loc="left", fontsize=9)
-    if with_bounds and mission.any():
+    if with_bounds and mission.any() and np.ptp(t[mission]) > 0:
         axes[0, 1].set_xlim(float(np.min(t[mission])), float(np.max(t[mission])))
     if (~mission).any() and mission.any():
         t_to = 0.5 * (float(np.min(t)) + float(np.min(t[mission])))
-        axes[0, 0].text(t_to, 0.5, "take-off", transform=axes[0, 0].get_xaxis_transform(),
+        axes[0, 0].text(t_to, 0.72, "take-off", transform=axes[0, 0].get_xaxis_transform(),
                         rotation=90, ha="center", va="center", fontsize=7, color="0.35")
     fig.suptitle(title, fontsize=11)
     return fig
@@ -535,7 +557,7 @@ def campaign_figure(rows: Sequence[Mapping[str, Any]], title: str = "") -> Figur
             if xs:
                 bars = ax.bar(xs, hs, width * 0.95, color=colors[ci], label=c,
                               yerr=[lo, hi] if any(v > 0 for v in lo + hi) else None,
-                              capsize=2, error_kw=dict(lw=0.8))
+                              capsize=2, error_kw={"lw": 0.8})
                 ax.bar_label(bars, labels=labels, fontsize=7, padding=2)
             else:
                 ax.bar([], [], color=colors[ci], label=c)

@@ -22,10 +22,7 @@ def make_controller(name_or_path: str, vehicle: VehicleParams, control: str = "m
     if kind == "paper":
         from .paper import PaperMPC
 
-        if control != "motors":
-            raise ConfigError(r.source, "type", "the paper controller drives motors (u1..u4); "
-                              "use --control motors")
-        return PaperMPC(vehicle, r)
+        return PaperMPC(vehicle, r, control)
     if kind == "tracking":
         from .tracking import TrackingMPC
 

@@ -31,9 +31,12 @@ from simbridge.vehicle import VehicleParams
 
 class PaperMPC:
     name = "paper"  # replaced by the config's name
-    control = "motors"
 
-    def __init__(self, vehicle: VehicleParams, cfg: Reader):
+    def __init__(self, vehicle: VehicleParams, cfg: Reader, control: str = "motors"):
+        if control not in ("motors", "rates"):
+            raise ValueError(f"control must be motors or rates, got {control!r}")
+        self.control = control
+        self.T_max = vehicle.max_thrust_N
         self.vehicle = vehicle
         self.name = cfg.string("name", "paper")
         self.period_s = cfg.number("sample_time_s", 0.25, gt=0.0)
@@ -163,6 +166,14 @@ class PaperMPC:
             self._last_U = U
         du = np.clip(U[:NU], self._lb[:NU], self._ub[:NU])
         u = self.model.u_trim + du
+        if self.control == "rates":
+            # For a rate-controlled autopilot: the body rates the model predicts at the end of
+            # this period under u, and u1 as normalized collective thrust.
+            z1 = self.model.Ad @ z0 + self.model.Bd @ du if np.all(np.isfinite(z0)) else np.zeros(NX)
+            thr = float(np.clip(u[0] / self.T_max, 0.0, 1.0))
+            dt = time.perf_counter() - t0
+            return Command(thrust_norm=thr, rates_frd_rad_s=z1[9:12].copy(), u=u,
+                           saturated=bool(thr != u[0] / self.T_max), status=status, solve_time_s=dt)
         omega, clipped = allocate_motors(self.vehicle, self.G_inv, paper_to_wrench(self.vehicle, u))
         dt = time.perf_counter() - t0
         return Command(omega_cmd_rad_s=omega, u=u, saturated=clipped, status=status, solve_time_s=dt)
