@@ -43,12 +43,19 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--dt-ms", type=float, default=1.0, help="physics step in ms (RK4, default 1 = 1 kHz)")
     ap.add_argument("--log", metavar="DIR", default=None,
                     help="write a CSV flight log (one row per control step) into DIR, and over MAVLink a .tlog")
+    ap.add_argument("--plot", metavar="DIR", default=None,
+                    help="write PNG plots like the paper's figures into DIR (needs the plot extra)")
+    ap.add_argument("--dashboard", action="store_true",
+                    help="live terminal dashboard (drawn by its own process, <= 10 Hz; plain lines if not a TTY)")
     ap.add_argument("--report-json", metavar="PATH", default=None, help="write the report as JSON ('-' for stdout)")
     ap.add_argument("--quiet", action="store_true", help="no table, no progress bar")
     return ap
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["monitor"]:
+        return _monitor(argv[1:])
     args = build_parser().parse_args(argv)
     err = Console(stderr=True)
     out = Console()
@@ -63,6 +70,22 @@ def main(argv: list[str] | None = None) -> int:
     except _flight_error() as e:
         print(f"offboard-mpc: error: {e}", file=sys.stderr)
         return 1
+
+
+def _monitor(argv: list[str]) -> int:
+    ap = argparse.ArgumentParser(prog="offboard-mpc monitor",
+                                 description="Read-only live dashboard of any MAVLink vehicle (simbridge or PX4).")
+    ap.add_argument("--connect", default="udpin:127.0.0.1:14550",
+                    help="where to listen, default the GCS link udpin:127.0.0.1:14550")
+    ap.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    args = ap.parse_args(argv)
+    from offboard.live import monitor
+
+    try:
+        return monitor(args.connect, args.duration)
+    except _flight_error() as e:
+        print(f"offboard-mpc monitor: error: {e}", file=sys.stderr)
+        return 2
 
 
 def _flight_error():
@@ -111,7 +134,8 @@ def _run(args, out: Console, err: Console) -> int:
         if changes or args.plant_vehicle or args.latency_ms:
             raise ConfigError("--plant-*/--latency-ms", "", "model-mismatch options are for --sim inprocess")
         return _run_mavlink(args, out, err, mission, vehicle, controller, dist_name, base, log_dir)
-    show_progress = not args.quiet and err.is_terminal
+    dash, hook = _dashboard_hook(args, mission, controller, vehicle)
+    show_progress = not args.quiet and err.is_terminal and dash is None
     if show_progress:
         from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -127,13 +151,15 @@ def _run(args, out: Console, err: Console) -> int:
             flight = fly_inprocess(
                 mission, controller, plant, disturbance, seed=args.seed, dt_s=args.dt_ms / 1e3,
                 disturbance_name=dist_name, progress=lambda f: bar.update(task, completed=f),
-                latency_s=args.latency_ms / 1e3, keep_records=bool(args.log),
+                latency_s=args.latency_ms / 1e3, keep_records=bool(args.log or args.plot), on_step=hook,
             )
     else:
         flight = fly_inprocess(
             mission, controller, plant, disturbance, seed=args.seed, dt_s=args.dt_ms / 1e3,
-            disturbance_name=dist_name, latency_s=args.latency_ms / 1e3, keep_records=bool(args.log),
+            disturbance_name=dist_name, latency_s=args.latency_ms / 1e3, keep_records=bool(args.log or args.plot), on_step=hook,
         )
+    if dash is not None:
+        dash.close()
     report = flight.report
     if log_dir is not None:
         from offboard.logs import write_flight_csv
@@ -141,7 +167,57 @@ def _run(args, out: Console, err: Console) -> int:
         csv_path = log_dir / f"{base}.csv"
         write_flight_csv(csv_path, flight)
         report["log_csv"] = str(csv_path)
+    _plots(args, report, flight, controller, vehicle, base)
     return _output(args, out, report, 0)
+
+
+def _dashboard_hook(args, mission, controller, vehicle, link_based: bool = False):
+    if not args.dashboard:
+        return None, None
+    from collections import deque
+
+    from offboard import dashboard as db
+    from offboard.live import LiveDashboard, RateMeter, link_snapshot
+
+    dash = LiveDashboard()
+    hist: deque = deque(maxlen=500)
+    meter = RateMeter()
+
+    def hook(t_s, x, ref_point, cmd, link=None):
+        hist.append(cmd.solve_time_s * 1e3)
+        if not dash.due():
+            return
+        snap = db.from_control(t_s, x, ref_point.pos, cmd, vehicle=vehicle, mission=mission.name,
+                               progress=max(0.0, t_s) / mission.duration_s, controller=controller,
+                               solve_history_ms=list(hist), mode="OFFBOARD (in-process)")
+        if link is not None:  # vehicle and link health from the MAVLink side
+            import dataclasses
+            import time as _t
+
+            now = _t.monotonic()
+            ls = link_snapshot(link, rates_hz=meter.update(link.stats.rx_by_type, now), now=now,
+                               pos_ned_m=snap.pos_ned_m)
+            snap = dataclasses.replace(snap, mode=ls.mode, armed=ls.armed, system_status=ls.system_status,
+                                       failsafe=ls.failsafe, stream_rates_hz=ls.stream_rates_hz,
+                                       packets_lost=ls.packets_lost, heartbeat_age_s=ls.heartbeat_age_s)
+        dash.push(snap)
+
+    return dash, hook
+
+
+def _plots(args, report, flight, controller, vehicle, base) -> None:
+    if not args.plot:
+        return
+    try:
+        from offboard.controllers.paper import PaperMPC
+        from offboard.plots import columns_from_records, plot_flight
+    except ImportError:
+        raise ConfigError("--plot", "", "needs matplotlib: pip install 'quatmpc[plot]'") from None
+    paths = plot_flight(columns_from_records(flight.records), Path(args.plot), vehicle, base,
+                        convention="paper" if isinstance(controller, PaperMPC) else None,
+                        rate_limit_rad_s=getattr(controller, "rate_lim", None),
+                        thrust_min=getattr(controller, "thr_min", 0.0))
+    report["plots"] = [str(p) for p in paths]
 
 
 def _output(args, out: Console, report: dict, code: int) -> int:
@@ -181,12 +257,15 @@ def _run_mavlink(args, out, err, mission, vehicle, controller, dist_name, base, 
     else:
         transport = UdpTransport(url)
     tlog = Tlog(log_dir / f"{base}.tlog") if log_dir else None
+    dash, hook = _dashboard_hook(args, mission, controller, vehicle)
     try:
         flight = _with_progress(args, err, mission, controller, lambda progress: MavlinkFlight(
             transport, mission, controller, vehicle, lockstep=lockstep, disturbance_name=dist_name,
-            seed=args.seed, progress=progress, tlog=tlog,
-            csv_path=(log_dir / f"{base}.csv") if log_dir else None).run())
+            seed=args.seed, progress=progress, tlog=tlog, keep_records=bool(args.plot), on_step=hook,
+            csv_path=(log_dir / f"{base}.csv") if log_dir else None).run(), quiet=dash is not None)
     finally:
+        if dash is not None:
+            dash.close()
         if tlog:
             tlog.close()
         transport.close()
@@ -197,11 +276,12 @@ def _run_mavlink(args, out, err, mission, vehicle, controller, dist_name, base, 
     report["embedded_sim"] = sim is not None
     if tlog:
         report["log_tlog"] = str(log_dir / f"{base}.tlog")
+    _plots(args, report, flight, controller, vehicle, base)
     return _output(args, out, report, code)
 
 
-def _with_progress(args, err, mission, controller, fn):
-    if args.quiet or not err.is_terminal:
+def _with_progress(args, err, mission, controller, fn, quiet: bool = False):
+    if args.quiet or quiet or not err.is_terminal:
         return fn(None)
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 

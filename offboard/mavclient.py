@@ -44,8 +44,10 @@ from simbridge.vehicle import VehicleParams
 ROOT = Path(__file__).resolve().parent.parent
 
 
+# PX4's onboard streams the loop does not read (ATTITUDE alone is 100 Hz): off on this link
 UNUSED_STREAMS = (M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_HIGHRES_IMU, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-                  M.MAVLINK_MSG_ID_ODOMETRY)
+                  M.MAVLINK_MSG_ID_ODOMETRY, M.MAVLINK_MSG_ID_ALTITUDE, M.MAVLINK_MSG_ID_VFR_HUD,
+                  M.MAVLINK_MSG_ID_GPS_RAW_INT, M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED)
 
 
 class FlightError(RuntimeError):
@@ -196,12 +198,15 @@ class MavlinkFlight:
                  vehicle: VehicleParams, *, lockstep: bool, quantum_s: float = 0.01,
                  disturbance_name: str = "none", seed: int = 0, heartbeat_timeout_s: float = 10.0,
                  progress: Callable[[float], None] | None = None, tlog: Tlog | None = None,
-                 csv_path: Path | None = None, wait_timeout_s: float = 5.0):
+                 csv_path: Path | None = None, wait_timeout_s: float = 5.0, keep_records: bool = False,
+                 on_step: Callable | None = None):
         self.tr, self.mission, self.ctrl, self.vehicle = transport, mission, controller, vehicle
         self.lockstep, self.q = lockstep, quantum_s
         self.dist_name, self.seed = disturbance_name, seed
         self.hb_timeout, self.wait_timeout = heartbeat_timeout_s, wait_timeout_s
         self.progress, self.tlog, self.csv_path = progress, tlog, csv_path
+        self.keep_records, self.on_step = keep_records, on_step
+        self.records: list = []
         self.link = ClientLink()
         self.curve = ThrustCurve.for_vehicle(vehicle)
         self.figs = LinkFigures()
@@ -315,8 +320,10 @@ class MavlinkFlight:
                 self.ctrl.T_max = self.vehicle.weight_N / h
         # the loop's inputs at the loop rate (in lockstep they come at every quantum anyway);
         # high-rate streams the controller does not read are switched off on this link
-        if not self.lockstep:
-            for msg_id in (M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED):
+        for msg_id in (M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED):
+            if self.lockstep:  # they come at the end of every quantum: no second copy
+                self._send(link.command_long(M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, -1))
+            else:
                 self._send(link.message_interval(msg_id, 1.0 / self.q))
         for msg_id in UNUSED_STREAMS:
             self._send(link.command_long(M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, -1))
@@ -371,6 +378,14 @@ class MavlinkFlight:
                     if self.csv_path is not None:
                         self.rows.append(record_row(plan.mission_time(t), "mission" if plan.phase == "mission" else "takeoff",
                                                     x, plan.ref.sample(t), cmd))
+                    if self.keep_records or self.on_step is not None:
+                        rp = plan.ref.sample(t)
+                        if self.keep_records:
+                            from offboard.runner import ControlRecord
+
+                            self.records.append(ControlRecord(plan.mission_time(t), x.copy(), rp, cmd))
+                        if self.on_step is not None:
+                            self.on_step(plan.mission_time(t), x, rp, cmd, self.link)
                     if self.progress is not None and plan.phase == "mission":
                         self.progress(plan.mission_time(t) / self.mission.duration_s)
                 if not plan.log_tick(t, x):
@@ -428,7 +443,7 @@ class MavlinkFlight:
         if self.csv_path is not None:
             write_csv(self.csv_path, self.rows)
             report["log_csv"] = str(self.csv_path)
-        return Flight(report, self.plan.log, [])
+        return Flight(report, self.plan.log, self.records)
 
 
 def probe_heartbeat(url: str, timeout_s: float) -> bool:

@@ -185,8 +185,10 @@ def fly_inprocess(
     progress: Callable[[float], None] | None = None,
     keep_records: bool = False,
     latency_s: float = 0.0,
+    on_step: Callable | None = None,
 ) -> Flight:
-    """Fly ``mission``; ``latency_s`` delays the state the controller sees (telemetry latency)."""
+    """Fly ``mission``; ``latency_s`` delays the state the controller sees (telemetry latency).
+    ``on_step(t_mission_s, x17, ref_point, cmd)`` is called after every controller step."""
     plant = Plant(plant_params, dt_s)
     rate_loop = None
     if controller.control == "rates":
@@ -229,6 +231,8 @@ def fly_inprocess(
             fallbacks += int(cmd.status != "ok")
             if keep_records:
                 records.append(ControlRecord(plan.mission_time(t), x.copy(), plan.ref.sample(t), cmd))
+            if on_step is not None:
+                on_step(plan.mission_time(t), x, plan.ref.sample(t), cmd)
             if progress is not None and plan.phase == "mission":
                 progress(plan.mission_time(t) / mission.duration_s)
         if k % log_steps == 0 and not plan.log_tick(t, x):
