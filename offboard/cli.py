@@ -20,7 +20,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Quaternion MPC for quadrotors: fly a mission and report the tracking.",
     )
     ap.add_argument("--mission", default="helix", help=f"mission name or YAML path ({', '.join(available('missions'))})")
-    ap.add_argument("--controller", default="paper", help=f"controller name or YAML path ({', '.join(available('controllers'))})")
+    ap.add_argument("--controller", default="tracking", help=f"controller name or YAML path ({', '.join(available('controllers'))})")
     ap.add_argument("--control", choices=("motors", "rates"), default="motors",
                     help="motors: per-motor commands; rates: collective thrust + body rates to the autopilot's rate loop")
     ap.add_argument("--vehicle", default="paper_quad", help=f"vehicle the controller is built for ({', '.join(available('vehicles'))})")

@@ -1,0 +1,247 @@
+"""offboard-mpc over MAVLink: real processes, real loopback UDP (simbridge in lockstep or
+at a speed factor). Compared against the in-process runner on the same mission."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as M
+
+from offboard.controllers import make_controller
+from offboard.missions import load_mission
+from offboard.runner import fly_inprocess
+from simbridge.disturbances import make_disturbance
+from simbridge.vehicle import load_vehicle
+
+ROOT = Path(__file__).resolve().parent.parent
+WALL_FIELDS = ("wall_time_s", "realtime_factor", "solve_time_ms", "log_csv", "log_tlog")
+
+
+def _env(**extra):
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    env.update(extra)
+    return env
+
+
+def client(*args, timeout=180, env=None, **kw):
+    return subprocess.run([sys.executable, "-m", "offboard", *args], cwd=ROOT, capture_output=True, text=True,
+                          timeout=timeout, env=env or _env(), **kw)
+
+
+def mav_report(tmp_path, *args):
+    out = tmp_path / f"r-{uuid.uuid4().hex[:8]}.json"
+    p = client("--sim", "embedded", "--quiet", "--report-json", str(out), *args)
+    assert out.exists(), p.stderr
+    return json.loads(out.read_text()), p
+
+
+def inproc_report(mission, controller, control, disturbance="none", seed=0):
+    v = load_vehicle("paper_quad")
+    return fly_inprocess(load_mission(mission), make_controller(controller, v, control), v,
+                         make_disturbance(disturbance, v, seed), seed=seed, disturbance_name=disturbance).report
+
+
+@pytest.mark.parametrize("mission, controller, control", [
+    ("step", "paper", "motors"),
+    ("helix", "paper", "rates"),
+    ("lissajous", "tracking", "motors"),
+    ("helix", "tracking", "rates"),
+])
+def test_flies_over_mavlink_as_well_as_in_process(tmp_path, mission, controller, control):
+    r, p = mav_report(tmp_path, "--mission", mission, "--controller", controller, "--control", control)
+    assert p.returncode == 0, p.stderr
+    assert r["completed"] and r["transport"] == "mavlink" and r["control"] == control
+    assert r["vehicle_landed_disarmed"] is True
+    assert r["link"]["lockstep"] is True and r["link"]["messages_lost"] == 0 and r["link"]["bad_frames"] == 0
+    ref = inproc_report(mission, controller, control)
+    # as good as in-process: RMSE norm within 10 % (or 0.5 mm); per axis within 10 % or 1 cm
+    # (the vehicle's rate loop runs at 500 Hz in simbridge, at 1 kHz in the in-process runner)
+    assert abs(r["rmse_m"]["norm"] - ref["rmse_m"]["norm"]) <= max(0.1 * ref["rmse_m"]["norm"], 5e-4), (r, ref)
+    for a in "xyz":
+        assert abs(r["rmse_m"][a] - ref["rmse_m"][a]) <= max(0.1 * ref["rmse_m"][a], 0.01), (a, r["rmse_m"], ref["rmse_m"])
+    if mission == "step":
+        for a in "xyz":
+            assert r["step"][a]["settling_time_s"] < 5.0
+
+
+def test_two_lockstep_runs_give_identical_reports(tmp_path):
+    args = ("--mission", "helix", "--controller", "paper", "--disturbance", "turbulence", "--seed", "3")
+    a, pa = mav_report(tmp_path, *args)
+    b, pb = mav_report(tmp_path, *args)
+    assert pa.returncode == 0 and pb.returncode == 0
+    for k in WALL_FIELDS:
+        a.pop(k, None), b.pop(k, None)
+    a["link"].pop("messages_received"), b["link"].pop("messages_received")  # wall-clock keepalives
+    assert json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
+    assert a["disturbance"] == "turbulence" and a["rmse_m"]["norm"] > 0.1  # the wind really blew
+
+
+def _processes_with(marker: str) -> list[int]:
+    pids = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            if marker.encode() in (d / "environ").read_bytes():
+                pids.append(int(d.name))
+        except OSError:
+            continue
+    return pids
+
+
+def test_embedded_default_completes_and_leaves_no_process(tmp_path):
+    marker = f"QUATMPC_TEST_{uuid.uuid4().hex}"
+    out = tmp_path / "r.json"
+    p = client("--mission", "helix", "--controller", "paper", "--quiet", "--report-json", str(out),
+               env=_env(**{marker: "1"}))
+    assert p.returncode == 0, p.stderr
+    r = json.loads(out.read_text())
+    assert r["completed"] and r["embedded_sim"] is True and r["transport"] == "mavlink"
+    time.sleep(0.2)
+    assert _processes_with(marker) == []
+
+
+def test_logs_csv_and_tlog(tmp_path):
+    r, p = mav_report(tmp_path, "--mission", "step", "--controller", "paper", "--log", str(tmp_path / "logs"))
+    assert p.returncode == 0, p.stderr
+    from offboard.logs import read_csv
+
+    cols = read_csv(Path(r["log_csv"]))
+    assert len(cols["t_s"]) > 150 and set(cols["phase"]) == {"takeoff", "mission"}
+    m = mavutil.mavlink_connection(r["log_tlog"])
+    kinds = set()
+    while (msg := m.recv_match()) is not None:
+        kinds.add(msg.get_type())
+    assert {"HEARTBEAT", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "SET_ACTUATOR_CONTROL_TARGET",
+            "COMMAND_ACK"} <= kinds
+
+
+# ------------------------------------------------------------------ external vehicle
+def _free_port() -> int:
+    import socket
+
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+class Vehicle:
+    """A simbridge process whose GCS link we watch with pymavlink."""
+
+    def __init__(self, *args):
+        self.gcs = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
+        gcs_port = self.gcs.port.getsockname()[1]
+        self.api_port = _free_port()
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "simbridge", "--udp", str(gcs_port), "--api-udp", str(self.api_port),
+             "--gcs-local-port", "0", "--api-local-port", "0", *args],
+            cwd=ROOT, env=_env(), stderr=subprocess.PIPE, text=True)
+        assert "ready" in self.proc.stderr.readline()
+        hb = self.gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=5)
+        assert hb is not None
+        self.gcs.mav.heartbeat_send(6, 8, 0, 0, 4)  # we are a ground station: full streams
+        self.texts: list[str] = []
+
+    def wait(self, cond, timeout: float, what: str):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            m = self.gcs.recv_match(blocking=True, timeout=0.2)
+            if m is None:
+                continue
+            if m.get_type() == "STATUSTEXT":
+                self.texts.append(m.text)
+            if cond(m):
+                return m
+        raise AssertionError(f"timed out waiting for {what}; texts {self.texts}")
+
+    def stop(self):
+        self.proc.send_signal(signal.SIGINT)
+        self.proc.wait(10)
+        self.gcs.close()
+
+
+def _mode_is(m, main, sub=0):
+    return m.get_type() == "HEARTBEAT" and ((m.custom_mode >> 16) & 0xFF, (m.custom_mode >> 24) & 0xFF) == (main, sub)
+
+
+@pytest.fixture
+def short_mission(tmp_path):
+    p = tmp_path / "hover3.yaml"
+    p.write_text("name: hover3\nduration_s: 3.0\ntrajectory:\n  type: steps\n  start_ned_m: [0.0, 0.0, -1.5]\n"
+                 "  steps: []\n")
+    return str(p)
+
+
+def test_failsafe_when_the_controller_dies_then_a_new_one_takes_over(short_mission):
+    veh = Vehicle("--speed-factor", "4")
+    try:
+        url = f"udpin:127.0.0.1:{veh.api_port}"
+        c1 = subprocess.Popen([sys.executable, "-m", "offboard", "--connect", url, "--mission", "helix",
+                               "--controller", "paper", "--quiet"], cwd=ROOT, env=_env(),
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        veh.wait(lambda m: _mode_is(m, 6) and m.base_mode & 128, 30, "armed OFFBOARD")
+        veh.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.z < -0.8, 30, "the climb")
+        c1.send_signal(signal.SIGKILL)  # the controller dies without a word
+        c1.wait(5)
+        t_kill = veh.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED", 5, "position").time_boot_ms
+        hold = veh.wait(lambda m: _mode_is(m, 4, 3), 10, "failsafe Hold")
+        assert hold.system_status == M.MAV_STATE_CRITICAL
+        assert any("ailsafe" in t for t in veh.texts)
+        lp = veh.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED", 5, "position")
+        assert lp.time_boot_ms - t_kill < 1500  # COM_OF_LOSS_T = 1 s of vehicle time (+ one stream period)
+        # after COM_FAIL_ACT_T: Return (no RC: NAV_RCL_ACT) or Land, never a crash
+        veh.wait(lambda m: _mode_is(m, 4, 5) or _mode_is(m, 4, 6), 15, "Return or Land")
+        # a restarted controller takes over (from wherever the vehicle is) and flies its mission
+        p = client("--connect", url, "--mission", short_mission, "--controller", "tracking", "--quiet",
+                   "--report-json", "-", timeout=120)
+        assert p.returncode == 0, p.stderr
+        r = json.loads(p.stdout)
+        assert r["completed"] and r["rmse_m"]["norm"] < 0.05 and r["vehicle_landed_disarmed"]
+    finally:
+        veh.stop()
+
+
+def test_operator_mode_change_stops_the_client(short_mission):
+    veh = Vehicle("--lockstep")
+    try:
+        url = f"udpin:127.0.0.1:{veh.api_port}"
+        c = subprocess.Popen([sys.executable, "-m", "offboard", "--connect", url, "--mission", "helix",
+                              "--controller", "paper", "--quiet"], cwd=ROOT, env=_env(),
+                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        veh.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.z < -0.5, 30, "the climb")
+        veh.gcs.mav.command_long_send(1, 1, M.MAV_CMD_DO_SET_MODE, 0, 1 | 128, 4, 3, 0, 0, 0, 0)  # Hold
+        _, err = c.communicate(timeout=30)
+        assert c.returncode == 3, err
+        assert "left OFFBOARD" in err and "AUTO_LOITER" in err
+    finally:
+        veh.stop()
+
+
+def test_refuses_a_vehicle_that_is_not_a_px4_quadrotor():
+    port = _free_port()
+    fake = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
+    c = subprocess.Popen([sys.executable, "-m", "offboard", "--connect", f"udpin:127.0.0.1:{port}", "--quiet"],
+                         cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        end = time.monotonic() + 20
+        while c.poll() is None and time.monotonic() < end:
+            fake.mav.heartbeat_send(M.MAV_TYPE_FIXED_WING, M.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 3)
+            time.sleep(0.1)
+        err = c.stderr.read()
+        assert c.returncode == 1, err
+        assert "refusing to fly" in err and "not a PX4 quadrotor" in err
+    finally:
+        if c.poll() is None:
+            c.kill()
+        fake.close()
