@@ -74,9 +74,9 @@ def main() -> int:
         times.append(time.perf_counter() - t0)
         if k % max(1, len(recs) // args.cvxpy_steps) == 0 and len(qps) < args.cvxpy_steps:
             qps.append(c.last_qp)
-            sols.append(c.last_solution[c.N * 12: c.N * 12 + 4].copy())
+            sols.append(c.last_inputs[:4].copy())
     a = np.array(times) * 1e3
-    rows = [("ours: OSQP, sparse, fixed pattern, values updated", f"{np.median(a):.3f}", f"{np.percentile(a, 99):.3f}", f"{a.max():.3f}", str(len(a)))]
+    rows = [(f"ours: OSQP, {c.qp_form} form, values updated", f"{np.median(a):.3f}", f"{np.percentile(a, 99):.3f}", f"{a.max():.3f}", str(len(a)))]
     try:
         import cvxpy as cp
     except ImportError:

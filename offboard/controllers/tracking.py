@@ -71,6 +71,7 @@ class TrackingMPC:
         self.dob_on = bool(dob.raw("enabled", True))
         self.dob_tau_s = dob.number("time_constant_s", 0.1, gt=0.0)
         self.state_delay_s = cfg.number("state_delay_s", 0.0, ge=0.0)
+        self.qp_form = cfg.string("qp_form", "condensed", choices=("condensed", "sparse"))
         self.keep_qp = False
         self.last_qp: dict | None = None
         self.G = p.mixer
@@ -94,7 +95,10 @@ class TrackingMPC:
             self.u_scale = np.array([1.0, self.rate_lim, self.rate_lim, self.rate_lim])
             self.u_lo = np.array([self.thr_min, -self.rate_lim, -self.rate_lim, -self.rate_lim])
             self.u_hi = np.array([1.0, self.rate_lim, self.rate_lim, self.rate_lim])
-        self._build()
+        if self.qp_form == "sparse":
+            self._build()
+        else:
+            self._build_condensed()
         self.reset()
 
     # -- reference cache -----------------------------------------------------------
@@ -190,6 +194,53 @@ class TrackingMPC:
                            check_termination=10)
         self._l, self._u = l, u
 
+    def _build_condensed(self) -> None:
+        """Condensed form: the states are eliminated, the 4 N inputs are the only variables;
+        the Hessian is dense (80 x 80 for N = 20) and its values change every step, the
+        constraints are the input bounds (A = I). Same QP as the sparse form."""
+        N = self.N
+        nU = N * NU
+        self.nv = nU
+        Q = np.tile(self.q_diag, N)
+        Q[-NX:] *= self.terminal
+        self._Qbar = Q
+        self._Rbar = np.tile(self.r_diag, N)
+        iu = np.triu_indices(nU)
+        order = np.lexsort((iu[0], iu[1]))  # CSC order of the upper triangle: by column, then row
+        self._tri_r, self._tri_c = iu[0][order], iu[1][order]
+        P = sp.csc_matrix((np.ones(len(order)), (self._tri_r, self._tri_c)), shape=(nU, nU))
+        P.sort_indices()
+        self._Gam = np.zeros((N, NX, nU))
+        self._xf = np.empty((N, NX))
+        self._l = np.zeros(nU)
+        self._u = np.zeros(nU)
+        self._solver = osqp.OSQP()
+        self._solver.setup(P=P, q=np.zeros(nU), A=sp.identity(nU, format="csc"), l=-np.ones(nU),
+                           u=np.ones(nU), eps_abs=1e-3, eps_rel=1e-3, scaling=0, max_iter=200,
+                           warm_starting=True, polishing=False, verbose=False, check_termination=5)
+
+    def _solve_condensed(self, Ad, Bd, dx0, cdist, lb, ub):
+        N = self.N
+        G = self._Gam
+        xf = self._xf
+        x = dx0
+        mm = np.matmul
+        for k in range(N):  # x_{k+1} = Ad_k x_k + Bd_k u_k + c_k
+            x = mm(Ad[k], x)
+            x += cdist[k]
+            xf[k] = x
+            if k:
+                mm(Ad[k], G[k - 1], out=G[k])  # columns of later inputs are still zero
+            G[k, :, NU * k: NU * (k + 1)] = Bd[k]
+        Gs = G.reshape(N * NX, -1)
+        QG = self._Qbar[:, None] * Gs
+        H = Gs.T @ QG
+        H[np.diag_indices_from(H)] += self._Rbar
+        f = QG.T @ xf.ravel()
+        self._solver.update(Px=H[self._tri_r, self._tri_c], q=f, l=lb, u=ub)
+        res = self._solver.solve(raise_error=False)
+        return res, 0
+
     def reset(self) -> None:
         self._cache = None
         self.chunks_inline = 0
@@ -234,14 +285,19 @@ class TrackingMPC:
             T, tx, ty, tz = self.G @ u
         else:
             T = u[0] * self.T_max
-        R0 = quat.to_dcm(x0[6:10])
+        qw, qx, qy, qz = x0[6:10]
+        b3 = np.array([2 * (qx * qz + qw * qy), 2 * (qy * qz - qw * qx), 1 - 2 * (qx * qx + qy * qy)])
         g = self.vehicle.gravity_m_s2
         v_mid = 0.5 * (x0[3:6] + x[3:6])
-        a_model = g * np.array([0, 0, 1.0]) - (T / self.m) * R0[:, 2] - self.kt * v_mid / self.m
+        a_model = -(T / self.m) * b3 - self.kt * v_mid / self.m
+        a_model[2] += g
         a_meas = (x[3:6] - x0[3:6]) / dt
         w_mid = 0.5 * (x0[10:13] + x[10:13])
         if self.control == "motors":
-            al_model = (np.array([tx, ty, tz]) - np.cross(w_mid, self.I * w_mid) - self.kr * w_mid) / self.I
+            p_, q_, r_ = w_mid
+            Ix, Iy, Iz = self.I
+            gyro = np.array([(Iz - Iy) * q_ * r_, (Ix - Iz) * p_ * r_, (Iy - Ix) * p_ * q_])  # w x I w
+            al_model = (np.array([tx, ty, tz]) - gyro - self.kr * w_mid) / self.I
         else:
             al_model = (u[1:4] - w_mid) / self.tau_r
         al_meas = (x[10:13] - x0[10:13]) / dt
@@ -286,22 +342,27 @@ class TrackingMPC:
         cdist = np.zeros((N, NX))
         cdist[:, 3:6] = dt * self.d_force / self.m
         cdist[:, 9:12] = dt * self.d_torque / self.I
-        vals = np.concatenate([-Ad[j + 1:j + N].ravel(), -Bd[j:j + N].ravel()])
-        self._Adata[~self._const_mask] = vals[self._perm]
-        l, u = self._l, self._u
-        nxv = N * NX
-        rhs = cdist.copy()
-        rhs[0] += Ad[j] @ dx0
-        l[:nxv] = u[:nxv] = rhs.ravel()
         ff = ff_w2[j:j + N]
-        l[nxv:] = ((self.u_lo - ff) / self.u_scale).ravel()
-        u[nxv:] = ((self.u_hi - ff) / self.u_scale).ravel()
-        self._solver.update(Ax=self._Adata, l=l, u=u)
+        lb = ((self.u_lo - ff) / self.u_scale).ravel()
+        ub = ((self.u_hi - ff) / self.u_scale).ravel()
         if self.keep_qp:  # for tools/bench_mpc.py: the same QP handed to another modelling tool
             self.last_qp = dict(Ad=Ad[j:j + N], Bd=Bd[j:j + N], dx0=dx0, c=cdist,
-                                lb=l[nxv:].reshape(N, NU).copy(), ub=u[nxv:].reshape(N, NU).copy())
-        res = self._solver.solve(raise_error=False)
+                                lb=lb.reshape(N, NU).copy(), ub=ub.reshape(N, NU).copy())
+        if self.qp_form == "condensed":
+            res, nxv = self._solve_condensed(Ad[j:j + N], Bd[j:j + N], dx0, cdist, lb, ub)
+        else:
+            vals = np.concatenate([-Ad[j + 1:j + N].ravel(), -Bd[j:j + N].ravel()])
+            self._Adata[~self._const_mask] = vals[self._perm]
+            l, u = self._l, self._u
+            nxv = N * NX
+            rhs = cdist.copy()
+            rhs[0] += Ad[j] @ dx0
+            l[:nxv] = u[:nxv] = rhs.ravel()
+            l[nxv:], u[nxv:] = lb, ub
+            self._solver.update(Ax=self._Adata, l=l, u=u)
+            res = self._solver.solve(raise_error=False)
         self.last_solution = res.x
+        self.last_inputs = res.x[nxv:]
         if res.info.status_val not in (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE,
                                        osqp.SolverStatus.OSQP_MAX_ITER_REACHED) or not np.all(np.isfinite(res.x)):
             return self._fallback(t0, f"osqp: {res.info.status}", ff_w2[j], x)
