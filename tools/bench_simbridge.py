@@ -83,12 +83,13 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=8.0)
     ap.add_argument("--vehicle", default="iris_x")
+    ap.add_argument("--speed", type=float, default=10.0, help="the fast run's speed factor (default 10)")
     a = ap.parse_args()
-    fast = run(10.0, a.seconds, a.vehicle)
+    fast = run(a.speed, a.seconds, a.vehicle)
     rt = run(1.0, a.seconds, a.vehicle)
     print(f"simbridge bench ({a.vehicle}, offboard position hold, {os.cpu_count()} cores, {a.seconds:g} s each)")
     print(
-        f"  --speed-factor 10: {fast['late_pct']:.2f} % late steps of {fast['steps']} "
+        f"  --speed-factor {a.speed:g}: {fast['late_pct']:.2f} % late steps of {fast['steps']} "
         f"(target < 1 %), CPU {fast['cpu_pct']:.0f} % of one core, {fast['rx_per_s']:.0f} msgs/s received"
     )
     print("  " + fast["summary"].splitlines()[-1])
