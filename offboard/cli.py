@@ -21,8 +21,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--mission", default="helix", help=f"mission name or YAML path ({', '.join(available('missions'))})")
     ap.add_argument("--controller", default="tracking", help=f"controller name or YAML path ({', '.join(available('controllers'))})")
-    ap.add_argument("--control", choices=("motors", "rates"), default="motors",
-                    help="motors: per-motor commands; rates: collective thrust + body rates to the autopilot's rate loop")
+    ap.add_argument("--control", choices=("rates", "motors"), default="rates",
+                    help="rates (default, what a real PX4 accepts): collective thrust + body rates "
+                         "(SET_ATTITUDE_TARGET) to the autopilot's rate loop; motors: per-motor commands "
+                         "(SET_ACTUATOR_CONTROL_TARGET, simbridge's extension)")
     ap.add_argument("--vehicle", default="paper_quad", help=f"vehicle the controller is built for ({', '.join(available('vehicles'))})")
     ap.add_argument("--plant-vehicle", default=None, help="vehicle config of the simulated plant (default: --vehicle); for model-mismatch runs")
     ap.add_argument("--disturbance", default="none", help=f"disturbance name or YAML path ({', '.join(available('disturbances'))})")

@@ -1,7 +1,8 @@
 """Flight and campaign plots (PNG, matplotlib; the ``plot`` extra).
 
 ``plot_flight(read_csv(path), out_dir, vehicle)`` writes the paper's kinds of figure from one
-CSV flight log (``offboard.logs``):
+CSV flight log (``offboard.logs``) or from the columns ``offboard.tlog.read_tlog`` rebuilds
+from a ``.tlog``:
 
 - ``path3d.png``: 3-D path against the reference (Figs. 2-3). Drawn East, North, altitude
   (= -down), a right-handed frame with up up, so the picture is not mirrored.
@@ -11,7 +12,12 @@ CSV flight log (``offboard.logs``):
   Units follow the log's input convention (see ``input_convention``).
 - ``motors.png``: rotor speed commands with the motor limits W_min, W_max (Fig. 5). A
   rates-interface log has no motor column; it shows the normalized thrust and the body-rate
-  setpoints (with the measured rates) instead, and its title says so.
+  setpoints (with the measured rates) instead, and its title says so. Columns
+  ``out1..4_rad_s`` (the vehicle's SERVO_OUTPUT_RAW, from a tlog) are drawn over the commands.
+
+A log without a reference (a tlog read without its mission: ``ref_*`` all NaN) has no
+``error.png``; ``unavailable(columns)`` says why, and ``path3d.png`` shows the flown path alone
+with a title that says there is no reference.
 
 Inputs near hover sit far inside their bounds, so effort and motor figures have two columns
 when bounds are known: left the full box with the bounds, right the same signal zoomed.
@@ -44,7 +50,9 @@ if TYPE_CHECKING:
 FLIGHT_FIGURES = ("path3d", "error", "effort", "motors")
 CONVENTIONS = ("wrench", "paper", "rates")
 BOUND_STYLE = {"color": "tab:red", "linestyle": "--", "linewidth": 1.0}
-REQUIRED = ("t_s", "pos_n_m", "pos_e_m", "pos_d_m", "ref_n_m", "ref_e_m", "ref_d_m")
+REF_COLUMNS = ("ref_n_m", "ref_e_m", "ref_d_m")
+REQUIRED = ("t_s", "pos_n_m", "pos_e_m", "pos_d_m", *REF_COLUMNS)
+OUT_COLUMNS = ("out1_rad_s", "out2_rad_s", "out3_rad_s", "out4_rad_s")
 _CONV_NAME = {"wrench": "wrench: T, tau", "paper": "the paper's u: T, tau_x/l, tau_y/l, tau_z",
               "rates": "rates interface: T, p, q, r"}
 
@@ -153,6 +161,21 @@ def columns_from_records(records: Sequence[Any]) -> dict[str, np.ndarray]:
 
 
 # ---------------------------------------------------------------------------- helpers
+
+
+def has_reference(columns: Mapping[str, np.ndarray]) -> bool:
+    """Any finite reference position (a tlog read without its mission has none)."""
+    return all(c in columns for c in REF_COLUMNS) and any(
+        bool(np.any(np.isfinite(columns[c]))) for c in REF_COLUMNS)
+
+
+NO_REFERENCE = ("the log has no reference (a .tlog carries none: give the mission flown, "
+                "e.g. plot_flight.py --mission NAME, or plot the CSV log)")
+
+
+def unavailable(columns: Mapping[str, np.ndarray]) -> dict[str, str]:
+    """Flight figures that cannot be drawn from this log, with the reason."""
+    return {} if has_reference(columns) else {"error": NO_REFERENCE}
 
 
 def _check(columns: Mapping[str, np.ndarray]) -> None:
@@ -305,8 +328,10 @@ def path_figure(columns: Mapping[str, np.ndarray], title: str = "") -> Figure:
     m = _mission_mask(columns)
     e, n, up = columns["pos_e_m"], columns["pos_n_m"], -columns["pos_d_m"]
     re, rn, rup = columns["ref_e_m"], columns["ref_n_m"], -columns["ref_d_m"]
-    # the reference wide and pale underneath, so a path within millimetres still shows both
-    ax.plot(re[m], rn[m], rup[m], color="tab:red", lw=4.0, alpha=0.3, label="reference")
+    with_ref = has_reference(columns)
+    if with_ref:
+        # the reference wide and pale underneath, so a path within millimetres still shows both
+        ax.plot(re[m], rn[m], rup[m], color="tab:red", lw=4.0, alpha=0.3, label="reference")
     ax.plot(e[m], n[m], up[m], color="tab:blue", lw=1.1, label="flown (mission)")
     if (~m).any():
         ax.plot(e[~m], n[~m], up[~m], ":", color="0.5", lw=1.0, label="take-off")
@@ -332,13 +357,18 @@ def path_figure(columns: Mapping[str, np.ndarray], title: str = "") -> Figure:
         ax.set_zlim(min(0.0, float(zs.min())), float(zs.max()) + 0.1 * max(np.ptp(zs), 0.5))
     ax.legend(fontsize=8, loc="upper left")
     ax.view_init(elev=25, azim=-60)
+    if not with_ref:
+        title = f"{title or '3-D path'}\nno reference in the log: flown path only"
     fig.suptitle(title or "3-D path", fontsize=11)
     return fig
 
 
 def error_figure(columns: Mapping[str, np.ndarray], title: str = "") -> Figure:
-    """Position - reference per NED axis and the norm, over the mission phase, with RMSE."""
+    """Position - reference per NED axis and the norm, over the mission phase, with RMSE.
+    Raises ``PlotError`` for a log without a reference."""
     _check(columns)
+    if not has_reference(columns):
+        raise PlotError(f"error figure: {NO_REFERENCE}")
     m = _mission_mask(columns)
     t = columns["t_s"][m]
     err = np.stack([columns[f"pos_{a}_m"][m] - columns[f"ref_{a}_m"][m] for a in "ned"])
@@ -382,8 +412,13 @@ def motors_figure(columns: Mapping[str, np.ndarray], vehicle: VehicleParams | No
         lo = vehicle.omega_min_rad_s if vehicle is not None else None
         hi = vehicle.omega_max_rad_s if vehicle is not None else None
         hover = ("hover", vehicle.hover_omega_rad_s) if vehicle is not None else None
-        rows = [_Row(f"W{i}", "rad/s", np.asarray(columns[c], dtype=float), lo, hi,
-                     ref_line=hover) for i, c in enumerate(motor_cols, start=1)]
+        rows = []
+        for i, c in enumerate(motor_cols, start=1):
+            out = columns.get(OUT_COLUMNS[i - 1])
+            extra = ((f"W{i} vehicle output (SERVO_OUTPUT_RAW)", np.asarray(out, dtype=float), "-"),) \
+                if out is not None and np.any(np.isfinite(out)) else ()
+            rows.append(_Row(f"W{i}", "rad/s", np.asarray(columns[c], dtype=float), lo, hi,
+                             extra=extra, ref_line=hover))
         return _bounded_figure(t, m, rows, title or "motor angular velocity commands")
     if not is_rates_log(columns):
         raise PlotError("log has neither motor commands nor thrust_norm")
@@ -405,19 +440,23 @@ def flight_figures(columns: Mapping[str, np.ndarray], vehicle: VehicleParams | N
                    title: str = "", *, convention: str | None = None,
                    rate_limit_rad_s: float | None = None, thrust_min: float = 0.0,
                    ) -> dict[str, Figure]:
-    """The four flight figures by name (``FLIGHT_FIGURES``), unsaved."""
+    """The flight figures by name (``FLIGHT_FIGURES``, less ``unavailable(columns)``), unsaved."""
     _check(columns)
     conv = convention or input_convention(columns, vehicle)
     spec = input_spec(conv, vehicle, rate_limit_rad_s=rate_limit_rad_s, thrust_min=thrust_min)
     pre = f"{title}: " if title else ""
     m = _mission_mask(columns)
-    err = np.stack([columns[f"pos_{a}_m"][m] - columns[f"ref_{a}_m"][m] for a in "ned"])
-    rmse = float(np.sqrt(np.nanmean(np.sum(err**2, axis=0)))) if err.shape[1] else float("nan")
-    s, u = _length_unit(rmse * 3)
     rates_title = "rates interface: no motor commands in the log; thrust and body-rate setpoints"
-    return {
-        "path3d": path_figure(columns, f"{pre}3-D path vs reference (RMSE |e| {rmse * s:.3g} {u})"),
-        "error": error_figure(columns, f"{pre}tracking error (position - reference, NED)"),
+    figs: dict[str, Figure] = {}
+    if has_reference(columns):
+        err = np.stack([columns[f"pos_{a}_m"][m] - columns[f"ref_{a}_m"][m] for a in "ned"])
+        rmse = float(np.sqrt(np.nanmean(np.sum(err**2, axis=0)))) if err.shape[1] else float("nan")
+        s, u = _length_unit(rmse * 3)
+        figs["path3d"] = path_figure(columns, f"{pre}3-D path vs reference (RMSE |e| {rmse * s:.3g} {u})")
+        figs["error"] = error_figure(columns, f"{pre}tracking error (position - reference, NED)")
+    else:
+        figs["path3d"] = path_figure(columns, f"{pre}3-D path")
+    return figs | {
         "effort": effort_figure(columns, spec, f"{pre}control effort u1..u4 ({_CONV_NAME[conv]})"),
         "motors": motors_figure(
             columns, vehicle,
@@ -430,7 +469,8 @@ def plot_flight(columns: Mapping[str, np.ndarray], out_dir: Path, vehicle: Vehic
                 title: str = "", *, convention: str | None = None,
                 rate_limit_rad_s: float | None = None, thrust_min: float = 0.0,
                 dpi: int = 100) -> list[Path]:
-    """Write path3d.png, error.png, effort.png, motors.png into ``out_dir``; their paths.
+    """Write path3d.png, error.png, effort.png, motors.png into ``out_dir``; their paths
+    (without error.png for a log with no reference: see ``unavailable``).
 
     ``columns`` as from ``offboard.logs.read_csv``. Without ``vehicle`` no bounds are drawn.
     ``convention`` overrides ``input_convention`` (``"paper"`` for the paper's controller);
@@ -443,6 +483,8 @@ def plot_flight(columns: Mapping[str, np.ndarray], out_dir: Path, vehicle: Vehic
     out.mkdir(parents=True, exist_ok=True)
     paths = []
     for name in FLIGHT_FIGURES:
+        if name not in figs:
+            continue
         p = out / f"{name}.png"
         figs[name].savefig(p, dpi=dpi)
         paths.append(p)
