@@ -119,7 +119,12 @@ class RateMeter:
 
 
 def monitor(url: str, duration_s: float | None = None, dash: LiveDashboard | None = None) -> int:
-    """Read-only: listen on ``url`` and show the vehicle until Ctrl-C (or ``duration_s``)."""
+    """Read-only: listen on ``url`` and show the vehicle until Ctrl-C (or ``duration_s``).
+
+    It commands nothing; like QGroundControl it sends a GCS HEARTBEAT once a second, which
+    tells simbridge (and PX4) that a ground station listens on this link."""
+    from pymavlink.dialects.v20 import common as M
+
     from offboard.link import ClientLink
     from offboard.mavclient import UdpTransport
 
@@ -130,10 +135,15 @@ def monitor(url: str, duration_s: float | None = None, dash: LiveDashboard | Non
     meter = RateMeter()
     end = None if duration_s is None else time.monotonic() + duration_s
     try:
+        next_hb = 0.0
         while end is None or time.monotonic() < end:
             now = time.monotonic()
             for d in tr.recv(0.05):
                 link.receive(d, now)
+            if now >= next_hb and tr.peer is not None:
+                tr.send(link.pack(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0,
+                                                               M.MAV_STATE_ACTIVE, 3)))
+                next_hb = now + 1.0
             if dash.due():
                 dash.push(link_snapshot(link, rates_hz=meter.update(link.stats.rx_by_type, now), now=now,
                                         controller="monitor (read-only)"))

@@ -1,0 +1,39 @@
+"""`offboard-mpc monitor` against a real simbridge process on the GCS link (loopback UDP)."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+
+from simbridge_helpers import ROOT, Simbridge
+
+
+def _free_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def test_monitor_shows_the_vehicle_on_the_gcs_link():
+    gcs = _free_port()
+    sim = Simbridge("--speed-factor", "2", gcs_port=gcs, api_port=_free_port())
+    try:
+        p = subprocess.run([sys.executable, "-m", "offboard", "monitor", "--connect", f"udpin:127.0.0.1:{gcs}",
+                            "--duration", "3"], cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)),
+                           capture_output=True, text=True, timeout=30)
+    finally:
+        rc, summary = sim.stop()
+    assert p.returncode == 0, p.stderr
+    lines = [ln for ln in p.stderr.splitlines() if ln.startswith("t=")]
+    assert len(lines) >= 2, p.stderr  # plain periodic lines (stderr) when not a TTY
+    last = lines[-1]
+    assert "mode=AUTO_LOITER" in last and "disarmed" in last, last
+    # the monitor's GCS heartbeat opened the full stream set: position is shown, not '-'
+    pos = last.split("pos_ned_m=")[1].split()[0]
+    assert pos != "-" and len(pos.split(",")) == 3, last
+    assert "hb_age_s=" in last and "lost=0" in last, last
+    assert rc == 0
