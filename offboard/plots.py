@@ -194,6 +194,14 @@ def _mission_mask(columns: Mapping[str, np.ndarray]) -> np.ndarray:
     return np.asarray(columns["t_s"]) >= 0.0
 
 
+def _time_label(columns: Mapping[str, np.ndarray]) -> str:
+    """A tlog read without its mission has no mission time: its clock starts at the first
+    OFFBOARD command (phase ``offboard``)."""
+    if "phase" in columns and np.any(np.asarray(columns["phase"]) == "offboard"):
+        return "time since the first OFFBOARD command (s)"
+    return "mission time (s)"
+
+
 def _length_unit(max_abs_m: float) -> tuple[float, str]:
     """Scale and unit so that errors read as plain numbers."""
     if not math.isfinite(max_abs_m) or max_abs_m >= 2.0:
@@ -332,12 +340,14 @@ def path_figure(columns: Mapping[str, np.ndarray], title: str = "") -> Figure:
     if with_ref:
         # the reference wide and pale underneath, so a path within millimetres still shows both
         ax.plot(re[m], rn[m], rup[m], color="tab:red", lw=4.0, alpha=0.3, label="reference")
-    ax.plot(e[m], n[m], up[m], color="tab:blue", lw=1.1, label="flown (mission)")
+    offb = _time_label(columns) != "mission time (s)"
+    ax.plot(e[m], n[m], up[m], color="tab:blue", lw=1.1, label="flown (OFFBOARD)" if offb else "flown (mission)")
     if (~m).any():
         ax.plot(e[~m], n[~m], up[~m], ":", color="0.5", lw=1.0, label="take-off")
     if m.any():
         i0, i1 = np.nonzero(m)[0][[0, -1]]
-        ax.scatter([e[i0]], [n[i0]], [up[i0]], color="tab:green", s=25, label="mission start")
+        ax.scatter([e[i0]], [n[i0]], [up[i0]], color="tab:green", s=25,
+                   label="first command" if offb else "mission start")
         ax.scatter([e[i1]], [n[i1]], [up[i1]], color="black", marker="x", s=30, label="end")
     ax.set_xlabel("East (m)")
     ax.set_ylabel("North (m)")
@@ -396,7 +406,8 @@ def effort_figure(columns: Mapping[str, np.ndarray], spec: InputSpec, title: str
     rows = [_Row(spec.labels[i], spec.units[i], np.asarray(columns[f"u{i + 1}"], dtype=float),
                  spec.lower[i], spec.upper[i]) for i in range(4)]
     return _bounded_figure(columns["t_s"], _mission_mask(columns), rows,
-                           title or f"control effort u1..u4 ({_CONV_NAME[spec.convention]})")
+                           title or f"control effort u1..u4 ({_CONV_NAME[spec.convention]})",
+                           xlabel=_time_label(columns))
 
 
 def motors_figure(columns: Mapping[str, np.ndarray], vehicle: VehicleParams | None = None,
@@ -419,7 +430,8 @@ def motors_figure(columns: Mapping[str, np.ndarray], vehicle: VehicleParams | No
                 if out is not None and np.any(np.isfinite(out)) else ()
             rows.append(_Row(f"W{i}", "rad/s", np.asarray(columns[c], dtype=float), lo, hi,
                              extra=extra, ref_line=hover))
-        return _bounded_figure(t, m, rows, title or "motor angular velocity commands")
+        return _bounded_figure(t, m, rows, title or "motor angular velocity commands",
+                               xlabel=_time_label(columns))
     if not is_rates_log(columns):
         raise PlotError("log has neither motor commands nor thrust_norm")
     hover_n = ("hover", vehicle.hover_thrust_normalized) if vehicle is not None else None
@@ -433,7 +445,8 @@ def motors_figure(columns: Mapping[str, np.ndarray], vehicle: VehicleParams | No
                          -rl if rl is not None else None, rl, extra=extra))
     return _bounded_figure(
         t, m, rows,
-        title or "rates interface: no motor commands in the log; thrust and body-rate setpoints")
+        title or "rates interface: no motor commands in the log; thrust and body-rate setpoints",
+        xlabel=_time_label(columns))
 
 
 def flight_figures(columns: Mapping[str, np.ndarray], vehicle: VehicleParams | None = None,

@@ -1,12 +1,19 @@
 #!/usr/bin/env python3
-"""Plot a flight log (CSV from ``offboard-mpc --log DIR``) or a campaign CSV as PNGs.
+"""Plot a flight log (CSV or .tlog from ``offboard-mpc --log DIR``) or a campaign CSV as PNGs.
 
     python tools/plot_flight.py LOG.csv [--out DIR] [--vehicle paper_quad] [--controller NAME]
+    python tools/plot_flight.py LOG.tlog [--out DIR] [--mission NAME|PATH] [--vehicle paper_quad]
     python tools/plot_flight.py --campaign out/campaign.csv [--out DIR]
 
 A flight writes path3d.png, error.png, effort.png and motors.png into DIR (default: a folder
 named after the log, beside it); a campaign writes DIR/campaign.png (default: beside the CSV).
 Prints each PNG's path. A file that cannot be plotted: one line on stderr, exit 2.
+
+A ``.tlog`` is read by ``offboard.tlog.read_tlog``: states, the setpoints the client sent and
+the vehicle's motor outputs. It carries no reference; the mission (``--mission``, default
+from the file name) recomputes it by replaying the client's flight plan. When the mission
+cannot be found there is no error.png, and stderr says so (exit 0: the other figures are
+written). Effort from a tlog is the wrench the sent motor commands produce (G W^2).
 
 The log does not name its controller; the file name ``offboard-mpc`` gives it does
 (``MISSION-CONTROLLER-CONTROL-DISTURBANCE-sSEED.csv``). The controller's config supplies the
@@ -51,9 +58,12 @@ def rates_limits(controller: str | None) -> tuple[float | None, float]:
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="plot_flight.py", description=__doc__.split("\n\n")[0])
-    ap.add_argument("log", nargs="?", type=Path, help="flight log CSV (offboard-mpc --log DIR)")
+    ap.add_argument("log", nargs="?", type=Path, help="flight log .csv or .tlog (offboard-mpc --log DIR)")
     ap.add_argument("--campaign", type=Path, metavar="CSV", help="campaign CSV (tools/campaign.py --csv)")
     ap.add_argument("--out", type=Path, metavar="DIR", help="output folder")
+    ap.add_argument("--mission", default=None,
+                    help="tlog only: the mission flown, to recompute the reference (default: from the "
+                         "log's file name)")
     ap.add_argument("--vehicle", default="paper_quad", help="vehicle for the bounds (default %(default)s)")
     ap.add_argument("--controller", default=None,
                     help="controller name (default: from the log's file name); 'paper' selects "
@@ -97,12 +107,57 @@ def _is_campaign(path: Path) -> bool:
         return False
 
 
+def mission_from_name(path: Path) -> str | None:
+    m = LOG_NAME.match(path.stem)
+    return m.group("mission") if m else None
+
+
+def _tlog(args, plot_flight) -> list[Path]:
+    from offboard.missions import load_mission
+    from offboard.plots import PlotError, unavailable
+    from offboard.tlog import TlogError, read_tlog
+    from simbridge.vehicle import load_vehicle
+
+    path: Path = args.log
+    vehicle = load_vehicle(args.vehicle)
+    name = args.mission or mission_from_name(path)
+    mission = None
+    if name is not None:
+        try:
+            mission = load_mission(name)
+        except ConfigError as e:
+            if args.mission:
+                raise
+            print(f"plot_flight.py: {path.name}: mission {name!r} from the file name not found ({e}); "
+                  "give --mission NAME|PATH for the reference", file=sys.stderr)
+    try:
+        flight = read_tlog(path, vehicle, mission)
+    except TlogError as e:
+        raise PlotError(str(e)) from None
+    for note in flight.notes:
+        print(f"plot_flight.py: {path.name}: {note}", file=sys.stderr)
+    print(f"plot_flight.py: {path.name}: reference {flight.reference or 'none'}", file=sys.stderr)
+    for fig, why in unavailable(flight.columns).items():
+        print(f"plot_flight.py: {path.name}: {fig}.png not written: {why}", file=sys.stderr)
+    controller = args.controller or controller_from_name(path)
+    rate_limit, thrust_min = rates_limits(controller) if flight.control == "rates" else (None, 0.0)
+    out = args.out or path.with_suffix("")
+    try:
+        return plot_flight(flight.columns, out, vehicle, f"{path.stem} (.tlog)",
+                           convention="rates" if flight.control == "rates" else "wrench",
+                           rate_limit_rad_s=rate_limit, thrust_min=thrust_min, dpi=args.dpi)
+    except PlotError as e:
+        raise PlotError(f"{path.name}: {e}") from None
+
+
 def _flight(args, plot_flight) -> list[Path]:
     from offboard.logs import read_csv
     from offboard.plots import PlotError
     from simbridge.vehicle import load_vehicle
 
     path: Path = args.log
+    if path.suffix == ".tlog":
+        return _tlog(args, plot_flight)
     try:
         columns = read_csv(path)
     except OSError as e:

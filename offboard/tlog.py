@@ -1,0 +1,276 @@
+"""Read a client ``.tlog`` back into the flight-log columns of ``offboard.logs``.
+
+``offboard-mpc --log DIR`` over MAVLink writes ``DIR/<run>.tlog``: every MAVLink frame the
+client received from the vehicle and every frame it sent, each prefixed with the wall time
+(big-endian uint64 microseconds), the format of QGroundControl and MAVProxy, readable by
+``pymavlink.mavutil.mavlink_connection(path)``. ``read_tlog`` rebuilds from it the columns
+``offboard.plots`` draws:
+
+- one row per setpoint the client sent while the vehicle was in OFFBOARD, from its first
+  controller command (the first setpoint after the first OFFBOARD HEARTBEAT) to the first
+  command it sent after that (Hold) or the vehicle leaving OFFBOARD;
+- the state each setpoint was computed from: the setpoint carries that state's time
+  (``SET_ACTUATOR_CONTROL_TARGET.time_usec``, ``SET_ATTITUDE_TARGET.time_boot_ms``), and the
+  state is the last ``LOCAL_POSITION_NED`` (position, velocity, NED) and
+  ``ATTITUDE_QUATERNION`` (q body FRD -> NED, body rates FRD) stamped at or before it, as
+  the client's ``ClientLink.state()`` takes it;
+- motors interface: ``SET_ACTUATOR_CONTROL_TARGET.controls[0:4]`` are the normalized motor
+  commands; through PX4's ``THR_MDL_FAC`` curve (the PARAM_VALUE in the log, else 0, as the
+  client) they give the rotor speed commands ``motorN_rad_s`` and, through the vehicle's
+  mixer, the wrench ``u1..u4 = G W^2`` (T N, tau N m) those commands produce, i.e. after
+  the controller's motor clipping;
+- rates interface: ``SET_ATTITUDE_TARGET`` gives ``thrust_norm`` and ``rate_sp_p/q/r``;
+  ``u1 = thrust_norm * T_max`` with ``T_max = weight / MPC_THR_HOVER`` (the logged parameter,
+  as the client scales it) and ``u2..u4`` the rate setpoints;
+- ``outN_rad_s``: the vehicle's own motor outputs from ``SERVO_OUTPUT_RAW`` (PWM 1000..2000
+  -> command 0..1 -> rotor speed), held from the last message (the stream is 10 Hz), NaN
+  while none has come;
+- the reference: a tlog carries none (the client sends no position target and switches the
+  vehicle's POSITION_TARGET_LOCAL_NED stream off). Given the ``Mission`` that was flown,
+  ``read_tlog`` recomputes it by replaying the client's ``FlightPlan`` on the logged states
+  (take-off from the first state, the phase switch at the same control step, mission time
+  0 there), which reproduces the CSV's ``t_s``, ``phase`` and ``ref_*`` columns (see
+  tests/test_tlog.py). Without a mission the ``ref_*`` columns are NaN, ``t_s`` is time
+  since the first controller command and ``phase`` is ``offboard``; plots that need the
+  reference then say so instead of being drawn.
+
+``solve_ms``, ``saturated`` and ``status`` are not on the wire: NaN / empty.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from offboard.link import px4_mode_name
+from offboard.logs import COLUMNS
+from simbridge.thrust_curve import ThrustCurve
+
+if TYPE_CHECKING:
+    from offboard.missions import Mission
+    from simbridge.vehicle import VehicleParams
+
+SETPOINTS = ("SET_ACTUATOR_CONTROL_TARGET", "SET_ATTITUDE_TARGET")
+OUT_COLUMNS = ("out1_rad_s", "out2_rad_s", "out3_rad_s", "out4_rad_s")
+
+
+class TlogError(ValueError):
+    """The file is not a client flight tlog; ``str(err)`` is one line."""
+
+
+@dataclass
+class TlogFlight:
+    """Columns as ``offboard.logs.read_csv`` gives them (plus ``out1..4_rad_s``)."""
+
+    columns: dict[str, np.ndarray]
+    control: str  # "motors" or "rates"
+    reference: str  # how the ref_* columns were made; "" when there is no reference
+    params: dict[str, float] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+
+
+class _NoPrepare:
+    """FlightPlan asks its controller only for an optional ``prepare``; a replay has none."""
+
+
+def _param(m) -> tuple[str, float]:
+    import struct
+
+    name = m.param_id if isinstance(m.param_id, str) else m.param_id.decode(errors="replace")
+    v = m.param_value
+    if m.param_type == 6:  # MAV_PARAM_TYPE_INT32: PX4 sends the int bytewise in the float
+        v = float(struct.unpack("<i", struct.pack("<f", v))[0])
+    return name.rstrip("\x00"), float(v)
+
+
+def _read_messages(path: Path) -> list:
+    from pymavlink import mavutil
+
+    if not path.is_file():
+        raise TlogError(f"{path.name}: no such file")
+    conn = mavutil.mavlink_connection(str(path), dialect="common")
+    msgs = []
+    try:
+        while True:
+            m = conn.recv_match()
+            if m is None:
+                break
+            if m.get_type() != "BAD_DATA":
+                msgs.append(m)
+    finally:
+        conn.close()
+    if not msgs:
+        raise TlogError(f"{path.name}: not a MAVLink .tlog (no MAVLink messages in it)")
+    return msgs
+
+
+def _latest(times: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """Index of the last sample with time <= each ``at`` (-1: none yet)."""
+    return np.searchsorted(times, at, side="right") - 1
+
+
+def read_tlog(path: Path, vehicle: VehicleParams | None = None, mission: Mission | None = None) -> TlogFlight:
+    """Columns of a client flight from its ``.tlog`` (see the module docstring).
+
+    ``vehicle`` (the one the controller was built for) turns motor commands into rotor
+    speeds and the wrench; without it those columns are NaN. ``mission`` recomputes the
+    reference. Raises ``TlogError`` for a file that is not a client flight tlog.
+    """
+    path = Path(path)
+    msgs = _read_messages(path)
+    # the vehicle: the autopilot component of the first HEARTBEAT; the client: whoever sent setpoints
+    hb = next((m for m in msgs if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1), None)
+    if hb is None:
+        raise TlogError(f"{path.name}: no vehicle HEARTBEAT in the log")
+    vsys = hb.get_srcSystem()
+
+    params: dict[str, float] = {}
+    pos_t, pos = [], []
+    att_t, att = [], []
+    out_t, out_u = [], []
+    rows = []  # (t_ms, kind, values) of the client's setpoints in the OFFBOARD span
+    mode, started, ended = "", False, False
+    end_reason = ""
+    for m in msgs:
+        t = m.get_type()
+        src = m.get_srcSystem()
+        if src == vsys:
+            if t == "HEARTBEAT" and m.get_srcComponent() == 1:
+                mode = px4_mode_name(m.custom_mode)
+                if started and not ended and mode != "OFFBOARD":
+                    ended, end_reason = True, f"vehicle left OFFBOARD (now {mode})"
+            elif t == "LOCAL_POSITION_NED":
+                pos_t.append(m.time_boot_ms)
+                pos.append((m.x, m.y, m.z, m.vx, m.vy, m.vz))
+            elif t == "ATTITUDE_QUATERNION":
+                att_t.append(m.time_boot_ms)
+                q = np.array([m.q1, m.q2, m.q3, m.q4])
+                q = q / np.linalg.norm(q)  # as ClientLink: the float32 quaternion renormalized
+                att.append((*q, m.rollspeed, m.pitchspeed, m.yawspeed))
+            elif t == "SERVO_OUTPUT_RAW":
+                out_t.append(m.time_usec / 1e3)
+                out_u.append([(getattr(m, f"servo{i}_raw") - 1000) / 1000.0 for i in range(1, 5)])
+            elif t == "PARAM_VALUE":
+                k, v = _param(m)
+                params[k] = v
+            continue
+        if ended:
+            continue
+        if t in SETPOINTS:
+            if mode == "OFFBOARD":
+                started = True
+            if started:
+                if t == "SET_ACTUATOR_CONTROL_TARGET":
+                    rows.append((m.time_usec / 1e3, "motors", tuple(m.controls[0:4])))
+                else:
+                    rows.append((float(m.time_boot_ms), "rates",
+                                 (m.thrust, m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate)))
+        elif started and t == "COMMAND_LONG":
+            ended, end_reason = True, f"client sent command {m.command}"
+    if not rows:
+        raise TlogError(f"{path.name}: no setpoints sent in OFFBOARD (not a client flight log?)")
+    kinds = {k for _, k, _ in rows}
+    if len(kinds) > 1:
+        raise TlogError(f"{path.name}: both motor and rates setpoints in OFFBOARD")
+    control = kinds.pop()
+    if not pos_t or not att_t:
+        raise TlogError(f"{path.name}: no LOCAL_POSITION_NED / ATTITUDE_QUATERNION in the log")
+
+    t_ms = np.array([r[0] for r in rows])
+    sp = np.array([r[2] for r in rows], dtype=float)
+    pos_t_a, att_t_a = np.array(pos_t, dtype=float), np.array(att_t, dtype=float)
+    # both streams arrive in time order (stale or repeated samples would be dropped by the client)
+    ip, ia = _latest(pos_t_a, t_ms), _latest(att_t_a, t_ms)
+    ok = (ip >= 0) & (ia >= 0)
+    notes = []
+    if not ok.all():
+        notes.append(f"{int((~ok).sum())} setpoint(s) before the first state dropped")
+        t_ms, sp, ip, ia = t_ms[ok], sp[ok], ip[ok], ia[ok]
+    X = np.concatenate([np.array(pos, dtype=float)[ip], np.array(att, dtype=float)[ia]], axis=1)
+    n = len(t_ms)
+    nan = np.full(n, np.nan)
+    cols: dict[str, np.ndarray] = {}
+    for i, name in enumerate(COLUMNS[2:15]):
+        cols[name] = X[:, i]
+
+    fac = min(1.0, max(0.0, params.get("THR_MDL_FAC", 0.0)))
+    curve = ThrustCurve.for_vehicle(vehicle, fac) if vehicle is not None else None
+    for name in ("u1", "u2", "u3", "u4", "motor1_rad_s", "motor2_rad_s", "motor3_rad_s", "motor4_rad_s",
+                 "thrust_norm", "rate_sp_p", "rate_sp_q", "rate_sp_r", "solve_ms", "saturated"):
+        cols[name] = nan.copy()
+    if control == "motors":
+        if curve is not None:
+            # the client sends u = curve.command((W / W_max)^2): invert to the commanded W
+            W = vehicle.omega_max_rad_s * np.sqrt(
+                np.array([[curve.thrust_fraction(u) for u in row] for row in sp]))
+            for i in range(4):
+                cols[f"motor{i + 1}_rad_s"] = W[:, i]
+            wrench = (vehicle.mixer @ (W**2).T)
+            for i in range(4):
+                cols[f"u{i + 1}"] = wrench[i]
+    else:
+        cols["thrust_norm"] = sp[:, 0]
+        for i, a in enumerate("pqr"):
+            cols[f"rate_sp_{a}"] = sp[:, 1 + i]
+            cols[f"u{i + 2}"] = sp[:, 1 + i]
+        if vehicle is not None:
+            hov = params.get("MPC_THR_HOVER")
+            t_max = vehicle.weight_N / hov if hov is not None and 0.02 < hov < 0.98 else vehicle.max_thrust_N
+            cols["u1"] = sp[:, 0] * t_max
+    for c in OUT_COLUMNS:
+        cols[c] = nan.copy()
+    if out_t and curve is not None:
+        io = _latest(np.array(out_t), t_ms)
+        U = np.array(out_u)
+        for i, c in enumerate(OUT_COLUMNS):
+            w = np.array([curve.rotor_speed(u) if u >= 0 else np.nan for u in U[:, i]])
+            cols[c] = np.where(io >= 0, w[np.maximum(io, 0)], np.nan)
+
+    t_s = t_ms / 1e3
+    reference = ""
+    phase = np.full(n, "offboard", dtype="<U8")
+    ref = np.full((n, 7), np.nan)
+    if mission is not None:
+        t_s, phase, ref, n_kept, why = _replay(mission, t_s, X)
+        reference = (f"recomputed from mission {mission.name!r} (the client's FlightPlan replayed on the "
+                     "logged states; a .tlog carries no reference)")
+        if n_kept < n:
+            notes.append(f"plan replay ended {n - n_kept} setpoint(s) early: {why}")
+            for k in list(cols):
+                cols[k] = cols[k][:n_kept]
+            n = n_kept
+    else:
+        t_s = t_s - t_s[0]
+    cols["t_s"] = t_s
+    cols["phase"] = phase
+    for i, name in enumerate(("ref_n_m", "ref_e_m", "ref_d_m", "ref_vn_m_s", "ref_ve_m_s", "ref_vd_m_s",
+                              "ref_yaw_rad")):
+        cols[name] = ref[:, i]
+    cols["status"] = np.full(n, "", dtype=str)
+    if end_reason.startswith("vehicle"):  # the normal end is the client's Hold command
+        notes.append(f"the span ends early: the {end_reason}")
+    ordered = {k: cols[k] for k in (*COLUMNS, *OUT_COLUMNS)}
+    return TlogFlight(ordered, control, reference, params, notes)
+
+
+def _replay(mission: Mission, t_s: np.ndarray, X: np.ndarray):
+    """The client's FlightPlan on the logged states: (mission time, phase, ref, rows kept, why)."""
+    from offboard.runner import FlightPlan
+
+    n = len(t_s)
+    plan = FlightPlan(mission, _NoPrepare(), X[0, 0:3].copy(), float(t_s[0]))  # type: ignore[arg-type]
+    mt = np.empty(n)
+    phase = np.empty(n, dtype="<U8")
+    ref = np.empty((n, 7))
+    for k in range(n):
+        t, x = float(t_s[k]), X[k]
+        if not plan.control_tick(t, x):
+            return mt[:k], phase[:k], ref[:k], k, plan.abort or "mission over"
+        r = plan.ref.sample(t)
+        mt[k] = plan.mission_time(t)
+        phase[k] = "mission" if plan.phase == "mission" else "takeoff"
+        ref[k, 0:3], ref[k, 3:6], ref[k, 6] = r.pos, r.vel, r.yaw_rad
+    return mt, phase, ref, n, ""
