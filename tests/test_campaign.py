@@ -202,7 +202,22 @@ def test_parse_seeds_and_lists():
             campaign.parse_list("--missions", bad)
 
 
+def test_controller_at_rates_flies_the_rates_interface(tmp_path):
+    (tmp_path / "nudge.yaml").write_text(NUDGE)
+    m = str(tmp_path / "nudge.yaml")
+    assert campaign.main(["--missions", m, "--controllers", "tracking,tracking@rates", "--disturbances", "none",
+                          "--seeds", "0", "--quiet", "--csv", str(tmp_path / "c.csv")]) == 0
+    rows = campaign.read_csv(tmp_path / "c.csv")
+    assert [(r["controller"], r["control"]) for r in rows] == [("tracking", "motors"), ("tracking@rates", "rates")]
+    assert rows[0]["rmse_m.norm"] != rows[1]["rmse_m.norm"]  # two different flights
+    assert [g.controller for g in campaign.summarize(rows)] == ["tracking", "tracking@rates"]
+    # same flight as run_one in this process
+    here = campaign.flatten(campaign.run_one(m, "tracking@rates", "none", 0, "paper_quad"))
+    assert here["rmse_m.norm"] == rows[1]["rmse_m.norm"]
+
+
 @pytest.mark.parametrize("args, words", [
+    (["--controllers", "tracking@thrust"], ["tracking@thrust", "unknown control interface", "rates"]),
     (["--missions", "nonesuch"], ["nonesuch", "unknown mission", "helix"]),
     (["--controllers", "paper,nonesuch"], ["nonesuch", "tracking"]),
     (["--controllers", "paper,paper"], ["--controllers", "more than once", "paper"]),

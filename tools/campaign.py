@@ -128,8 +128,27 @@ def parse_seeds(text: str) -> tuple[int, ...]:
     return tuple(seeds)
 
 
+CONTROLS = ("motors", "rates")
+
+
+def split_control(spec: str) -> tuple[str, str | None]:
+    """``tracking@rates`` -> (``tracking``, ``rates``); plain ``tracking`` -> (``tracking``, None),
+    flown with the controller's default interface (``motors``)."""
+    name, sep, control = spec.rpartition("@")
+    if not sep:
+        return spec, None
+    if control not in CONTROLS:
+        raise ConfigError("--controllers", "", f"{spec}: unknown control interface {control!r}; "
+                          f"valid: {', '.join(CONTROLS)}")
+    return name, control
+
+
 def _portable(kind: str, name_or_path: str) -> str:
     """A name stays a name (resolved on the worker); a YAML path becomes absolute."""
+    if kind == "controllers":
+        name, control = split_control(name_or_path)
+        if control is not None:
+            return f"{_portable(kind, name)}@{control}"
     path = resolve(kind, name_or_path)  # raises ConfigError listing the valid names
     if Path(name_or_path).suffix in (".yaml", ".yml") and path.exists():
         return str(path.resolve())
@@ -156,7 +175,9 @@ def prepare(campaign: Campaign) -> tuple[Campaign, dict[tuple[str, str], str]]:
 
     build: dict[str, Callable[[str], str]] = {
         "missions": lambda s: load_mission(s).name,
-        "controllers": lambda s: make_controller(s, vehicle).name,
+        "controllers": lambda s: _controller_label(make_controller(split_control(s)[0], vehicle,
+                                                                   split_control(s)[1] or "motors").name,
+                                                   split_control(s)[1]),
         "disturbances": disturbance_label,
     }
     labels: dict[tuple[str, str], str] = {}
@@ -180,6 +201,9 @@ def prepare(campaign: Campaign) -> tuple[Campaign, dict[tuple[str, str], str]]:
 
 
 # ---------------------------------------------------------------------------- running
+def _controller_label(name: str, control: str | None) -> str:
+    return name if control is None else f"{name}@{control}"
+
 
 
 def run_one(mission: str, controller: str, disturbance: str, seed: int, vehicle: str) -> dict:
@@ -196,12 +220,15 @@ def run_one(mission: str, controller: str, disturbance: str, seed: int, vehicle:
         from simbridge.vehicle import load_vehicle
 
         v = load_vehicle(vehicle)
+        name, control = split_control(controller)
         flight = fly_inprocess(
-            load_mission(mission), make_controller(controller, v), v,
+            load_mission(mission), make_controller(name, v, control or "motors"), v,
             make_disturbance(disturbance, v, seed), seed=seed,
             disturbance_name=Path(disturbance).stem,
         )
-        return flight.report
+        r = flight.report
+        r["controller"] = _controller_label(r["controller"], control)
+        return r
     except Exception as e:  # noqa: BLE001 - recorded in the row, counted by the CLI
         where = traceback.extract_tb(e.__traceback__)[-1]
         return {
@@ -411,7 +438,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--missions", default="helix,lissajous",
                     help=f"comma-separated names or YAML paths ({', '.join(available('missions'))})")
     ap.add_argument("--controllers", default="paper,tracking",
-                    help=f"comma-separated names or YAML paths ({', '.join(available('controllers'))})")
+                    help=f"comma-separated names or YAML paths ({', '.join(available('controllers'))}); "
+                    "NAME@rates flies it through the rates interface (thrust + body rates to the "
+                    "vehicle's rate loop), NAME@motors or plain NAME per motor")
     ap.add_argument("--disturbances", default="none,wind,turbulence",
                     help=f"comma-separated names or YAML paths ({', '.join(available('disturbances'))})")
     ap.add_argument("--seeds", default="0-2", help="seeds: a range 0-4, a list 0,3,7 or both (default 0-2)")
