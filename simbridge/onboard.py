@@ -152,6 +152,11 @@ class Gains:
     rate_p: tuple[float, float, float] = (18.0, 18.0, 8.0)
     rate_i: tuple[float, float, float] = (15.0, 15.0, 4.0)
     rate_d: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    # rate-setpoint feedforward (MC_ROLLRATE_FF, MC_PITCHRATE_FF, MC_YAWRATE_FF), angular
+    # acceleration per rad/s of setpoint. None: the vehicle's own rotational damping k_r / I,
+    # the value that makes a steady rate need no integrator (PX4's default 0 leaves the drag
+    # k_r w to the I term, which at 15/s takes seconds: a 3 rad/s loop then lags by ~40 %).
+    rate_ff: tuple[float, float, float] | None = None
     rate_int_lim_frac: float = 0.3  # of the angular acceleration authority (MC_RR_INT_LIM 0.3)
     # attitude P (MC_ROLL_P, MC_PITCH_P, MC_YAW_P) and rate limits (MC_*RATE_MAX, deg/s)
     att_p: tuple[float, float, float] = (6.5, 6.5, 2.8)
@@ -265,6 +270,9 @@ class RateController:
         self._tau_max = tuple(float(min(-lower[i], upper[i])) for i in (1, 2, 3))
         self._alpha_max = tuple(t / i for t, i in zip(self._tau_max, self._I))
         self._int_lim = tuple(self.gains.rate_int_lim_frac * a for a in self._alpha_max)
+        ff = self.gains.rate_ff
+        kr = params.drag_rotational_N_m_s
+        self._ff = tuple(float(kr[i]) / self._I[i] for i in range(3)) if ff is None else tuple(float(v) for v in ff)
         self.reset()
 
     def set_curve(self, curve: ThrustCurve) -> None:
@@ -294,7 +302,8 @@ class RateController:
             d = 0.0
             if prev is not None and dt_s > 0.0 and g.rate_d[i] != 0.0:
                 d = (rates[i] - prev[i]) / dt_s
-            alpha = g.rate_p[i] * e + self._int[i] - g.rate_d[i] * d
+            # PX4 RateControl::update: P e + I - D accel + FF rate_sp
+            alpha = g.rate_p[i] * e + self._int[i] - g.rate_d[i] * d + self._ff[i] * sp[i]
             if not self.saturated:
                 lim = self._int_lim[i]
                 self._int[i] = _clip(self._int[i] + g.rate_i[i] * e * dt_s, -lim, lim)

@@ -13,3 +13,12 @@ weights:
 observer:
   enabled: true
   time_constant_s: 0.1
+rates_interface:
+  # body-rate setpoint bound: the loop's reference needs 8.3 rad/s at the top (thrust
+  # direction turns fastest where the thrust is smallest); PX4's acro maximum is 720 deg/s
+  rate_limit_rad_s: 12.0
+  rate_input_scale_rad_s: 6.0   # normalizes the rate inputs in the cost
+  thrust_min: 0.02
+  # the autopilot's rate loop (simbridge defaults): dw/dt = (k_p + k_ff) u - (k_p + k_r/I) w
+  rate_p_per_s: [18.0, 18.0, 8.0]
+  rate_ff_per_s: drag

@@ -48,8 +48,8 @@ def _skew(v: np.ndarray) -> np.ndarray:
 class TrackingMPC:
     """``control="motors"``: inputs are per-motor W^2 / W_max^2. ``control="rates"``: inputs
     are normalized collective thrust (1.0 = all motors at max) and body-rate setpoints / the
-    rate limit, for an autopilot whose rate loop is modelled as first order with time
-    constant ``rate_loop_time_constant_s`` (its error is left to the observer)."""
+    rate limit, for an autopilot whose rate loop is modelled per axis as first order from its
+    gains (``_rate_loop_model``; the rest of its error is left to the observer)."""
 
     def __init__(self, vehicle: VehicleParams, cfg: Reader, control: str = "motors"):
         if control not in ("motors", "rates"):
@@ -83,8 +83,10 @@ class TrackingMPC:
         self.kt = np.asarray(p.drag_translational_N_s_m)
         self.kr = np.asarray(p.drag_rotational_N_m_s)
         rl = cfg.sub("rates_interface", {})
-        self.tau_r = rl.number("rate_loop_time_constant_s", 0.03, gt=0.0)
+        self._rate_loop_model(rl)
         self.rate_lim = rl.number("rate_limit_rad_s", 6.0, gt=0.0)
+        # the rate inputs are normalized by this in the cost (independent of the limit)
+        self.rate_scale = rl.number("rate_input_scale_rad_s", 6.0, gt=0.0)
         self.thr_min = rl.number("thrust_min", 0.02, ge=0.0, le=1.0)
         self.T_max = p.max_thrust_N
         if control == "motors":
@@ -92,7 +94,7 @@ class TrackingMPC:
             self.u_lo = np.full(NU, self.w2min)
             self.u_hi = np.full(NU, self.w2max)
         else:
-            self.u_scale = np.array([1.0, self.rate_lim, self.rate_lim, self.rate_lim])
+            self.u_scale = np.array([1.0, self.rate_scale, self.rate_scale, self.rate_scale])
             self.u_lo = np.array([self.thr_min, -self.rate_lim, -self.rate_lim, -self.rate_lim])
             self.u_hi = np.array([1.0, self.rate_lim, self.rate_lim, self.rate_lim])
         if self.qp_form == "sparse":
@@ -100,6 +102,31 @@ class TrackingMPC:
         else:
             self._build_condensed()
         self.reset()
+
+    def _rate_loop_model(self, rl: Reader) -> None:
+        """The autopilot's body-rate loop as the MPC sees it (``rates`` mode), per axis:
+        ``dw/dt = k_u u - k_w w`` (+ the observer's torque estimate / I).
+
+        simbridge's (PX4-like) loop is ``I dw/dt = I (k_p (u - w) + k_ff u + int) - k_r w``
+        with the gyroscopic term cancelled, so ``k_u = k_p + k_ff``, ``k_w = k_p + k_r / I``
+        and the integrator state, slow, is left to the observer. ``rate_p_per_s`` and
+        ``rate_ff_per_s`` are the autopilot's gains in angular acceleration units (default:
+        simbridge's defaults; ``rate_ff_per_s: drag`` = k_r / I, simbridge's default FF).
+        ``rate_loop_time_constant_s`` instead models a plain first-order loop."""
+        from simbridge.onboard import Gains
+
+        drag = np.asarray(self.vehicle.drag_rotational_N_m_s) / np.asarray(self.vehicle.inertia_kg_m2)
+        if rl.has("rate_loop_time_constant_s"):
+            tau = rl.number("rate_loop_time_constant_s", gt=0.0)
+            self.rl_ku = self.rl_kw = np.full(3, 1.0 / tau)
+            return
+        kp = np.array(rl.vector("rate_p_per_s", 3, Gains().rate_p, check=lambda v: v > 0, what="must be > 0"))
+        if rl.raw("rate_ff_per_s", "drag") == "drag":
+            kff = drag
+        else:
+            kff = np.array(rl.vector("rate_ff_per_s", 3, check=lambda v: v >= 0, what="must be >= 0"))
+        self.rl_ku = kp + kff
+        self.rl_kw = kp + drag
 
     # -- reference cache -----------------------------------------------------------
     def prepare(self, ref: Reference, t0_s: float, t1_s: float) -> None:
@@ -116,8 +143,8 @@ class TrackingMPC:
         self._construction[id(ref)] = cons
         if self.control == "motors":
             ff_w2 = np.einsum("ij,nj->ni", self.G_inv, np.column_stack([fr.thrust_N, fr.torque_Nm]))
-        else:  # thrust fraction and rate setpoints that make a first-order loop follow w_ref
-            ff_w2 = np.column_stack([fr.thrust_N / self.T_max, fr.omega + self.tau_r * fr.alpha])
+        else:  # thrust fraction and rate setpoints that make the modelled rate loop follow w_ref
+            ff_w2 = np.column_stack([fr.thrust_N / self.T_max, (fr.alpha + self.rl_kw * fr.omega) / self.rl_ku])
         Ad, Bd = self._linearize(fr)
         self._cache = (id(ref), i0, fr, ff_w2, Ad, Bd, n)
 
@@ -140,10 +167,10 @@ class TrackingMPC:
             Bw[:, 9:12, 1:4] = np.diag(1.0 / self.I)
             B = Bw @ (self.G * self.w2max)  # normalized dW^2 inputs
         else:
-            A[:, 9:12, 9:12] = -np.eye(3) / self.tau_r
+            A[:, 9:12, 9:12] = -np.diag(self.rl_kw)
             B = np.zeros((n, NX, 4))
             B[:, 3:6, 0] = -fr.R[:, :, 2] * (self.T_max / self.m)
-            B[:, 9:12, 1:4] = np.eye(3) * (self.rate_lim / self.tau_r)
+            B[:, 9:12, 1:4] = np.diag(self.rl_ku * self.rate_scale)
         Ad = np.eye(NX) + A * dt + np.einsum("nij,njk->nik", A, A) * (dt * dt / 2)
         Bd = np.einsum("nij,njk->nik", np.eye(NX) * dt + A * (dt * dt / 2), B)
         return Ad, Bd
@@ -299,7 +326,7 @@ class TrackingMPC:
             gyro = np.array([(Iz - Iy) * q_ * r_, (Ix - Iz) * p_ * r_, (Iy - Ix) * p_ * q_])  # w x I w
             al_model = (np.array([tx, ty, tz]) - gyro - self.kr * w_mid) / self.I
         else:
-            al_model = (u[1:4] - w_mid) / self.tau_r
+            al_model = self.rl_ku * u[1:4] - self.rl_kw * w_mid
         al_meas = (x[10:13] - x0[10:13]) / dt
         k = dt / (self.dob_tau_s + dt)
         self.d_force += k * (self.m * (a_meas - a_model) - self.d_force)
@@ -336,7 +363,7 @@ class TrackingMPC:
         dx0 = self.error_state(x, fr, j)
         status = "ok"
         if not np.all(np.isfinite(dx0)):
-            return self._fallback(t0, "non-finite state", ff_w2[j], None)
+            return self._fallback(t0, "non-finite state", ff_w2[j])
         # affine disturbance term per stage (force in world, torque in body of the reference)
         dt = self.period_s
         cdist = np.zeros((N, NX))
@@ -365,7 +392,7 @@ class TrackingMPC:
         self.last_inputs = res.x[nxv:]
         if res.info.status_val not in (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE,
                                        osqp.SolverStatus.OSQP_MAX_ITER_REACHED) or not np.all(np.isfinite(res.x)):
-            return self._fallback(t0, f"osqp: {res.info.status}", ff_w2[j], x)
+            return self._fallback(t0, f"osqp: {res.info.status}", ff_w2[j])
         du = res.x[nxv:nxv + NU]
         ua = ff_w2[j] + du * self.u_scale
         uc = np.clip(ua, self.u_lo, self.u_hi)
@@ -381,7 +408,7 @@ class TrackingMPC:
                        u=np.array([uc[0] * self.T_max, *uc[1:4]]), saturated=saturated,
                        status=status, solve_time_s=time.perf_counter() - t0)
 
-    def _fallback(self, t0: float, why: str, ff: np.ndarray, x: np.ndarray | None) -> Command:
+    def _fallback(self, t0: float, why: str, ff: np.ndarray) -> Command:
         """Explicit fallback: the reference's feedforward (open loop for one period)."""
         self.fallbacks += 1
         uc = np.clip(ff, self.u_lo, self.u_hi)
