@@ -1,29 +1,55 @@
 """The offboard client's MAVLink logic, sans-IO: datagrams in, messages out, no sockets.
 
 ``ClientLink.receive(data, wall_s)`` parses one datagram (each on its own: UDP keeps
-boundaries), counts what is wrong with it, and updates what the client knows of the vehicle:
-identity and mode from HEARTBEAT, state from ATTITUDE_QUATERNION and LOCAL_POSITION_NED by
-their timestamps (older or repeated samples are counted as stale and ignored; a clock that
-runs backwards by more than a second is a vehicle reboot), COMMAND_ACKs, PARAM_VALUEs and
-STATUSTEXTs. ``pack(msg)`` turns a message into bytes from this client's ids. Sequence
-gaps per sender give the number of messages lost. A thin socket adapter lives in
-``offboard.mavclient``.
+boundaries, and a truncated frame never swallows the start of the next datagram), counts
+what is wrong with it, and updates what the client knows of the vehicle: identity and mode
+from HEARTBEAT, state from ATTITUDE_QUATERNION and LOCAL_POSITION_NED by their timestamps
+(older or repeated samples are counted as stale and ignored; a clock that runs backwards by
+more than a second is a vehicle reboot), COMMAND_ACKs, PARAM_VALUEs and STATUSTEXTs.
+``pack(msg)`` turns a message into bytes from this client's ids. Sequence gaps of the
+vehicle's messages give the number lost. A thin socket adapter lives in ``offboard.mavclient``.
+
+Hostile or broken input never raises and never reaches the state the controller reads:
+
+* frames the codec refuses are counted by kind in ``stats.bad_by_kind`` (``bad_frames`` is
+  their total): garbage, bad_crc, unknown_id, truncated, malformed (``simbridge.codec``);
+* the vehicle is the first autopilot that sends a HEARTBEAT (autopilot not
+  MAV_AUTOPILOT_INVALID, which ground stations send); anything from another system or
+  component is counted in ``stats.rejected["foreign_source"]`` and ignored, so a second
+  "vehicle" on the link can neither move the state nor fake an ACK;
+* a sample with a non-finite field (``non_finite``), a quaternion that is not unit
+  (``non_unit_quaternion``) or a value beyond ``MAX_*`` (``out_of_range``) is dropped
+  before it is compared with the newest one, so it cannot fake a reboot either;
+* a COMMAND_ACK addressed to another client is ``wrong_target``; a non-finite PARAM_VALUE
+  is ``non_finite``; STATUSTEXTs keep the newest ``MAX_TEXTS``, parameters at most
+  ``MAX_PARAMS`` names.
 """
 
 from __future__ import annotations
 
 import math
 import struct
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
 from pymavlink.dialects.v20 import common as M
+
+from simbridge.codec import LinkCodec
 
 PX4_MAIN = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED"}
 PX4_AUTO_SUB = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND"}
 MODE_OFFBOARD = (6, 0)
 MODE_HOLD = (4, 3)
 MODE_LAND = (4, 6)
+
+# plausibility bounds of the vehicle state (far beyond any flight; beyond them it is garbage)
+MAX_POS_M = 1.0e6
+MAX_VEL_M_S = 1.0e3
+MAX_RATE_RAD_S = 1.0e3
+QUAT_NORM_TOL = 0.01
+MAX_TEXTS = 256
+MAX_PARAMS = 4096
 
 
 def px4_mode_name(custom_mode: int) -> str:
@@ -64,7 +90,9 @@ class VehicleView:
 class LinkStats:
     rx_messages: int = 0
     rx_by_type: dict = field(default_factory=dict)
-    bad_frames: int = 0
+    bad_frames: int = 0  # total of bad_by_kind
+    bad_by_kind: dict = field(default_factory=dict)  # codec kinds: garbage, bad_crc, truncated, ...
+    rejected: dict = field(default_factory=dict)  # decoded but refused: foreign_source, non_finite, ...
     lost: int = 0  # sequence gaps of the vehicle's messages
     stale: int = 0  # samples older than (or as old as) the newest of their kind
     reboots: int = 0
@@ -77,9 +105,9 @@ def _finite(*vals) -> bool:
 
 class ClientLink:
     def __init__(self, sysid: int = 245, compid: int = 190):
+        self.sysid, self.compid = sysid, compid
         self._tx = M.MAVLink(None, sysid, compid)
-        self._rx = M.MAVLink(None, 0, 0)
-        self._rx.robust_parsing = True
+        self._codec = LinkCodec(sysid, compid)
         self.vehicle = VehicleView()
         self.stats = LinkStats()
         self.att_ms: int | None = None
@@ -90,7 +118,7 @@ class ClientLink:
         self.vel = np.zeros(3)
         self.acks: dict[int, tuple[int, float]] = {}  # command -> (result, wall time)
         self.params: dict[str, float] = {}
-        self.statustexts: list[tuple[float, int, str]] = []
+        self.statustexts: deque[tuple[float, int, str]] = deque(maxlen=MAX_TEXTS)
         self._seq: dict[tuple[int, int], int] = {}
         self._last_boot_ms: int | None = None
 
@@ -131,26 +159,35 @@ class ClientLink:
 
     # -- in ------------------------------------------------------------------------
     def receive(self, data: bytes, wall_s: float) -> list:
+        """Messages of one datagram that were taken in (those refused are counted, not returned)."""
+        s = self.stats
+        dec = self._codec.decode(data)
+        for kind in dec.errors:
+            s.bad_frames += 1
+            s.bad_by_kind[kind] = s.bad_by_kind.get(kind, 0) + 1
         out = []
-        try:
-            msgs = self._rx.parse_buffer(data) or []
-        except Exception:  # noqa: BLE001 - pymavlink raises bare MAVError and friends
-            self.stats.bad_frames += 1
-            msgs = []
-        for m in msgs:
-            if m.get_type() == "BAD_DATA":
-                self.stats.bad_frames += 1
-                continue
-            self._on_message(m, wall_s)
-            out.append(m)
+        for m in dec.messages:
+            if self._on_message(m, wall_s):
+                out.append(m)
         return out
 
-    def _on_message(self, m, wall_s: float) -> None:
+    def _reject(self, kind: str) -> bool:
+        r = self.stats.rejected
+        r[kind] = r.get(kind, 0) + 1
+        return False
+
+    def _on_message(self, m, wall_s: float) -> bool:
         s = self.stats
-        s.rx_messages += 1
         t = m.get_type()
-        s.rx_by_type[t] = s.rx_by_type.get(t, 0) + 1
         src = (m.get_srcSystem(), m.get_srcComponent())
+        v = self.vehicle
+        if v.sysid is None:
+            if t != "HEARTBEAT" or m.autopilot == M.MAV_AUTOPILOT_INVALID:
+                return self._reject("before_vehicle")  # a GCS or a stray packet: not our vehicle
+        elif src != (v.sysid, v.compid):
+            return self._reject("foreign_source")
+        s.rx_messages += 1
+        s.rx_by_type[t] = s.rx_by_type.get(t, 0) + 1
         seq = m.get_seq()
         if src in self._seq:
             gap = (seq - self._seq[src] - 1) % 256
@@ -158,40 +195,57 @@ class ClientLink:
                 s.lost += gap
         self._seq[src] = seq
         if t == "HEARTBEAT":
-            if src[1] != 1 and self.vehicle.sysid is not None:
-                return  # the autopilot is component 1
-            v = self.vehicle
             v.sysid, v.compid = src
             v.mav_type, v.autopilot = m.type, m.autopilot
             v.base_mode, v.custom_mode, v.system_status = m.base_mode, m.custom_mode, m.system_status
             v.heartbeat_wall_s = wall_s
         elif t == "ATTITUDE_QUATERNION":
+            q = (m.q1, m.q2, m.q3, m.q4)
+            w = (m.rollspeed, m.pitchspeed, m.yawspeed)
+            if not _finite(*q, *w):
+                return self._reject("non_finite")
+            n = math.sqrt(sum(c * c for c in q))
+            if abs(n - 1.0) >= QUAT_NORM_TOL:
+                return self._reject("non_unit_quaternion")
+            if max(abs(r) for r in w) > MAX_RATE_RAD_S:
+                return self._reject("out_of_range")
             if not self._fresh("att_ms", m.time_boot_ms):
-                return
-            q = np.array([m.q1, m.q2, m.q3, m.q4])
-            if _finite(*q, m.rollspeed, m.pitchspeed, m.yawspeed) and abs(np.linalg.norm(q) - 1) < 0.01:
-                self.q = q / np.linalg.norm(q)
-                self.rates = np.array([m.rollspeed, m.pitchspeed, m.yawspeed])
-                self.att_ms = m.time_boot_ms
+                return False
+            self.q = np.array(q) / n
+            self.rates = np.array(w, dtype=float)
+            self.att_ms = m.time_boot_ms
         elif t == "LOCAL_POSITION_NED":
+            p, vel = (m.x, m.y, m.z), (m.vx, m.vy, m.vz)
+            if not _finite(*p, *vel):
+                return self._reject("non_finite")
+            if max(abs(c) for c in p) > MAX_POS_M or max(abs(c) for c in vel) > MAX_VEL_M_S:
+                return self._reject("out_of_range")
             if not self._fresh("pos_ms", m.time_boot_ms):
-                return
-            if _finite(m.x, m.y, m.z, m.vx, m.vy, m.vz):
-                self.pos = np.array([m.x, m.y, m.z])
-                self.vel = np.array([m.vx, m.vy, m.vz])
-                self.pos_ms = m.time_boot_ms
+                return False
+            self.pos = np.array(p, dtype=float)
+            self.vel = np.array(vel, dtype=float)
+            self.pos_ms = m.time_boot_ms
         elif t == "COMMAND_ACK":
+            # PX4 addresses an ACK to the commander; 0 (absent extension) is "anyone"
+            if m.target_system not in (0, self.sysid) or m.target_component not in (0, self.compid):
+                return self._reject("wrong_target")
             self.acks[m.command] = (m.result, wall_s)
         elif t == "PARAM_VALUE":
             name = m.param_id if isinstance(m.param_id, str) else m.param_id.decode(errors="replace")
-            v = m.param_value
+            name = name.rstrip("\x00")
+            val = m.param_value
             if m.param_type == M.MAV_PARAM_TYPE_INT32:  # PX4: bytewise in the float
-                v = float(struct.unpack("<i", struct.pack("<f", v))[0])
-            self.params[name.rstrip("\x00")] = v
+                val = float(struct.unpack("<i", struct.pack("<f", val))[0])
+            elif not math.isfinite(val):
+                return self._reject("non_finite")
+            if name not in self.params and len(self.params) >= MAX_PARAMS:
+                return self._reject("too_many_params")
+            self.params[name] = val
         elif t == "STATUSTEXT":
             self.statustexts.append((wall_s, m.severity, m.text))
         elif t == "EXTENDED_SYS_STATE":
             self.vehicle.landed_state = m.landed_state
+        return True
 
     def _fresh(self, attr: str, t_ms: int) -> bool:
         """Reject stale samples; detect a vehicle reboot (its clock restarts)."""

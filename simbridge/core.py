@@ -13,8 +13,34 @@ Nothing here touches a socket or a clock. The adapter (``simbridge.udp``) feeds 
 and each call returns the outgoing messages as ``[(link, pymavlink message), ...]`` in
 order; the adapter only frames and sends them. Every message arrives from sysid/compid of
 the config; commands get exactly one COMMAND_ACK, addressed to their sender, on the link
-they came from. Rejections are counted in ``rejections`` and reported once per kind by
-STATUSTEXT (or by the ACK's result for commands).
+they came from. Rejections are counted per kind in ``rejections`` and reported by STATUSTEXT,
+rate-limited per kind (see ``_reject``), or by the ACK's result for commands. A handler that
+raises on some input it did not foresee is a bug, but it must not take the vehicle down:
+``receive`` counts it as ``internal_error`` (the fuzz tests require that count to stay 0).
+
+Rejection kinds (``rejections``; the codec's frame kinds come in through ``bad_frame``):
+
+====================== ================================================================
+garbage, bad_crc,      datagrams the codec could not turn into a message (``codec``)
+truncated, unknown_id,
+malformed
+wrong_target           a command / setpoint / param message for another system/component
+nan_setpoint           a setpoint with a non-finite field it uses
+out_of_range           a setpoint beyond the plausibility bounds (``MAX_*``)
+non_unit_quaternion    an attitude setpoint whose quaternion norm is not 1
+empty_setpoint         a setpoint that ignores every field of an axis
+unsupported_frame,     a setpoint this vehicle cannot follow (frames, force, groups)
+unsupported_setpoint
+bad_command_param      a command parameter that is non-finite or out of its domain
+unsupported_command    a command this vehicle does not know (ACK UNSUPPORTED, no text)
+unknown_mode           a mode request naming no PX4 mode
+unknown_param,         PARAM_* for a name/index that does not exist, or a refused value
+param_rejected
+arming_denied,         user requests refused by PX4's rules (text on every request, as PX4,
+disarming_denied,      but at most ``TEXT_BURST`` per kind and then one per second)
+mode_rejected
+internal_error         a handler raised (never expected)
+====================== ================================================================
 
 PX4 behaviour copied here is cited inline (file names relative to PX4-Autopilot).
 """
@@ -202,6 +228,14 @@ MAX_VEL_M_S = 100.0
 MAX_ACC_M_S2 = 100.0
 MAX_RATE_RAD_S = 50.0
 QUAT_NORM_TOL = 1e-2  # float32 rounding of a unit quaternion is ~1e-7; 1 % is "not unit"
+MAX_INTERVAL_US = 2**31 - 1  # MESSAGE_INTERVAL.interval_us is int32
+
+# STATUSTEXT for rejections, per kind, in simulated time: a flood of bad input gives the
+# operator one line per kind per interval (with the count since the last line), not a
+# line per datagram. User-request refusals (arming, modes) allow a short burst first.
+REJECT_TEXT_INTERVAL_US = 5_000_000
+TEXT_BURST = 5
+REFUSAL_TEXT_INTERVAL_US = 1_000_000
 
 
 @dataclass(frozen=True)
@@ -328,7 +362,10 @@ class VehicleCore:
         # bookkeeping
         self.rx_counts: Counter = Counter()
         self.rejections: Counter = Counter()
-        self._reported: set[str] = set()
+        self.texts_suppressed: Counter = Counter()  # rejection STATUSTEXTs held back, per kind
+        self._reported: set[str] = set()  # kinds reported at least once
+        self._text_at_us: dict[str, int] = {}  # kind -> time of its last STATUSTEXT
+        self._text_tokens: dict[str, float] = {}  # kind -> refusal texts left in the burst
         self._statustext_id = 0
         self._out: list = []
         # telemetry imperfections
@@ -385,7 +422,10 @@ class VehicleCore:
         self.rx_counts[mtype] += 1
         h = self._handlers.get(mtype)
         if h is not None:
-            h(link, msg)
+            try:
+                h(link, msg)
+            except Exception as e:  # noqa: BLE001 - a bug, but never a vehicle down for it
+                self._reject("internal_error", f"internal error on {mtype}: {type(e).__name__}")
         else:
             self.rx_counts["unhandled"] += 1
         return self._drain()
@@ -443,6 +483,7 @@ class VehicleCore:
             "landed": self.landed,
             "pos_ned_m": tuple(float(v) for v in self.x[0:3]),
             "rejections": dict(self.rejections),
+            "texts_suppressed": dict(self.texts_suppressed),
         }
 
     # ==================================================================================
@@ -469,11 +510,34 @@ class VehicleCore:
             self._emit_all(M.MAVLink_statustext_message(severity, chunk, msg_id, seq))
 
     def _reject(self, kind: str, text: str) -> None:
-        """Count a rejection; report the first of each kind by STATUSTEXT (no flood)."""
+        """Count a rejection; STATUSTEXT for the first of each kind, then at most one per
+        ``REJECT_TEXT_INTERVAL_US`` of simulated time, saying how many were held back."""
         self.rejections[kind] += 1
-        if kind not in self._reported:
-            self._reported.add(kind)
-            self._text(M.MAV_SEVERITY_WARNING, text)
+        last = self._text_at_us.get(kind)
+        if last is not None and self.time_us - last < REJECT_TEXT_INTERVAL_US:
+            self.texts_suppressed[kind] += 1
+            return
+        held = self.texts_suppressed.pop(kind, 0)
+        self._text_at_us[kind] = self.time_us
+        self._reported.add(kind)
+        self._text(M.MAV_SEVERITY_WARNING, f"{text} (+{held} more)" if held else text)
+
+    def _refuse(self, kind: str, severity: int, text: str) -> None:
+        """Count a refused user request and say why, as PX4 does for each one, but no more
+        than ``TEXT_BURST`` at once per kind, then one per ``REFUSAL_TEXT_INTERVAL_US``."""
+        self.rejections[kind] += 1
+        now = self.time_us
+        last = self._text_at_us.get(kind, now)
+        tokens = min(float(TEXT_BURST), self._text_tokens.get(kind, float(TEXT_BURST))
+                     + (now - last) / REFUSAL_TEXT_INTERVAL_US)
+        self._text_at_us[kind] = now
+        if tokens < 1.0:
+            self._text_tokens[kind] = tokens
+            self.texts_suppressed[kind] += 1
+            return
+        self._text_tokens[kind] = tokens - 1.0
+        self._reported.add(kind)
+        self._text(severity, text)
 
     def _heartbeat_now(self) -> None:
         self._emit_all(self._msg_heartbeat())
@@ -545,8 +609,7 @@ class VehicleCore:
             return M.MAV_RESULT_ACCEPTED
         fails = self.preflight_failures()
         if fails:
-            self.rejections["arming_denied"] += 1
-            self._text(M.MAV_SEVERITY_CRITICAL, f"Arming denied: {fails[0]}")
+            self._refuse("arming_denied", M.MAV_SEVERITY_CRITICAL, f"Arming denied: {fails[0]}")
             return M.MAV_RESULT_TEMPORARILY_REJECTED
         self.armed = True
         self.armed_at_us = self.time_us
@@ -563,8 +626,7 @@ class VehicleCore:
         if not self.armed:
             return M.MAV_RESULT_ACCEPTED
         if not self.landed and not forced:
-            self.rejections["disarming_denied"] += 1
-            self._text(M.MAV_SEVERITY_CRITICAL, "Disarming denied: not landed")
+            self._refuse("disarming_denied", M.MAV_SEVERITY_CRITICAL, "Disarming denied: not landed")
             return M.MAV_RESULT_TEMPORARILY_REJECTED
         self._disarm("external command")
         return M.MAV_RESULT_ACCEPTED
@@ -619,8 +681,7 @@ class VehicleCore:
         elif mode is Mode.OFFBOARD and not self.offboard_alive():
             why = "no setpoint stream"
         if why:
-            self.rejections["mode_rejected"] += 1
-            self._text(M.MAV_SEVERITY_CRITICAL, f"{mode.label} rejected: {why}")
+            self._refuse("mode_rejected", M.MAV_SEVERITY_CRITICAL, f"{mode.label} rejected: {why}")
             return M.MAV_RESULT_TEMPORARILY_REJECTED
         if mode is self.mode and self.failsafe is None:
             return M.MAV_RESULT_ACCEPTED
@@ -672,6 +733,9 @@ class VehicleCore:
         mid, interval = int(p[0]), p[1]
         if mid == M.MAVLINK_MSG_ID_HEARTBEAT or mid not in self._builders:
             return M.MAV_RESULT_FAILED
+        if interval > MAX_INTERVAL_US:
+            self._reject("bad_command_param", f"SET_MESSAGE_INTERVAL: interval {interval:g} us too long")
+            return M.MAV_RESULT_DENIED
         streams = self.streams[link]
         if interval == -1:
             streams.setdefault(mid, [0, 0])[0] = 0
@@ -686,7 +750,8 @@ class VehicleCore:
         return M.MAV_RESULT_ACCEPTED
 
     def _cmd_get_message_interval(self, link, p, followups) -> int:
-        if not _finite(p[0]):
+        if not _finite(p[0]) or not 0 <= p[0] <= 0xFFFF:  # MESSAGE_INTERVAL.message_id: uint16
+            self._reject("bad_command_param", "GET_MESSAGE_INTERVAL: bad message id")
             return M.MAV_RESULT_DENIED
         mid = int(p[0])
         st = self.streams[link].get(mid)
@@ -698,6 +763,7 @@ class VehicleCore:
 
     def _cmd_request_message(self, link, p, followups) -> int:
         if not _finite(p[0]):
+            self._reject("bad_command_param", "REQUEST_MESSAGE: non-finite message id")
             return M.MAV_RESULT_DENIED
         mid = int(p[0])
         if mid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
@@ -832,7 +898,7 @@ class VehicleCore:
             if not math.isfinite(msg.yaw):
                 self._reject("nan_setpoint", f"{name}: non-finite yaw")
                 return
-            yaw = float(msg.yaw)
+            yaw = math.remainder(float(msg.yaw), math.tau)  # any finite yaw is an angle
         if not mask & 2048:
             if not math.isfinite(msg.yaw_rate):
                 self._reject("nan_setpoint", f"{name}: non-finite yaw rate")
@@ -855,7 +921,7 @@ class VehicleCore:
                     self._reject("unsupported_setpoint", f"{name}: body frame needs x and y")
                     return
             if yaw == yaw:
-                yaw += cur_yaw
+                yaw = math.remainder(yaw + cur_yaw, math.tau)
         if frame != M.MAV_FRAME_LOCAL_NED:
             for i in range(3):
                 if pos[i] == pos[i]:
@@ -918,14 +984,17 @@ class VehicleCore:
             return
         s = self.params.spec(name)
         v = float(msg.param_value)
+        err = None
         if s.type == INT32:
             if msg.param_type == M.MAV_PARAM_TYPE_REAL32 and math.isfinite(v) and v == int(v):
                 value = int(v)  # a float-typed set of an int (pymavlink's default type)
-            else:
+            elif abs(v) <= 3.4028234663852886e38 or not math.isfinite(v):
                 value = int_from_float_bits(v)  # PX4: int32 bytewise in the float field
+            else:  # only possible for a message built in memory: no float32 holds it
+                value, err = 0, "not a float32"
         else:
             value = v
-        err = self.params.set(name, value)
+        err = err or self.params.set(name, value)
         if err:
             self._reject("param_rejected", f"param {name}: {err}")
         elif name == "THR_MDL_FAC":
