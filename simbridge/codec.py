@@ -8,7 +8,7 @@ counted rather than raised:
 ============== ==========================================================
 kind           meaning
 ============== ==========================================================
-garbage        bytes that do not start a MAVLink frame (bad magic)
+garbage        bytes that do not start a MAVLink frame (bad magic), an empty datagram
 bad_crc        a complete frame whose checksum does not match
 unknown_id     a well-formed frame of a message id this dialect lacks
 truncated      a datagram ending inside a frame
@@ -24,6 +24,8 @@ from dataclasses import dataclass, field
 from pymavlink.dialects.v20 import common as mavlink
 
 BAD_KINDS = ("garbage", "bad_crc", "unknown_id", "truncated", "malformed")
+MAGIC_V2 = mavlink.PROTOCOL_MARKER_V2  # 0xFD
+MAGIC_V1 = mavlink.PROTOCOL_MARKER_V1  # 0xFE
 
 
 def classify_bad(reason: str) -> str:
@@ -59,6 +61,11 @@ class LinkCodec:
 
     def decode(self, data: bytes) -> Decoded:
         out = Decoded()
+        if not data or (MAGIC_V2 not in data and MAGIC_V1 not in data):
+            # no frame can start anywhere in it: what pymavlink would say, ~30x cheaper
+            # (a flood of random bytes is mostly this)
+            out.errors.append("garbage")
+            return out
         rx = self._rx
         try:
             msgs = rx.parse_buffer(data) or []

@@ -126,6 +126,17 @@ def test_each_broken_frame_gives_its_kind_and_the_next_datagram_still_parses(nam
     assert codec.decode(good).messages[0].get_type() == "SET_ATTITUDE_TARGET"  # no state carried over
 
 
+@FUZZ
+@given(data=st.binary(min_size=1, max_size=600).map(lambda b: b.replace(b"\xfd", b"\x00").replace(b"\xfe", b"\x01")))
+def test_the_no_magic_fast_path_agrees_with_pymavlink(data):
+    ref = M.MAVLink(None, 0, 0)
+    ref.robust_parsing = True
+    got = ref.parse_buffer(data) or []
+    assert [m.get_type() for m in got] == ["BAD_DATA"]  # what the full parser says: one bad run
+    dec = LinkCodec(1, 1).decode(data)
+    assert dec.messages == [] and dec.errors == ["garbage"]
+
+
 def test_a_mavlink1_frame_is_decoded_like_mavlink2():
     m1 = M1.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(M1.MAVLink(None, 255, 190))
     dec = LinkCodec(1, 1).decode(bytes(m1))
@@ -149,8 +160,14 @@ TEMPLATES = [
 
 @st.composite
 def mutated_frame(draw):
-    g = bytearray(frame(draw(st.sampled_from(TEMPLATES)), seq=draw(u8)))
-    how = draw(st.sampled_from(["flip", "truncate", "length", "crc", "splice"]))
+    msg = draw(st.sampled_from(TEMPLATES))
+    if draw(st.booleans()):  # MAVLink 1 (PX4 accepts it; extensions are lost)
+        mav = M.MAVLink(None, 255, 190)
+        mav.seq = draw(u8)
+        g = bytearray(msg.pack(mav, force_mavlink1=True))
+    else:
+        g = bytearray(frame(msg, seq=draw(u8)))
+    how = draw(st.sampled_from(["flip", "truncate", "length", "crc", "splice", "signed", "none"]))
     if how == "flip":
         for i in draw(st.lists(st.integers(0, len(g) * 8 - 1), min_size=1, max_size=4)):
             g[i // 8] ^= 1 << (i % 8)
@@ -160,8 +177,11 @@ def mutated_frame(draw):
         g[1] = draw(u8.filter(lambda v: v != g[1]))
     elif how == "crc":
         g[-2:] = draw(st.binary(min_size=2, max_size=2).filter(lambda b: b != bytes(g[-2:])))
-    else:  # garbage around a frame
+    elif how == "splice":  # garbage around a frame
         g = bytearray(draw(st.binary(max_size=40))) + g + bytearray(draw(st.binary(max_size=40)))
+    elif how == "signed" and g[0] == 0xFD:  # "signed" with a junk signature (no key is set)
+        g[2] |= 0x01
+        g += bytearray(draw(st.binary(min_size=13, max_size=13)))
     return bytes(g)
 
 

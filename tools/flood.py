@@ -422,7 +422,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 WALL_FIELDS = ("wall_time_s", "realtime_factor", "solve_time_ms", "flood", "rss_kb_before", "rss_kb_after",
-               "simbridge_summary", "simbridge_ports", "link")
+               "simbridge_summary", "simbridge_ports", "link", "resends")
 
 
 def _same(a: dict, b: dict) -> bool:
