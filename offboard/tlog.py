@@ -9,11 +9,12 @@ client received from the vehicle and every frame it sent, each prefixed with the
 - one row per setpoint the client sent while the vehicle was in OFFBOARD, from its first
   controller command (the first setpoint after the first OFFBOARD HEARTBEAT) to the first
   command it sent after that (Hold) or the vehicle leaving OFFBOARD;
-- the state each setpoint was computed from: the setpoint carries that state's time
-  (``SET_ACTUATOR_CONTROL_TARGET.time_usec``, ``SET_ATTITUDE_TARGET.time_boot_ms``), and the
-  state is the last ``LOCAL_POSITION_NED`` (position, velocity, NED) and
-  ``ATTITUDE_QUATERNION`` (q body FRD -> NED, body rates FRD) stamped at or before it, as
-  the client's ``ClientLink.state()`` takes it;
+- the state each setpoint was computed from: the last ``LOCAL_POSITION_NED`` (position,
+  velocity, NED) and ``ATTITUDE_QUATERNION`` (q body FRD -> NED, body rates FRD) the client
+  had received when it sent the setpoint (the log is in the client's order of receiving and
+  sending; stale samples skipped as ``ClientLink`` skips them), and its time, the older of
+  the two stamps, which the setpoint carries too (``SET_ACTUATOR_CONTROL_TARGET.time_usec``,
+  ``SET_ATTITUDE_TARGET.time_boot_ms``);
 - motors interface: ``SET_ACTUATOR_CONTROL_TARGET.controls[0:4]`` are the normalized motor
   commands; through PX4's ``THR_MDL_FAC`` curve (the PARAM_VALUE in the log, else 0, as the
   client) they give the rotor speed commands ``motorN_rad_s`` and, through the vehicle's
@@ -107,6 +108,12 @@ def _read_messages(path: Path) -> list:
     return msgs
 
 
+def _newer(cur: tuple | None, t_ms: int) -> bool:
+    """ClientLink's freshness rule: a sample not newer than the last is stale, unless the
+    clock went back by more than 1 s (a vehicle reboot)."""
+    return cur is None or t_ms > cur[0] or t_ms < cur[0] - 1000
+
+
 def _latest(times: np.ndarray, at: np.ndarray) -> np.ndarray:
     """Index of the last sample with time <= each ``at`` (-1: none yet)."""
     return np.searchsorted(times, at, side="right") - 1
@@ -128,8 +135,8 @@ def read_tlog(path: Path, vehicle: VehicleParams | None = None, mission: Mission
     vsys = hb.get_srcSystem()
 
     params: dict[str, float] = {}
-    pos_t, pos = [], []
-    att_t, att = [], []
+    cur_pos: tuple | None = None  # (time_boot_ms, x, y, z, vx, vy, vz)
+    cur_att: tuple | None = None  # (time_boot_ms, qw, qx, qy, qz, p, q, r)
     out_t, out_u = [], []
     rows = []  # (t_ms, kind, values) of the client's setpoints in the OFFBOARD span
     mode, started, ended = "", False, False
@@ -143,13 +150,13 @@ def read_tlog(path: Path, vehicle: VehicleParams | None = None, mission: Mission
                 if started and not ended and mode != "OFFBOARD":
                     ended, end_reason = True, f"vehicle left OFFBOARD (now {mode})"
             elif t == "LOCAL_POSITION_NED":
-                pos_t.append(m.time_boot_ms)
-                pos.append((m.x, m.y, m.z, m.vx, m.vy, m.vz))
+                if _newer(cur_pos, m.time_boot_ms):
+                    cur_pos = (m.time_boot_ms, m.x, m.y, m.z, m.vx, m.vy, m.vz)
             elif t == "ATTITUDE_QUATERNION":
-                att_t.append(m.time_boot_ms)
                 q = np.array([m.q1, m.q2, m.q3, m.q4])
-                q = q / np.linalg.norm(q)  # as ClientLink: the float32 quaternion renormalized
-                att.append((*q, m.rollspeed, m.pitchspeed, m.yawspeed))
+                if _newer(cur_att, m.time_boot_ms) and abs(np.linalg.norm(q) - 1.0) < 0.01:
+                    q = q / np.linalg.norm(q)  # as ClientLink: the float32 quaternion renormalized
+                    cur_att = (m.time_boot_ms, *q, m.rollspeed, m.pitchspeed, m.yawspeed)
             elif t == "SERVO_OUTPUT_RAW":
                 out_t.append(m.time_usec / 1e3)
                 out_u.append([(getattr(m, f"servo{i}_raw") - 1000) / 1000.0 for i in range(1, 5)])
@@ -162,34 +169,29 @@ def read_tlog(path: Path, vehicle: VehicleParams | None = None, mission: Mission
         if t in SETPOINTS:
             if mode == "OFFBOARD":
                 started = True
-            if started:
+            if started and cur_pos is not None and cur_att is not None:
+                state = (*cur_pos[1:], *cur_att[1:])
                 if t == "SET_ACTUATOR_CONTROL_TARGET":
-                    rows.append((m.time_usec / 1e3, "motors", tuple(m.controls[0:4])))
+                    rows.append((m.time_usec / 1e3, "motors", tuple(m.controls[0:4]), state))
                 else:
                     rows.append((float(m.time_boot_ms), "rates",
-                                 (m.thrust, m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate)))
+                                 (m.thrust, m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate), state))
         elif started and t == "COMMAND_LONG":
             ended, end_reason = True, f"client sent command {m.command}"
     if not rows:
+        if started:  # setpoints in OFFBOARD, but no state before them
+            raise TlogError(f"{path.name}: no LOCAL_POSITION_NED / ATTITUDE_QUATERNION before the "
+                            "setpoints in OFFBOARD")
         raise TlogError(f"{path.name}: no setpoints sent in OFFBOARD (not a client flight log?)")
-    kinds = {k for _, k, _ in rows}
+    kinds = {r[1] for r in rows}
     if len(kinds) > 1:
         raise TlogError(f"{path.name}: both motor and rates setpoints in OFFBOARD")
     control = kinds.pop()
-    if not pos_t or not att_t:
-        raise TlogError(f"{path.name}: no LOCAL_POSITION_NED / ATTITUDE_QUATERNION in the log")
 
     t_ms = np.array([r[0] for r in rows])
     sp = np.array([r[2] for r in rows], dtype=float)
-    pos_t_a, att_t_a = np.array(pos_t, dtype=float), np.array(att_t, dtype=float)
-    # both streams arrive in time order (stale or repeated samples would be dropped by the client)
-    ip, ia = _latest(pos_t_a, t_ms), _latest(att_t_a, t_ms)
-    ok = (ip >= 0) & (ia >= 0)
+    X = np.array([r[3] for r in rows], dtype=float)
     notes = []
-    if not ok.all():
-        notes.append(f"{int((~ok).sum())} setpoint(s) before the first state dropped")
-        t_ms, sp, ip, ia = t_ms[ok], sp[ok], ip[ok], ia[ok]
-    X = np.concatenate([np.array(pos, dtype=float)[ip], np.array(att, dtype=float)[ia]], axis=1)
     n = len(t_ms)
     nan = np.full(n, np.nan)
     cols: dict[str, np.ndarray] = {}

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import re
 import shlex
 import shutil
@@ -60,7 +59,7 @@ class Tmux:
                               timeout=10, check=True).stdout
 
     def kill(self) -> None:
-        subprocess.run([TMUX, "-L", self.sock, "kill-server"], capture_output=True, timeout=10)
+        subprocess.run([TMUX, "-L", self.sock, "kill-server"], capture_output=True, timeout=10, check=False)
 
 
 def parse(screen: str) -> dict:

@@ -1,8 +1,9 @@
 """offboard.tlog and tools/plot_flight.py on a .tlog.
 
-Two real short flights (offboard-mpc over MAVLink, embedded simbridge in lockstep, with --log
-and --plot; one per control interface) give a CSV and a tlog of the same run: what read_tlog
-rebuilds from the tlog must be what the client wrote in its CSV. A small tlog written here with pymavlink checks
+Two real short flights (offboard-mpc over MAVLink, embedded simbridge, with --log and --plot):
+motors in lockstep, rates in real time (where the attitude and position samples arrive on
+their own). Each gives a CSV and a tlog of the same run: what read_tlog rebuilds from the
+tlog must be what the client wrote in its CSV. A small tlog written here with pymavlink checks
 the rates interface and the rules for where the OFFBOARD span starts and ends.
 """
 
@@ -33,19 +34,19 @@ MISSION = ("name: hop\nduration_s: 3.0\ntrajectory:\n  type: steps\n  start_ned_
            "  steps:\n    - {time_s: 1.0, axis: y, delta_m: 0.3}\n")
 
 
-def _fly(tmp_path_factory, control: str) -> dict:
+def _fly(tmp_path_factory, control: str, realtime: bool = False) -> dict:
     d = tmp_path_factory.mktemp(f"tlog-{control}")
     mission = d / "hop.yaml"
     mission.write_text(MISSION)
     report = d / "r.json"
     p = subprocess.run([sys.executable, "-m", "offboard", "--mission", str(mission), "--sim", "embedded",
                         "--control", control, "--log", str(d / "log"), "--plot", str(d / "plots"),
-                        "--quiet", "--report-json", str(report)],
-                       cwd=ROOT, capture_output=True, text=True, timeout=120,
+                        "--quiet", "--report-json", str(report), *(["--realtime"] if realtime else [])],
+                       cwd=ROOT, capture_output=True, text=True, timeout=120, check=False,
                        env=dict(os.environ, PYTHONPATH=str(ROOT)))
     assert p.returncode == 0, p.stderr
     r = json.loads(report.read_text())
-    assert r["completed"] and r["link"]["lockstep"]
+    assert r["completed"] and r["link"]["lockstep"] is not realtime
     base = f"hop-tracking-{control}-none-s0"
     return {"dir": d, "mission": mission, "report": r, "csv": d / "log" / f"{base}.csv",
             "tlog": d / "log" / f"{base}.tlog"}
@@ -58,7 +59,7 @@ def flight(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def rates_flight(tmp_path_factory):
-    return _fly(tmp_path_factory, "rates")
+    return _fly(tmp_path_factory, "rates", realtime=True)
 
 
 @pytest.fixture(scope="module")
@@ -104,6 +105,7 @@ def test_rates_tlog_rebuilds_the_csv_of_the_same_flight(rates_flight, vehicle):
     c = tl.columns
     assert tl.control == "rates"
     assert len(c["t_s"]) == len(csv["t_s"]) > 500
+    assert tl.notes == []
     np.testing.assert_array_equal(c["phase"], csv["phase"])
     np.testing.assert_allclose(c["t_s"], csv["t_s"], rtol=0, atol=1e-9)
     for k in (*COLUMNS[2:15], "ref_n_m", "ref_e_m", "ref_d_m"):
@@ -156,7 +158,7 @@ def test_plot_flight_tool_reads_a_tlog(flight, tmp_path):
     def run(log, *extra):
         return subprocess.run([sys.executable, str(ROOT / "tools" / "plot_flight.py"), str(log),
                                "--out", str(tmp_path / log.stem), *extra],
-                              cwd=ROOT, capture_output=True, text=True, timeout=60)
+                              cwd=ROOT, capture_output=True, text=True, timeout=60, check=False)
 
     # the mission name comes from the file name; hop is no shipped mission: say so, no error.png
     p = run(flight["tlog"])
