@@ -299,7 +299,12 @@ def test_cli_flight_and_campaign(tmp_path, vehicle, capsys):
                                            "campaign.png"]
     assert all(Path(p).exists() for p in out)
     assert plot_flight.controller_from_name(log) == "paper"
-    assert plot_flight.rates_limits("tracking") == (6.0, 0.02)
+    # the tool reads the rates-interface limits from the config as the controller does
+    from offboard.controllers import make_controller
+
+    mpc = make_controller("tracking", vehicle, "rates")
+    assert plot_flight.rates_limits("tracking") == (mpc.rate_lim, mpc.thr_min)
+    assert plot_flight.rates_limits("paper") == (None, 0.0)
 
 
 def test_cli_bad_file_one_line_exit_2(tmp_path):
