@@ -186,18 +186,20 @@ def mutated_frame(draw):
 
 
 @FUZZ
-@given(datagrams=st.lists(st.one_of(st.binary(max_size=300), mutated_frame()), min_size=1, max_size=12),
+@given(datagrams=st.lists(st.tuples(st.one_of(st.binary(max_size=300), mutated_frame()), st.integers(0, 30)),
+                          min_size=1, max_size=12),
        link=st.sampled_from([GCS, API]))
 def test_random_and_mutated_datagrams_never_hurt_the_vehicle(hovering, datagrams, link):
     core, cl = fresh(hovering)
     codec = LinkCodec(1, 1)
     before = dict(core.rejections)
     out, errors, valid = [], [], 0
-    for d in datagrams:
+    for d, steps in datagrams:  # (datagram, ms of physics after it)
         dec = LinkCodec(1, 1).decode(d)
         errors += dec.errors
         valid += len(dec.messages)
         out += feed(core, codec, d, link)
+        out += core.advance(steps)
         assert set(dec.errors) <= set(BAD_KINDS)
     for kind in set(errors):  # every frame the codec refused is counted under its kind
         assert core.rejections[kind] - before.get(kind, 0) == errors.count(kind), kind

@@ -15,8 +15,12 @@ good frame addressed to the vehicle is drawn again).
 
 The default command flies the mission twice through simbridge in lockstep (a subprocess)
 and ``offboard``'s MAVLink client (in this process): once clean, once while ``send`` floods
-both simbridge links from the start of the mission phase; it prints RMSE, datagrams/s and
-simbridge's VmRSS before/after. A benchmark: it reports numbers and asserts nothing.
+both simbridge links from the start of the mission phase (``--count`` datagrams, or with
+``--continuous`` until the landing); it prints RMSE, datagrams/s, the datagrams the kernel
+dropped at simbridge's sockets and simbridge's VmRSS before/after. In lockstep the client
+re-sends a setpoint that got no answer (``resending_flight_class``; ``--shipped-client``
+also flies the client as shipped); ``--realtime`` runs simbridge at x1 with the shipped
+client instead. A benchmark: it reports numbers and asserts nothing.
 """
 
 from __future__ import annotations
@@ -288,7 +292,7 @@ def udp_drops(ports: list[int]) -> int:
 
 
 def fly(mission_name: str, *, flood_count: int = 0, seed: int = 0, controller_name: str = "tracking",
-        control: str = "motors", resend: bool = True, continuous: bool = False) -> dict:
+        control: str = "motors", resend: bool = True, continuous: bool = False, realtime: bool = False) -> dict:
     """Fly ``mission_name`` through a lockstep simbridge subprocess; with ``flood_count``, a
     flooder process hits both of simbridge's links from the start of the mission phase.
     Returns the flight report plus ``flood`` (the flooder's figures) and simbridge's RSS."""
@@ -304,7 +308,8 @@ def fly(mission_name: str, *, flood_count: int = 0, seed: int = 0, controller_na
     gcs_sink.bind(("127.0.0.1", 0))
     sim = subprocess.Popen(
         [sys.executable, "-m", "simbridge", "--udp", str(gcs_sink.getsockname()[1]), "--api-udp", str(tr.port),
-         "--gcs-local-port", "0", "--api-local-port", "0", "--lockstep", "--seed", str(seed)],
+         "--gcs-local-port", "0", "--api-local-port", "0", "--seed", str(seed),
+         *(["--speed-factor", "1"] if realtime else ["--lockstep"])],
         cwd=ROOT, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     flooder = None
     out: dict = {}
@@ -330,9 +335,9 @@ def fly(mission_name: str, *, flood_count: int = 0, seed: int = 0, controller_na
                     flooder.stdin.write("go\n")
                     flooder.stdin.flush()
 
-        cls = resending_flight_class() if resend else MavlinkFlight
+        cls = resending_flight_class() if resend and not realtime else MavlinkFlight
         flight = cls(tr, load_mission(mission_name), make_controller(controller_name, vehicle, control),
-                     vehicle, lockstep=True, seed=seed, progress=progress)
+                     vehicle, lockstep=not realtime, seed=seed, progress=progress)
         try:
             f, code = flight.run()
             out.update(f.report)
@@ -371,6 +376,8 @@ def fly(mission_name: str, *, flood_count: int = 0, seed: int = 0, controller_na
 def _summary(r: dict) -> str:
     if "rmse_m" in r:
         s = f"RMSE norm {r['rmse_m']['norm'] * 1e3:.4f} mm, completed {r['completed']}, wall {r['wall_time_s']:.1f} s"
+        if not r["completed"]:
+            s += f" ({r.get('abort_reason')}; landed and disarmed: {r.get('vehicle_landed_disarmed')})"
     else:
         s = f"FAILED: {r.get('flight_error')}"
     s += f", simbridge VmRSS {r.get('rss_kb_before', 0) / 1024:.1f} -> {r['rss_kb_after'] / 1024:.1f} MiB"
@@ -396,6 +403,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--mission", default="helix")
     ap.add_argument("--continuous", action="store_true", help="flood from the mission start to the landing")
     ap.add_argument("--shipped-client", action="store_true", help="also fly the client as shipped (no re-send)")
+    ap.add_argument("--realtime", action="store_true",
+                    help="simbridge in real time (x1) and the shipped client, instead of lockstep")
     ap.add_argument("--count", type=int, default=200_000)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
@@ -408,11 +417,13 @@ def main(argv: list[str] | None = None) -> int:
             until = _stdin_has_line if args.until_stop else None
         print(json.dumps(send(args.port, args.count, args.seed, pool=pool, until=until)), flush=True)
         return 0
-    clean = fly(args.mission, seed=args.seed)
+    rt = args.realtime
+    clean = fly(args.mission, seed=args.seed, realtime=rt)
     print(f"clean:   {_summary(clean)}", flush=True)
-    runs = [("flooded", True)] + ([("flooded, shipped client", False)] if args.shipped_client else [])
+    runs = [("flooded", not rt)] + ([("flooded, shipped client", False)] if args.shipped_client and not rt else [])
     for label, resend in runs:
-        r = fly(args.mission, flood_count=args.count, seed=args.seed, resend=resend, continuous=args.continuous)
+        r = fly(args.mission, flood_count=args.count, seed=args.seed, resend=resend, continuous=args.continuous,
+                realtime=rt)
         print(f"{label}: {_summary(r)}", flush=True)
         if r.get("completed") and "rmse_m" in r:
             a, b = clean["rmse_m"]["norm"], r["rmse_m"]["norm"]
