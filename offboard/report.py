@@ -140,8 +140,9 @@ def render(report: dict) -> Table:
     t.add_row("RMSE (% of extent)", fmt(p["x"], 3), fmt(p["y"], 3), fmt(p["z"], 3), "")
     if "step" in report:
         s = report["step"]
-        t.add_row("settling time 2 % (s)", *(fmt(s[a]["settling_time_s"], 3) for a in AXES), "")
-        t.add_row("overshoot (%)", *(fmt(s[a]["overshoot_pct"], 3) for a in AXES), "")
+        # an axis without a step has no entry: shown as "-"
+        t.add_row("settling time 2 % (s)", *(fmt(s[a]["settling_time_s"], 3) if a in s else "-" for a in AXES), "")
+        t.add_row("overshoot (%)", *(fmt(s[a]["overshoot_pct"], 3) if a in s else "-" for a in AXES), "")
     st = report["solve_time_ms"]
     t.add_row("max error (m)", "", "", "", fmt(report["max_error_m"]))
     t.add_row("solve time ms (median / p99 / max)", "", "", "",

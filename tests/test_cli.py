@@ -47,3 +47,14 @@ def test_invalid_yaml_is_one_line(tmp_path):
     p = run("--mission", str(bad), "--quiet")
     assert p.returncode == 2
     assert p.stderr.strip().startswith("offboard-mpc: error: broken.yaml: invalid YAML")
+
+
+def test_step_mission_stepping_one_axis_prints_its_table(tmp_path):
+    m = tmp_path / "ystep.yaml"
+    m.write_text("name: ystep\nduration_s: 4.0\ntrajectory:\n  type: steps\n  start_ned_m: [0.0, 0.0, -1.0]\n"
+                 "  steps:\n    - {time_s: 0.5, axis: y, delta_m: 0.5}\n")
+    p = run("--mission", str(m), "--sim", "inprocess", "--control", "motors")
+    assert p.returncode == 0, p.stderr
+    row = next(ln for ln in p.stdout.splitlines() if "settling time" in ln)
+    cells = [c.strip() for c in row.split("│") if c.strip()]
+    assert cells[1] == "-" and cells[3] == "-" and float(cells[2]) > 0, row  # only y stepped
