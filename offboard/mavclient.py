@@ -14,6 +14,19 @@ its command in between). In lockstep (see docs/simbridge.md) each setpoint advan
 simulation by one quantum and the client waits for the state stamped at its end, so a run
 is deterministic; in real time (any speed factor) ticks follow the telemetry, and ticks the
 client could not serve in time are counted as deadline misses.
+
+Impaired links (simbridge ``--link-*``, or a real radio): every command is retried until its
+ACK comes (as MAVSDK), parameter reads up to five times, and in real time the stream rates
+are read back (GET_MESSAGE_INTERVAL) and set again until they are right. The two loop
+streams are set in one datagram, so that they keep one phase (the state is the older of the
+two samples). The loop delay is measured with TIMESYNC: a request rides in the datagram of
+every ``TIMESYNC_EVERY``-th setpoint with ``ts1`` = the stamp of the state that setpoint was
+computed from, and the vehicle answers ``tc1`` = its clock when it arrived, so ``tc1 - ts1``
+is the age of the state when the command acts (both links' delays, the client's own time,
+in vehicle time, so the speed factor does not matter). Its running median is given to a
+controller that can compensate (``set_state_delay``; the controller is then called with
+the time the command will act, the state stamp plus that delay), as the in-process runner
+does for ``--latency-ms``. Lockstep sends no TIMESYNC: there the delay is zero.
 """
 
 from __future__ import annotations
@@ -48,6 +61,9 @@ ROOT = Path(__file__).resolve().parent.parent
 UNUSED_STREAMS = (M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_HIGHRES_IMU, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
                   M.MAVLINK_MSG_ID_ODOMETRY, M.MAVLINK_MSG_ID_ALTITUDE, M.MAVLINK_MSG_ID_VFR_HUD,
                   M.MAVLINK_MSG_ID_GPS_RAW_INT, M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED)
+TIMESYNC_EVERY = 5  # ticks between TIMESYNC requests (20 Hz at a 10 ms quantum)
+DELAY_SAMPLES = 15  # running median over this many TIMESYNC round trips
+DELAY_RETUNE_S = 1.0  # vehicle time between two changes of the controller's delay
 
 
 class FlightError(RuntimeError):
@@ -191,6 +207,8 @@ class LinkFigures:
     deadline_misses: int = 0
     ticks: int = 0
     jitter_ms: list = field(default_factory=list)
+    delay_ms: list = field(default_factory=list)  # TIMESYNC loop delays (state stamp -> command arrival)
+    stream_retries: int = 0
 
 
 class MavlinkFlight:
@@ -199,7 +217,7 @@ class MavlinkFlight:
                  disturbance_name: str = "none", seed: int = 0, heartbeat_timeout_s: float = 10.0,
                  progress: Callable[[float], None] | None = None, tlog: Tlog | None = None,
                  csv_path: Path | None = None, wait_timeout_s: float = 5.0, keep_records: bool = False,
-                 on_step: Callable | None = None):
+                 on_step: Callable | None = None, compensate_delay: bool = True):
         self.tr, self.mission, self.ctrl, self.vehicle = transport, mission, controller, vehicle
         self.lockstep, self.q = lockstep, quantum_s
         self.dist_name, self.seed = disturbance_name, seed
@@ -213,6 +231,12 @@ class MavlinkFlight:
         self.rows: list = []
         self.notes: list[str] = []
         self.interrupted = False
+        self.compensate_delay = compensate_delay and not lockstep
+        self.intervals: dict[int, int] = {}  # MESSAGE_INTERVAL answers: msg id -> us
+        self._ts_pending: dict[int, None] = {}  # ts1 of our TIMESYNC requests not yet answered
+        self.delay_s: float | None = None  # median loop delay measured
+        self.applied_delay_s = 0.0  # what the controller compensates
+        self._delay_set_t = -1e9
 
     # -- I/O helpers -----------------------------------------------------------------
     def _send(self, data: bytes) -> None:
@@ -220,10 +244,24 @@ class MavlinkFlight:
         if self.tlog:
             self.tlog.write(data)
 
+    def _send_together(self, frames: list[bytes]) -> None:
+        """Several frames in one datagram: a lossy link delivers all of them or none."""
+        self.tr.send(b"".join(frames))
+        if self.tlog:
+            for f in frames:  # one time stamp per frame, as .tlog readers expect
+                self.tlog.write(f)
+
     def _pump(self, timeout_s: float) -> None:
         now = time.monotonic()
         for d in self.tr.recv(timeout_s):
             msgs = self.link.receive(d, now)
+            for m in msgs:
+                t = m.get_type()
+                if t == "MESSAGE_INTERVAL":
+                    self.intervals[m.message_id] = m.interval_us
+                elif t == "TIMESYNC" and m.tc1 != 0 and m.ts1 in self._ts_pending:
+                    del self._ts_pending[m.ts1]  # a duplicate of the answer is not a second sample
+                    self.figs.delay_ms.append((m.tc1 - m.ts1) / 1e6)
             if self.tlog:
                 for m in msgs:
                     self.tlog.write(bytes(m.get_msgbuf()))
@@ -256,7 +294,15 @@ class MavlinkFlight:
     def _tick(self, cmd: Command | None) -> tuple[float, np.ndarray]:
         """Send one setpoint, then wait for the state of the next tick."""
         t_before = self._state_t()
-        self._send(self._setpoint(cmd, t_before or 0.0))
+        sp = self._setpoint(cmd, t_before or 0.0)
+        if not self.lockstep and t_before is not None and self.figs.ticks % TIMESYNC_EVERY == 0:
+            ts1 = int(round(t_before * 1e9))
+            if len(self._ts_pending) > 64:  # answers lost: forget the oldest
+                del self._ts_pending[next(iter(self._ts_pending))]
+            self._ts_pending[ts1] = None
+            self._send_together([sp, self.link.pack(M.MAVLink_timesync_message(0, ts1))])
+        else:
+            self._send(sp)
         self.figs.ticks += 1
         target = (t_before or 0.0) + self.q - 5e-4
         self._wait(lambda: (self._state_t() or -1.0) >= target, self.wait_timeout, "the next vehicle state")
@@ -305,7 +351,7 @@ class MavlinkFlight:
                               f"quadrotor (MAV_AUTOPILOT_PX4 = 12, MAV_TYPE_QUADROTOR = 2)")
         # parameters: the thrust curve and hover thrust tell how to scale commands
         for name in ("MPC_THR_HOVER", "THR_MDL_FAC"):
-            for _ in range(3):
+            for _ in range(5):
                 self._send(link.param_read(name))
                 try:
                     self._wait(lambda: name in link.params, 1.0, f"parameter {name}")
@@ -318,15 +364,7 @@ class MavlinkFlight:
             h = link.params["MPC_THR_HOVER"]
             if 0.02 < h < 0.98:  # max thrust from the vehicle's own hover thrust
                 self.ctrl.T_max = self.vehicle.weight_N / h
-        # the loop's inputs at the loop rate (in lockstep they come at every quantum anyway);
-        # high-rate streams the controller does not read are switched off on this link
-        for msg_id in (M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED):
-            if self.lockstep:  # they come at the end of every quantum: no second copy
-                self._send(link.command_long(M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, -1))
-            else:
-                self._send(link.message_interval(msg_id, 1.0 / self.q))
-        for msg_id in UNUSED_STREAMS:
-            self._send(link.command_long(M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, -1))
+        self._set_streams()
         # the setpoint stream (proof of life) before arming and OFFBOARD, as PX4 requires
         self._send(self._setpoint(None, 0.0))
         self._wait(lambda: link.state() is not None, self.wait_timeout, "attitude and local position")
@@ -335,10 +373,70 @@ class MavlinkFlight:
             self._tick(None)
         if not link.vehicle.armed:
             self._command(lambda: link.command_long(M.MAV_CMD_COMPONENT_ARM_DISARM, 1), M.MAV_CMD_COMPONENT_ARM_DISARM)
+        # the take-off plan precomputes its reference (tenths of a second of wall time, longer
+        # on a busy machine): before OFFBOARD, where a pause in the stream is harmless; in
+        # OFFBOARD it would be COM_OF_LOSS_T / speed factor away from the failsafe
+        t, x = link.state()
+        self.ctrl.reset()
+        self.plan = FlightPlan(self.mission, self.ctrl, x[0:3].copy(), t)
         self._command(lambda: link.set_mode(*MODE_OFFBOARD), M.MAV_CMD_DO_SET_MODE)
         self._wait_mode("OFFBOARD")
         exit_code = self._fly(wall0)
         return self._finish(wall0), exit_code
+
+    def _set_streams(self) -> None:
+        """The loop's inputs at the loop rate (in lockstep they come at the end of every quantum
+        anyway, so their interval streams are off); high-rate streams the controller does not
+        read are off on this link. In real time the rates are read back and set again until
+        right (an impaired link loses commands and ACKs)."""
+        link = self.link
+        loop_ids = (M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
+        loop_us = -1 if self.lockstep else int(round(self.q * 1e6))
+        want = {mid: loop_us for mid in loop_ids} | {mid: -1 for mid in UNUSED_STREAMS}
+        for attempt in range(1 if self.lockstep else 8):
+            wrong = [mid for mid in want if self.intervals.get(mid) != want[mid]]
+            if not wrong:
+                return
+            if attempt:
+                self.figs.stream_retries += 1
+            if any(mid in wrong for mid in loop_ids):  # both at once: one datagram, one phase
+                self._send_together([link.command_long(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, loop_us)
+                                     for mid in loop_ids])
+            for mid in wrong:
+                if mid not in loop_ids:
+                    self._send(link.command_long(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, -1))
+            if self.lockstep:
+                return
+            for mid in want:
+                self.intervals.pop(mid, None)
+            self._send_together([link.command_long(M.MAV_CMD_GET_MESSAGE_INTERVAL, mid) for mid in want])
+            try:
+                self._wait(lambda: all(mid in self.intervals for mid in want), 0.5, "MESSAGE_INTERVAL")
+            except FlightError:
+                pass  # some answers lost: what came is checked, the rest asked again
+        wrong = [mid for mid in want if self.intervals.get(mid) != want[mid]]
+        if wrong:
+            self.notes.append(f"stream intervals not confirmed for message ids {wrong}")
+
+    def _measured_delay(self) -> float | None:
+        d = self.figs.delay_ms[-DELAY_SAMPLES:]
+        return None if not d else max(0.0, float(np.median(d))) / 1e3
+
+    def _retune_delay(self, t: float, first: bool = False) -> None:
+        """Give the controller the measured loop delay in whole control periods (below half a
+        period nothing changes), at most once per ``DELAY_RETUNE_S``."""
+        if not self.compensate_delay or not hasattr(self.ctrl, "set_state_delay"):
+            return
+        d = self._measured_delay()
+        if d is None:
+            return
+        self.delay_s = d
+        period = self.ctrl.period_s
+        q = round(d / period) * period  # whole control periods, as the controller predicts
+        if q != self.applied_delay_s and (first or t - self._delay_set_t >= DELAY_RETUNE_S):
+            self.ctrl.set_state_delay(q)
+            self.applied_delay_s = q
+            self._delay_set_t = t
 
     def _wait_mode(self, name: str) -> None:
         t0 = self._state_t() or 0.0
@@ -350,8 +448,8 @@ class MavlinkFlight:
     def _fly(self, wall0: float) -> int:
         link, ctrl = self.link, self.ctrl
         t, x = link.state()
-        ctrl.reset()
-        self.plan = plan = FlightPlan(self.mission, ctrl, x[0:3].copy(), t)
+        self._retune_delay(t, first=True)
+        plan = self.plan
         every = max(1, int(round(ctrl.period_s / self.q)))
         self.solve_times, self.saturated, self.fallbacks = [], 0, 0
         self.t_first = t
@@ -371,7 +469,9 @@ class MavlinkFlight:
                     if last_ctrl_t is not None:
                         self.figs.jitter_ms.append(abs((t - last_ctrl_t) - ctrl.period_s) * 1e3)
                     last_ctrl_t = t
-                    cmd = ctrl.update(t, x, plan.ref)
+                    self._retune_delay(t)
+                    # the command acts once the loop delay is over: ask for that instant
+                    cmd = ctrl.update(t + self.applied_delay_s, x, plan.ref)
                     self.solve_times.append(cmd.solve_time_s)
                     self.saturated += int(cmd.saturated)
                     self.fallbacks += int(cmd.status != "ok")
@@ -436,6 +536,12 @@ class MavlinkFlight:
             "deadline_misses": self.figs.deadline_misses,
             "deadline_miss_pct": 100.0 * self.figs.deadline_misses / max(1, self.figs.ticks),
             "ticks": self.figs.ticks,
+            "loop_delay_ms": (None if not self.figs.delay_ms else
+                              {"median": float(np.median(self.figs.delay_ms)),
+                               "p95": float(np.percentile(self.figs.delay_ms, 95)),
+                               "samples": len(self.figs.delay_ms)}),
+            "delay_compensated_ms": 1e3 * self.applied_delay_s,
+            "stream_retries": self.figs.stream_retries,
         }
         report["vehicle_landed_disarmed"] = not self.link.vehicle.armed
         if self.notes:

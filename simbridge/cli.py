@@ -3,9 +3,15 @@
     simbridge [--udp 14550] [--api-udp 14540] [--vehicle paper_quad] [--speed-factor K]
               [--lockstep [--lockstep-step-ms 10]] [--instance N] [--bind 127.0.0.1]
               [--disturbance NAME] [--seed N] [--sim-config NAME]
+              [--link-loss P] [--link-latency MS] [--link-jitter MS] [--link-duplicate P]
+              [--link-reorder P]
 
 Bad arguments or configs print one line naming the file and key and exit 2. SIGINT and
-SIGTERM stop it cleanly (exit 0) after a one-line summary on stderr.
+SIGTERM stop it cleanly (exit 0) after a one-line summary on stderr. SIGUSR1 toggles a cut of
+everything the vehicle receives (both links), with a line on stderr each time.
+
+``--link-*`` values are ``V`` (both directions) or ``RECEIVE,SEND`` (what the vehicle
+receives, what it sends); see ``simbridge.impair``. They need real time (not --lockstep).
 """
 
 from __future__ import annotations
@@ -55,7 +61,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--disturbance", default=None, help="disturbance config name (configs/disturbances)")
     p.add_argument("--seed", type=int, default=0, help="seed of every random generator")
     p.add_argument("--sim-config", default=None, help="home / telemetry config (configs/simbridge)")
+    g = p.add_argument_group("impaired links (both links; V for both directions or RECEIVE,SEND as seen "
+                             "from the vehicle; simulated time; real time only; seeded by --seed)")
+    g.add_argument("--link-loss", default="0", metavar="P", help="probability a datagram is lost")
+    g.add_argument("--link-latency", default="0", metavar="MS", help="one-way delay, ms of simulated time")
+    g.add_argument("--link-jitter", default="0", metavar="MS", help="delay spread: latency +/- uniform(MS)")
+    g.add_argument("--link-duplicate", default="0", metavar="P", help="probability a datagram arrives twice")
+    g.add_argument("--link-reorder", default="0", metavar="P",
+                   help="probability a datagram swaps places with the next one")
     return p
+
+
+def impairments(args):
+    """(vehicle-receive, vehicle-send) specs from the --link-* flags; ValueError names the flag."""
+    from .impair import specs_from_flags
+
+    specs = specs_from_flags(args.link_loss, args.link_latency, args.link_jitter, args.link_duplicate,
+                             args.link_reorder)
+    if args.lockstep:
+        for flag, attr in (("--link-loss", "loss"), ("--link-latency", "latency_s"), ("--link-jitter", "jitter_s"),
+                           ("--link-duplicate", "duplicate"), ("--link-reorder", "reorder")):
+            if any(getattr(sp, attr) for sp in specs):
+                raise ValueError(f"{flag} cannot be used with --lockstep (its contract needs every state "
+                                 f"to arrive and its time moves only with setpoints); use --speed-factor")
+    return specs
 
 
 def make_bridge(args):
@@ -69,6 +98,7 @@ def make_bridge(args):
         raise ValueError(f"--instance {args.instance} not in 0..200")
     if not 1 <= args.lockstep_step_ms <= 1000:
         raise ValueError(f"--lockstep-step-ms {args.lockstep_step_ms} not in 1..1000")
+    specs = impairments(args)
     vehicle = load_vehicle(args.vehicle)
     sim = load_sim_config(args.sim_config) if args.sim_config else SimConfig()
     disturbance = None
@@ -100,14 +130,29 @@ def make_bridge(args):
         api_remote_port=(14540 + i) if args.api_udp is None else args.api_udp,
         speed_factor=args.speed_factor,
         lockstep=args.lockstep,
+        impairments=specs,
+        impair_seed=args.seed,
     )
     return bridge
+
+
+def _toggle_cut(bridge) -> None:
+    core = bridge.core
+    bridge.set_cut(not bridge.cut)
+    if bridge.cut:
+        last = "none" if core.last_sp_us is None else f"{core.last_sp_us * 1e-6:.3f} s"
+        print(f"simbridge: link cut: the vehicle receives nothing (t={core.time_s:.3f} s, last setpoint "
+              f"t={last})", file=sys.stderr, flush=True)
+    else:
+        print(f"simbridge: link restored (t={core.time_s:.3f} s, {bridge.cut_count} datagrams cut so far)",
+              file=sys.stderr, flush=True)
 
 
 async def _serve(bridge) -> None:
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, bridge.stop)
+    loop.add_signal_handler(signal.SIGUSR1, _toggle_cut, bridge)
     await bridge.open()
     # The 1 kHz loop allocates a few thousand short-lived messages per second; move the
     # startup objects out of the collector's way so that full collections stay short.
@@ -138,6 +183,11 @@ def main(argv: list[str] | None = None) -> int:
         file=sys.stderr,
         flush=True,
     )
+    from .impair import DIRECTION_NAMES, RX, TX
+
+    if bridge.impaired or bridge.cut_count:
+        parts = [f"{DIRECTION_NAMES[d]} {bridge.impair_stats(d).summary()}" for d in (RX, TX)]
+        print(f"simbridge: link impairments: {'; '.join(parts)}", file=sys.stderr, flush=True)
     return 0
 
 

@@ -15,6 +15,14 @@ The adapter owns the clocks (the core has none):
   enabled stream goes out once per wall second at the frozen time (``keepalive``); and a
   HEARTBEAT is sent whenever none went out for a wall second, so that clients which do not
   know about lockstep (heartbeat timeouts of 3 s) stay connected at any setpoint rate.
+
+Impaired links (``simbridge.impair``, real time only): each link direction may have its own
+``LinkImpairment``; datagrams the vehicle receives are offered to the receive model at the
+simulated time they arrive and processed (partner learning included) when due, datagrams it
+sends are offered at the simulated time they are produced and go out when due. Delays are in
+simulated time, so they scale with the speed factor, as the vehicle's timeouts do. A "cut"
+(``set_cut``; the CLI toggles it on SIGUSR1) drops everything the vehicle would receive,
+datagrams already in flight included, until it is lifted.
 """
 
 from __future__ import annotations
@@ -26,6 +34,7 @@ from dataclasses import dataclass, field
 
 from .codec import LinkCodec
 from .core import API, GCS, LINK_NAMES, VehicleCore
+from .impair import DIRECTION_NAMES, RX, TX, DeliveryQueue, ImpairSpec, ImpairStats, LinkImpairment, impair_rng
 
 LATE_TOLERANCE_S = 0.005
 LOCKSTEP_IDLE_S = 0.5
@@ -60,10 +69,12 @@ class _Endpoint(asyncio.DatagramProtocol):
         self.transport = transport
 
     def datagram_received(self, data: bytes, addr) -> None:
+        self.bridge.on_wire(self.link, data, addr)
+
+    def learn(self, addr) -> None:
         if not self.partner_learned:
             self.remote = addr[:2]
             self.partner_learned = True
-        self.bridge.on_datagram(self.link, data)
 
     def error_received(self, exc) -> None:  # e.g. ICMP port unreachable before a client listens
         self.bridge.stats.tx_errors += 1
@@ -88,9 +99,25 @@ class UdpBridge:
         remote_host: str | None = None,
         speed_factor: float = 1.0,
         lockstep: bool = False,
+        impairments: tuple[ImpairSpec, ImpairSpec] | None = None,
+        impair_seed: int = 0,
     ):
+        """``impairments``: (vehicle-receive, vehicle-send) specs applied on both links, each
+        link direction with its own generator derived from ``impair_seed``."""
         if not speed_factor > 0:
             raise ValueError("speed_factor must be > 0")
+        specs = impairments or (ImpairSpec(), ImpairSpec())
+        if lockstep and any(sp.active for sp in specs):
+            raise ValueError("link impairments need real time: in lockstep every state must arrive")
+        self.impair_specs = specs
+        # models[link][direction]; None = that direction is clean (no draws, no queue)
+        self.models = [[LinkImpairment(specs[d], impair_rng(impair_seed, link, d)) if specs[d].active else None
+                        for d in (RX, TX)] for link in (GCS, API)]
+        self.impaired = any(m is not None for pair in self.models for m in pair)
+        self._rxq = DeliveryQueue()  # items (link, data, addr)
+        self._txq = DeliveryQueue()  # items (link, data)
+        self.cut = False
+        self.cut_count = 0
         self.core = core
         self.bind_host = bind_host
         self.remote_host = remote_host or ("::1" if ":" in bind_host else "127.0.0.1")
@@ -125,18 +152,90 @@ class UdpBridge:
             f"{self.endpoints[link].remote[0]}:{self.endpoints[link].remote[1]}"
             for link in (GCS, API)
         ]
-        return f"sysid {self.core.sysid}, " + ", ".join(parts) + f", {mode}"
+        text = f"sysid {self.core.sysid}, " + ", ".join(parts) + f", {mode}"
+        for d in (RX, TX):
+            sp = self.impair_specs[d]
+            if sp.active:
+                text += (f", {DIRECTION_NAMES[d]} loss {sp.loss:g} latency {sp.latency_s * 1e3:g} ms jitter "
+                         f"{sp.jitter_s * 1e3:g} ms duplicate {sp.duplicate:g} reorder {sp.reorder:g}")
+        return text
+
+    # ------------------------------------------------------------------ impairments
+    def impair_stats(self, direction: int) -> ImpairStats:
+        """Both links' figures of one direction (``cut`` counts the receive side only)."""
+        tot = ImpairStats()
+        for link in (GCS, API):
+            m = self.models[link][direction]
+            if m is not None:
+                for k in ("offered", "lost", "duplicated", "reordered"):
+                    setattr(tot, k, getattr(tot, k) + getattr(m.stats, k))
+        if direction == RX:
+            tot.cut = self.cut_count
+        return tot
+
+    def set_cut(self, on: bool) -> None:
+        """Total loss of what the vehicle receives, on both links, while ``on``."""
+        self.cut = bool(on)
+
+    def _now_s(self) -> float:
+        return self.core.time_us * 1e-6
+
+    def on_wire(self, link: int, data: bytes, addr) -> None:
+        """A datagram arrived on a link's socket."""
+        if self.cut:
+            self.cut_count += 1
+            return
+        model = self.models[link][RX]
+        if model is None:
+            self._deliver(link, data, addr)
+            return
+        t = self._now_s()
+        # the payload is opaque to the model: the sender's address travels with the datagram
+        self._rxq.push([(td, (link, *p)) for td, p in model.submit(t, (data, addr))])
+        self._flush(t)
+
+    def _deliver(self, link: int, data: bytes, addr) -> None:
+        self.endpoints[link].learn(addr)
+        self.on_datagram(link, data)
+
+    def _flush(self, t: float) -> None:
+        """Release held datagrams that waited too long, then everything due by ``t``."""
+        for link in (GCS, API):
+            rx, tx = self.models[link]
+            if rx is not None:
+                self._rxq.push([(td, (link, *p)) for td, p in rx.release(t)])
+            if tx is not None:
+                self._txq.push([(td, (link, p)) for td, p in tx.release(t)])
+        for link, data in self._txq.pop_due(t):
+            self._sendto(link, data)
+        for link, data, addr in self._rxq.pop_due(t):
+            if self.cut:  # in flight when the link was cut: gone
+                self.cut_count += 1
+            else:
+                self._deliver(link, data, addr)
+
+    def _sendto(self, link: int, data: bytes) -> None:
+        ep = self.endpoints[link]
+        try:
+            ep.transport.sendto(data, ep.remote)
+            self.stats.tx_datagrams[link] += 1
+        except OSError:
+            self.stats.tx_errors += 1
 
     def _send(self, out: list) -> None:
+        impaired = False
         for link, msg in out:
             if msg.get_type() == "HEARTBEAT" and link == GCS:
                 self._last_heartbeat_wall = time.monotonic()
-            ep = self.endpoints[link]
-            try:
-                ep.transport.sendto(self.codecs[link].encode(msg), ep.remote)
-                self.stats.tx_datagrams[link] += 1
-            except OSError:
-                self.stats.tx_errors += 1
+            data = self.codecs[link].encode(msg)
+            model = self.models[link][TX]
+            if model is None:
+                self._sendto(link, data)
+            else:
+                self._txq.push([(td, (link, d)) for td, d in model.submit(self._now_s(), data)])
+                impaired = True
+        if impaired:
+            self._flush(self._now_s())
 
     def on_datagram(self, link: int, data: bytes) -> None:
         self.stats.rx_datagrams[link] += 1
@@ -189,6 +288,8 @@ class UdpBridge:
                 if late > LATE_TOLERANCE_S:
                     self.stats.late_steps += 1
                 self.stats.max_lateness_s = max(self.stats.max_lateness_s, late)
+                if self.impaired:  # what is due at this instant acts before the step
+                    self._flush(self._now_s())
                 self._send(core.advance(1))
                 self.stats.steps += 1
                 n += 1
