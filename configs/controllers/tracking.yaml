@@ -12,13 +12,20 @@ weights:
   terminal_factor: 10.0
 observer:
   enabled: true
-  time_constant_s: 0.1
+  time_constant_s: 0.1            # force (wind) estimate
+  # The torque estimate is slower: with unmodelled actuator lag and telemetry latency
+  # (30 ms + 20 ms) a 0.1 s torque estimate closes a fast loop through the observer and
+  # limit-cycles (circle_fast: 45 mm -> 5 mm RMSE with 1.0 s); torque disturbances here are slow.
+  torque_time_constant_s: 1.0
+  # thrust gain (a mass error) estimated with the force (Kalman filter); 0 = off
+  thrust_gain_time_constant_s: 0.3
 rates_interface:
   # body-rate setpoint bound: the loop's reference needs 8.3 rad/s at the top (thrust
   # direction turns fastest where the thrust is smallest); PX4's acro maximum is 720 deg/s
   rate_limit_rad_s: 12.0
   rate_input_scale_rad_s: 6.0   # normalizes the rate inputs in the cost
   thrust_min: 0.02
+  thrust_input_weight_factor: 4.0   # dT/T_max weighs like dW^2/W_max^2 on all 4 motors
   # the autopilot's rate loop (simbridge defaults): dw/dt = (k_p + k_ff) u - (k_p + k_r/I) w
   rate_p_per_s: [18.0, 18.0, 8.0]
   rate_ff_per_s: drag

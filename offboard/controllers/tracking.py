@@ -45,6 +45,14 @@ def _skew(v: np.ndarray) -> np.ndarray:
     ], axis=1)
 
 
+def _rotvec_quat(rv: np.ndarray) -> np.ndarray:
+    """Exp of a rotation vector (rad) as a unit quaternion (w, x, y, z)."""
+    a = float(np.linalg.norm(rv))
+    if a < 1e-12:
+        return np.array([1.0, *(0.5 * rv)])
+    return np.array([np.cos(a / 2), *(np.sin(a / 2) / a * rv)])
+
+
 class TrackingMPC:
     """``control="motors"``: inputs are per-motor W^2 / W_max^2. ``control="rates"``: inputs
     are normalized collective thrust (1.0 = all motors at max) and body-rate setpoints / the
@@ -70,6 +78,9 @@ class TrackingMPC:
         dob = cfg.sub("observer", {})
         self.dob_on = bool(dob.raw("enabled", True))
         self.dob_tau_s = dob.number("time_constant_s", 0.1, gt=0.0)
+        self.dob_tau_torque_s = dob.number("torque_time_constant_s", self.dob_tau_s, gt=0.0)
+        # thrust-gain estimate (0 = off): the time constant of its estimate at hover thrust
+        self.gain_tau_s = dob.number("thrust_gain_time_constant_s", 0.0, ge=0.0)
         self.state_delay_s = cfg.number("state_delay_s", 0.0, ge=0.0)
         self.qp_form = cfg.string("qp_form", "condensed", choices=("condensed", "sparse"))
         self.keep_qp = False
@@ -89,6 +100,10 @@ class TrackingMPC:
         self.rate_scale = rl.number("rate_input_scale_rad_s", 6.0, gt=0.0)
         self.thr_min = rl.number("thrust_min", 0.02, ge=0.0, le=1.0)
         self.T_max = p.max_thrust_N
+        if control == "rates":
+            # a collective-thrust change dT / T_max is the same dW^2 / W_max^2 on all four
+            # motors: the same weight as in motors mode is 4 x input
+            self.r_diag[0] *= rl.number("thrust_input_weight_factor", 4.0, gt=0.0)
         if control == "motors":
             self.u_scale = np.full(NU, self.w2max)
             self.u_lo = np.full(NU, self.w2min)
@@ -274,6 +289,8 @@ class TrackingMPC:
         self._construction: dict[int, str] = {}
         self.d_force = np.zeros(3)
         self.d_torque = np.zeros(3)
+        self.thrust_gain = 1.0
+        self._init_force_filter()
         self._x_seen_prev = None
         self.set_state_delay(self.state_delay_s)
         self.fallbacks = 0
@@ -301,6 +318,44 @@ class TrackingMPC:
                                x[10:13] - fr.omega[j]])
 
     # -- observer ------------------------------------------------------------------
+    def _init_force_filter(self) -> None:
+        """Kalman filter on s = (d_force (3, N), beta): the force residual of the
+        translational dynamics is r = m (a_meas - a_model) = d + beta (-T b3), i.e. an
+        external force plus an error beta of the thrust gain (a mass error is exactly such a
+        gain error: gravity is an acceleration, the thrust a force). Both random walks. With
+        beta held the filter is the first-order low-pass of ``time_constant_s`` (steady-state
+        gain k = dt / (tau + dt), q / r = k^2 / (1 - k)); beta gets the same relation for
+        ``thrust_gain_time_constant_s`` at hover thrust. In hover the split between d_z and
+        beta is not observable (only their sum is, and the sum is what the MPC uses); a
+        changing thrust vector separates them."""
+        dt = self.period_s
+        k = dt / (self.dob_tau_s + dt)
+        q_d = k * k / (1.0 - k)
+        if self.gain_tau_s > 0:
+            kb = dt / (self.gain_tau_s + dt)
+            q_b = kb * kb / (1.0 - kb) / self.vehicle.weight_N**2
+        else:
+            q_b = 0.0
+        self._kf_q = np.array([q_d, q_d, q_d, q_b])
+        self._kf_s = np.zeros(4)
+        # start from the steady-state variance of the force channel; beta known at 1
+        self._kf_P = np.diag([k, k, k, 0.0])  # steady-state force variance (r = 1); beta known
+
+    def _update_force(self, r: np.ndarray, phi: np.ndarray) -> None:
+        s, P = self._kf_s, self._kf_P
+        P[np.diag_indices(4)] += self._kf_q
+        H = np.zeros((3, 4))
+        H[:, 0:3] = np.eye(3)
+        H[:, 3] = phi
+        PHt = P @ H.T
+        S = H @ PHt + np.eye(3)
+        K = np.linalg.solve(S, PHt.T).T
+        s += K @ (r - H @ s)
+        P -= K @ H @ P
+        s[3] = min(max(s[3], -0.5), 1.0)  # thrust gain within [0.5, 2]
+        self.d_force = s[0:3].copy()
+        self.thrust_gain = 1.0 + s[3]
+
     def _observe(self, x: np.ndarray) -> None:
         x0 = self._x_seen_prev
         self._x_seen_prev = x.copy()
@@ -328,22 +383,47 @@ class TrackingMPC:
         else:
             al_model = self.rl_ku * u[1:4] - self.rl_kw * w_mid
         al_meas = (x[10:13] - x0[10:13]) / dt
-        k = dt / (self.dob_tau_s + dt)
-        self.d_force += k * (self.m * (a_meas - a_model) - self.d_force)
+        k = dt / (self.dob_tau_torque_s + dt)
+        self._update_force(self.m * (a_meas - a_model), -T * b3)
         self.d_torque += k * (self.I * (al_meas - al_model) - self.d_torque)
 
     def _predict(self, x13: np.ndarray, cmds: list) -> np.ndarray:
-        """Nominal model forward through the commands issued while the telemetry travelled."""
+        """Nominal model forward through the commands issued while the telemetry travelled,
+        with the observer's force, thrust-gain and torque estimates."""
+        if self.control == "rates":
+            return self._predict_rates(x13, cmds)
         x = np.concatenate([x13, np.zeros(4)])
-        R = quat.to_dcm(x13[6:10])
-        f = self.d_force
         tau = self.d_torque
+        beta = self.thrust_gain - 1.0
+        g0 = self.G[0]
         for w2 in cmds:
-            w = np.sqrt(np.clip(w2, self.w2min, self.w2max))
-            x = self._pred_plant.step(x, w, f, tau)
-            x = self._pred_plant.step(x, w, f, tau)
-        del R
+            w2 = np.clip(w2, self.w2min, self.w2max)
+            w = np.sqrt(w2)
+            for _ in range(2):
+                f = self.d_force - beta * float(g0 @ w2) * quat.to_dcm(x[6:10])[:, 2]
+                x = self._pred_plant.step(x, w, f, tau)
         return x[:13]
+
+    def _predict_rates(self, x13: np.ndarray, cmds: list) -> np.ndarray:
+        """``rates`` mode: the modelled rate loop (``_rate_loop_model``), exact per half
+        period, attitude by the exponential map, translation with the thrust gain."""
+        p, v, q, w = x13[0:3].copy(), x13[3:6].copy(), x13[6:10].copy(), x13[10:13].copy()
+        h = self.period_s / 2
+        decay = np.exp(-self.rl_kw * h)
+        g = np.array([0.0, 0.0, self.vehicle.gravity_m_s2])
+        for u in cmds:
+            w_inf = (self.rl_ku * u[1:4] + self.d_torque / self.I) / self.rl_kw
+            thrust = self.thrust_gain * u[0] * self.T_max
+            for _ in range(2):
+                w_new = w_inf + (w - w_inf) * decay
+                b3 = quat.to_dcm(q)[:, 2]
+                acc = g + (self.d_force - thrust * b3 - self.kt * v) / self.m
+                p += h * v + 0.5 * h * h * acc
+                v += h * acc
+                q = quat.multiply(q, _rotvec_quat(0.5 * (w + w_new) * h))
+                q /= np.linalg.norm(q)
+                w = w_new
+        return np.concatenate([p, v, q, w])
 
     # -- the step ------------------------------------------------------------------
     def update(self, t_s: float, x: np.ndarray, ref: Reference) -> Command:
@@ -357,7 +437,7 @@ class TrackingMPC:
         j = i - i0
         N = self.N
         self._observe(x)
-        if (self.delay_steps and self.control == "motors" and len(self._cmds) == self._cmds.maxlen
+        if (self.delay_steps and len(self._cmds) == self._cmds.maxlen
                 and np.all(np.isfinite(x))):
             x = self._predict(x, list(self._cmds)[1:])
         dx0 = self.error_state(x, fr, j)
@@ -370,6 +450,11 @@ class TrackingMPC:
         cdist[:, 3:6] = dt * self.d_force / self.m
         cdist[:, 9:12] = dt * self.d_torque / self.I
         ff = ff_w2[j:j + N]
+        if self.thrust_gain != 1.0:
+            # the thrust that makes the reference force with the estimated gain
+            dT = fr.thrust_N[j:j + N] * (1.0 / self.thrust_gain - 1.0)
+            ff = ff + (np.outer(dT, self.G_inv[:, 0]) if self.control == "motors"
+                       else np.outer(dT / self.T_max, [1.0, 0.0, 0.0, 0.0]))
         lb = ((self.u_lo - ff) / self.u_scale).ravel()
         ub = ((self.u_hi - ff) / self.u_scale).ravel()
         if self.keep_qp:  # for tools/bench_mpc.py: the same QP handed to another modelling tool
@@ -392,9 +477,9 @@ class TrackingMPC:
         self.last_inputs = res.x[nxv:]
         if res.info.status_val not in (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE,
                                        osqp.SolverStatus.OSQP_MAX_ITER_REACHED) or not np.all(np.isfinite(res.x)):
-            return self._fallback(t0, f"osqp: {res.info.status}", ff_w2[j])
+            return self._fallback(t0, f"osqp: {res.info.status}", ff[0])
         du = res.x[nxv:nxv + NU]
-        ua = ff_w2[j] + du * self.u_scale
+        ua = ff[0] + du * self.u_scale
         uc = np.clip(ua, self.u_lo, self.u_hi)
         saturated = bool(np.any(np.abs(uc - ua) > 1e-6 * self.u_scale))
         self._cmds.append(uc)
