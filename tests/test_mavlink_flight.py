@@ -112,7 +112,8 @@ def test_embedded_default_completes_and_leaves_no_process(tmp_path):
 
 
 def test_logs_csv_and_tlog(tmp_path):
-    r, p = mav_report(tmp_path, "--mission", "step", "--controller", "paper", "--log", str(tmp_path / "logs"))
+    r, p = mav_report(tmp_path, "--mission", "step", "--controller", "paper", "--control", "motors",
+                      "--log", str(tmp_path / "logs"))
     assert p.returncode == 0, p.stderr
     from offboard.logs import read_csv
 
