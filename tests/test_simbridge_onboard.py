@@ -75,6 +75,34 @@ def test_rate_controller_public_api_holds_rates_in_the_loop():
     assert all(0.0 <= u <= 1.0 for u in rc.motor_u)
 
 
+def _step_response(p, gains, sp=(0.0, 3.0, 0.0), t_s=0.3):
+    plant = Plant(p, 1e-3)
+    x = plant.hover_state((0, 0, -10.0))
+    rc = RateController(p, gains=gains)
+    trace = []
+    for _ in range(int(round(t_s / 1e-3))):
+        x = plant.step(x, rc.update(1e-3, sp, p.hover_thrust_normalized, x))
+        trace.append(x[11])
+    return np.array(trace)
+
+
+def test_rate_feedforward_cancels_rotational_drag():
+    """paper_quad's k_r / I is 13 /s: without PX4's rate FF the P term holds only
+    18 / (18 + 13) of a steady rate and the integrator (15 /s) takes seconds; with the
+    default FF = k_r / I the loop is first order, tau = 1 / (k_p + k_r / I) = 32 ms, which
+    the tracking MPC models (rates_interface)."""
+    from simbridge.onboard import Gains
+
+    p = load_vehicle("paper_quad")
+    tau = 1.0 / (18.0 + p.drag_rotational_N_m_s[1] / p.inertia_kg_m2[1])
+    w = _step_response(p, Gains())
+    k = int(round(tau / 1e-3)) - 1
+    assert w[k] == pytest.approx(3.0 * (1 - math.exp(-1)), rel=0.05)
+    assert w[-1] == pytest.approx(3.0, rel=0.02)  # (the integrator overshoots by ~1.4 %)
+    w0 = _step_response(p, Gains(rate_ff=(0.0, 0.0, 0.0)))
+    assert w0[-1] < 0.8 * 3.0  # PX4's default FF = 0: still lagging after 0.3 s
+
+
 def _frame(msg) -> bytes:
     return bytes(msg.pack(M.MAVLink(None, 255, 190)))
 

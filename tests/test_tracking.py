@@ -110,10 +110,10 @@ def test_flatness_is_well_defined_through_90_and_180_degrees():
     assert np.allclose(fr.omega[:, [0, 2]], 0.0, atol=1e-6)
 
 
-def _fly(mission, controller, disturbance="none", **kw):
+def _fly(mission, controller, disturbance="none", control="motors", **kw):
     v = load_vehicle("paper_quad")
     plant = kw.pop("plant", v)
-    return fly_inprocess(load_mission(mission), make_controller(controller, v), plant,
+    return fly_inprocess(load_mission(mission), make_controller(controller, v, control), plant,
                          make_disturbance(disturbance, plant, 0), disturbance_name=disturbance, **kw).report
 
 
@@ -135,9 +135,52 @@ def test_latency_is_compensated():
     assert r["completed"] and r["rmse_m"]["norm"] < 0.005 and r["latency_ms"] == 20.0
 
 
-def test_model_mismatch_still_completes():
+def test_loop_inverted_in_rates_mode():
+    """Through the autopilot's rate loop: it needs the rate-setpoint feedforward (the drag
+    k_r w is 0.83 N m at the top) and the MPC's model of that loop (measured 32 mm)."""
+    r = _fly("loop", "tracking", control="rates")
+    assert r["completed"] and r["max_tilt_deg"] > 170 and r["rmse_m"]["norm"] <= 0.06, r
+
+
+def test_latency_is_compensated_in_rates_mode():
+    r = _fly("helix", "tracking", control="rates", latency_s=0.02)
+    assert r["completed"] and r["rmse_m"]["norm"] < 0.005  # measured 0.1 mm
+
+
+def _mismatched_plant(mass=1.2, inertia=0.8, lag_s=0.03):
     v = load_vehicle("paper_quad")
-    plant = v.with_changes(mass_kg=1.2 * v.mass_kg, inertia_kg_m2=tuple(0.8 * i for i in v.inertia_kg_m2),
-                           motor_time_constant_s=0.03)
-    r = _fly("helix", "tracking", plant=plant, latency_s=0.02)
-    assert r["completed"] and r["rmse_m"]["norm"] < 0.03  # measured 7.4 mm (nominal 0.03 mm)
+    return v.with_changes(mass_kg=mass * v.mass_kg, inertia_kg_m2=tuple(inertia * i for i in v.inertia_kg_m2),
+                          motor_time_constant_s=lag_s)
+
+
+# measured (mm): helix 1.34 / 1.36, circle_fast 9.2 / 9.8 (motors / rates); nominal 0.03 and
+# 3.1 / 4.1; before the thrust-gain estimate and the slower torque observer: helix 8.4 mm,
+# circle_fast 67 mm in motors mode, both diverged in rates mode
+@pytest.mark.parametrize("mission, control, bound_m", [
+    ("helix", "motors", 0.003), ("helix", "rates", 0.003),
+    ("circle_fast", "motors", 0.015), ("circle_fast", "rates", 0.015),
+])
+def test_model_mismatch_mass_inertia_motor_lag_latency(mission, control, bound_m):
+    r = _fly(mission, "tracking", control=control, plant=_mismatched_plant(), latency_s=0.02)
+    assert r["completed"] and r["rmse_m"]["norm"] < bound_m, r["rmse_m"]
+
+
+@pytest.mark.parametrize("control", ["motors", "rates"])
+def test_motor_lag_with_latency_does_not_limit_cycle(control):
+    """Each alone was fine; 30 ms of unmodelled lag with 20 ms latency limit-cycled
+    (45 mm, hundreds of saturated steps) until the torque observer was slowed down and the
+    rates-mode thrust weighted like motors mode (measured 5.0 / 5.7 mm)."""
+    r = _fly("circle_fast", "tracking", control=control, plant=_mismatched_plant(1.0, 1.0), latency_s=0.02)
+    assert r["completed"] and r["rmse_m"]["norm"] < 0.01 and r["saturated_steps"] < 50, r
+
+
+def test_thrust_gain_estimate_finds_a_mass_error():
+    """A heavier plant is a thrust-gain error of the model (gravity is an acceleration):
+    the filter finds m_model / m_plant when the thrust vector changes (circle_fast)."""
+    v = load_vehicle("paper_quad")
+    plant = v.with_changes(mass_kg=1.2 * v.mass_kg)
+    c = make_controller("tracking", v)
+    r = fly_inprocess(load_mission("circle_fast"), c, plant, make_disturbance("none", plant, 0)).report
+    assert c.thrust_gain == pytest.approx(1 / 1.2, abs=0.01)
+    assert np.linalg.norm(c.d_force) < 0.05  # the rest is not mistaken for a force
+    assert r["completed"] and r["rmse_m"]["norm"] < 0.01  # measured 5.8 mm (22.7 without)

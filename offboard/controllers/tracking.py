@@ -334,16 +334,25 @@ class TrackingMPC:
         if self.gain_tau_s > 0:
             kb = dt / (self.gain_tau_s + dt)
             q_b = kb * kb / (1.0 - kb) / self.vehicle.weight_N**2
+            p_b = kb / self.vehicle.weight_N**2
         else:
-            q_b = 0.0
+            q_b = p_b = 0.0
+        # Cap on beta's variance (30 x its steady state at hover thrust): in hover beta is
+        # unobservable and its variance would grow without bound, so that a vertical gust
+        # then moves beta (helix with wind: 2.64 mm RMSE without the estimate, 2.99 uncapped,
+        # 2.84 capped; the cap does not bind on circle_fast, where beta is excited).
+        self._kf_pb_max = 30.0 * p_b
         self._kf_q = np.array([q_d, q_d, q_d, q_b])
         self._kf_s = np.zeros(4)
-        # start from the steady-state variance of the force channel; beta known at 1
         self._kf_P = np.diag([k, k, k, 0.0])  # steady-state force variance (r = 1); beta known
 
     def _update_force(self, r: np.ndarray, phi: np.ndarray) -> None:
         s, P = self._kf_s, self._kf_P
         P[np.diag_indices(4)] += self._kf_q
+        if P[3, 3] > self._kf_pb_max:
+            f = np.sqrt(self._kf_pb_max / P[3, 3])
+            P[3, :] *= f
+            P[:, 3] *= f
         H = np.zeros((3, 4))
         H[:, 0:3] = np.eye(3)
         H[:, 3] = phi
