@@ -1,4 +1,4 @@
-"""Tracking MPC beyond the paper (controller type ``tracking``; motors interface).
+"""Tracking MPC beyond the paper (controller type ``tracking``; motors or rates interface).
 
 - Reference from differential flatness (``offboard.flatness``): attitude, rates, thrust and
   torques along the mission, so the MPC only corrects errors.
@@ -8,9 +8,14 @@
 - Inputs: per-motor deviation of W^2 from the feedforward, normalized by W_max^2; the motor
   limits 0 <= W_i <= W_max become exact bounds on those inputs (the polytope on the wrench).
 - Offset-free: a disturbance observer estimates the external force (world) and torque (body)
-  from the equation error of the translational and rotational dynamics, low-pass filtered
-  (a steady-state Kalman filter for a random-walk disturbance); the estimate enters the
-  prediction as a known affine term, so a constant wind leaves no steady-state error.
+  from the equation error of the translational and rotational dynamics; the force together
+  with a thrust-gain error (a mass error is one) in a small Kalman filter, the torque
+  low-pass filtered. The estimates enter the prediction as known terms (the thrust gain
+  through the thrust feedforward), so a constant wind leaves no steady-state error.
+- Telemetry latency: the state seen is predicted forward through the commands sent since
+  (nominal model with the estimates; in ``rates`` mode with the modelled rate loop).
+- ``rates`` interface: the autopilot's rate loop is modelled from its gains
+  (``_rate_loop_model``), the inputs are collective thrust and rate setpoints.
 - OSQP in sparse form: the constraint matrix keeps a fixed sparsity pattern; each step only
   its values (``Ax``), the bounds and the initial state change. Reference and linearization
   are computed in vectorized chunks on the controller's time grid and cached.
