@@ -51,6 +51,7 @@ from offboard.link import MODE_HOLD, MODE_OFFBOARD, ClientLink
 from offboard.logs import record_row, write_csv
 from offboard.missions import Mission
 from offboard.runner import Flight, FlightPlan, build_report
+from simbridge import quat
 from simbridge.thrust_curve import ThrustCurve
 from simbridge.vehicle import VehicleParams
 
@@ -64,6 +65,7 @@ UNUSED_STREAMS = (M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_HIGHRES_IMU, M.MAV
 TIMESYNC_EVERY = 5  # ticks between TIMESYNC requests (20 Hz at a 10 ms quantum)
 DELAY_SAMPLES = 15  # running median over this many TIMESYNC round trips
 DELAY_RETUNE_S = 1.0  # vehicle time between two changes of the controller's delay
+MAX_EXTRAPOLATE_S = 0.05  # a sample older than the other by more is not carried forward
 
 
 class FlightError(RuntimeError):
@@ -274,8 +276,29 @@ class MavlinkFlight:
                 raise FlightError(f"timed out after {timeout_s:g} s waiting for {what}")
             self._pump(min(left, 0.05))
 
+    def _state(self) -> tuple[float, np.ndarray] | None:
+        """(vehicle time s, 13-state). Lockstep: the link's state (both samples stamped at the
+        end of the quantum). Real time: stamped by the newer of the attitude and position
+        samples, the older one carried forward over the gap (position by its velocity,
+        attitude by its rates), so that one lost datagram does not cost the loop a tick; a
+        gap over ``MAX_EXTRAPOLATE_S`` falls back to the older stamp."""
+        link = self.link
+        s = link.state()
+        if s is None or self.lockstep or link.att_ms == link.pos_ms:
+            return s
+        dt = abs(link.att_ms - link.pos_ms) / 1e3
+        if dt > MAX_EXTRAPOLATE_S:
+            return s
+        x = s[1].copy()
+        if link.pos_ms < link.att_ms:
+            x[0:3] += x[3:6] * dt
+        else:
+            qn = quat.multiply(x[6:10], np.concatenate([[1.0], 0.5 * dt * x[10:13]]))  # body rates
+            x[6:10] = qn / np.linalg.norm(qn)
+        return max(link.att_ms, link.pos_ms) / 1e3, x
+
     def _state_t(self) -> float | None:
-        s = self.link.state()
+        s = self._state()
         return None if s is None else s[0]
 
     # -- setpoints -------------------------------------------------------------------
@@ -306,7 +329,7 @@ class MavlinkFlight:
         self.figs.ticks += 1
         target = (t_before or 0.0) + self.q - 5e-4
         self._wait(lambda: (self._state_t() or -1.0) >= target, self.wait_timeout, "the next vehicle state")
-        t, x = self.link.state()
+        t, x = self._state()
         if not self.lockstep and t - target > self.q:
             self.figs.deadline_misses += int((t - target) // self.q)
         return t, x
@@ -376,7 +399,7 @@ class MavlinkFlight:
         # the take-off plan precomputes its reference (tenths of a second of wall time, longer
         # on a busy machine): before OFFBOARD, where a pause in the stream is harmless; in
         # OFFBOARD it would be COM_OF_LOSS_T / speed factor away from the failsafe
-        t, x = link.state()
+        t, x = self._state()
         self.ctrl.reset()
         self.plan = FlightPlan(self.mission, self.ctrl, x[0:3].copy(), t)
         self._command(lambda: link.set_mode(*MODE_OFFBOARD), M.MAV_CMD_DO_SET_MODE)
@@ -447,7 +470,7 @@ class MavlinkFlight:
 
     def _fly(self, wall0: float) -> int:
         link, ctrl = self.link, self.ctrl
-        t, x = link.state()
+        t, x = self._state()
         self._retune_delay(t, first=True)
         plan = self.plan
         every = max(1, int(round(ctrl.period_s / self.q)))

@@ -181,14 +181,19 @@ def hover_mission(tmp_path):
     return str(p)
 
 
-def test_client_flies_through_10_percent_loss_and_20_ms_latency(hover_mission):
+LOSSY = ("--link-loss", "0.1", "--link-latency", "20")
+MESSY = ("--link-loss", "0.05", "--link-latency", "10", "--link-jitter", "5", "--link-duplicate", "0.05",
+         "--link-reorder", "0.05")
+
+
+@pytest.mark.parametrize("link, delay_ms", [(LOSSY, (40.0, 50.0)), (MESSY, (18.0, 30.0))], ids=["lossy", "messy"])
+def test_client_flies_through_an_impaired_link(hover_mission, link, delay_ms):
     gcs, gport = udp_client()
     api, aport = udp_client()
     api.close()  # the client listens on that port
-    sb = Simbridge("--speed-factor", "2", "--link-loss", "0.1", "--link-latency", "20", "--seed", "3",
-                   gcs_port=gport, api_port=aport)
+    sb = Simbridge("--speed-factor", "2", *link, "--seed", "3", gcs_port=gport, api_port=aport)
     try:
-        assert "vehicle-receive loss 0.1 latency 20 ms" in sb.ready_line
+        assert f"vehicle-receive loss {link[1]} latency {link[3]} ms" in sb.ready_line
         p = subprocess.run([sys.executable, "-m", "offboard", "--connect", f"udpin:127.0.0.1:{aport}",
                             "--mission", hover_mission, "--quiet", "--report-json", "-"],
                            cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=120)
@@ -200,17 +205,23 @@ def test_client_flies_through_10_percent_loss_and_20_ms_latency(hover_mission):
     assert rc == 0, err
     assert r["completed"] and r["vehicle_landed_disarmed"], r
     lk = r["link"]
-    # 10 % of the vehicle's messages really went missing (sequence gaps seen by the client)
-    frac = lk["messages_lost"] / (lk["messages_lost"] + lk["messages_received"])
-    assert 0.07 < frac < 0.13, lk
-    # the loop delay the client measured: 20 ms each way (+ its own time, in vehicle time)
-    assert 40.0 <= lk["loop_delay_ms"]["median"] <= 50.0, lk
-    assert lk["delay_compensated_ms"] == pytest.approx(40.0, abs=10.0), lk
+    loss = float(link[1])
+    # the loop delay the client measured: the latency each way (+ its own time, in vehicle time)
+    assert delay_ms[0] <= lk["loop_delay_ms"]["median"] <= delay_ms[1], lk
+    assert lk["delay_compensated_ms"] == pytest.approx(2 * float(link[3]), abs=10.0), lk
     assert r["rmse_m"]["norm"] < 0.02, r["rmse_m"]
-    m = re.search(r"vehicle-receive (\d+) offered, (\d+) lost.*vehicle-send (\d+) offered, (\d+) lost", err)
+    m = re.search(r"vehicle-receive (\d+) offered, (\d+) lost, (\d+) duplicated, (\d+) reordered.*"
+                  r"vehicle-send (\d+) offered, (\d+) lost, (\d+) duplicated, (\d+) reordered", err)
     assert m, err
-    rx_off, rx_lost, tx_off, tx_lost = map(int, m.groups())
-    assert 0.07 < rx_lost / rx_off < 0.13 and 0.08 < tx_lost / tx_off < 0.12, err
+    rx_off, rx_lost, rx_dup, rx_reo, tx_off, tx_lost, tx_dup, tx_reo = map(int, m.groups())
+    assert abs(rx_lost / rx_off - loss) < 0.04 and abs(tx_lost / tx_off - loss) < 0.02, err  # >= 4 sigma
+    if link is LOSSY:
+        # 10 % of the vehicle's messages really went missing (sequence gaps seen by the client)
+        frac = lk["messages_lost"] / (lk["messages_lost"] + lk["messages_received"])
+        assert 0.07 < frac < 0.13, lk
+        assert rx_dup == rx_reo == tx_dup == tx_reo == 0
+    else:
+        assert min(rx_dup, rx_reo, tx_dup, tx_reo) > 0, err
 
 
 def _gcs_time(m) -> float | None:

@@ -79,13 +79,13 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--no-uncompensated", action="store_true", help="skip the run without delay compensation")
     args = ap.parse_args()
-    con = Console()
+    con = Console(width=150)
     impaired = ["--link-loss", args.loss, "--link-latency", args.latency_ms, "--link-jitter", args.jitter_ms]
     label = f"loss {args.loss}, latency {args.latency_ms} ms" + (f", jitter {args.jitter_ms} ms"
                                                                   if args.jitter_ms != "0" else "")
     t = Table(title=f"{args.mission}, tracking/rates, simbridge real time x{args.speed:g} "
                     f"(medians of {args.repeats})")
-    for c in ("disturbance", "link", "completed", "RMSE norm mm", "ratio to clean", "max err mm",
+    for c in ("disturbance", "link", "completed", "RMSE norm mm", "runs mm", "ratio to clean", "max err mm",
               "loop delay ms", "compensated ms", "lost %", "deadline misses %"):
         t.add_column(c, justify="left" if c in ("disturbance", "link") else "right")
     for dist in args.disturbance.split(","):
@@ -115,7 +115,9 @@ def main() -> int:
             lost = med(lambda r: 100 * r["link"]["messages_lost"] / max(1, r["link"]["messages_lost"]
                                                                         + r["link"]["messages_received"]))
             fmt = lambda v, f: "-" if v is None else f.format(v)  # noqa: E731
-            t.add_row(dist, name, "yes" if done else "NO", fmt(rmse and rmse * 1e3, "{:.3f}"),
+            runs_mm = " ".join("-" if r["rmse_m"]["norm"] is None else f"{r['rmse_m']['norm'] * 1e3:.2f}"
+                               for r in reps)
+            t.add_row(dist, name, "yes" if done else "NO", fmt(rmse and rmse * 1e3, "{:.3f}"), runs_mm,
                       fmt(ratio, "{:.1f}"), fmt(med(lambda r: r.get("max_error_m") and r["max_error_m"] * 1e3),
                                                 "{:.2f}"),
                       fmt(delay, "{:.1f}"), fmt(med(lambda r: r["link"]["delay_compensated_ms"]), "{:.0f}"),
