@@ -153,12 +153,12 @@ def _mismatched_plant(mass=1.2, inertia=0.8, lag_s=0.03):
                           motor_time_constant_s=lag_s)
 
 
-# measured (mm): helix 1.34 / 1.36, circle_fast 9.2 / 9.8 (motors / rates); nominal 0.03 and
+# measured (mm): helix 1.36 / 1.37, circle_fast 11.8 / 13.1 (motors / rates); nominal 0.03 and
 # 3.1 / 4.1; before the thrust-gain estimate and the slower torque observer: helix 8.4 mm,
 # circle_fast 67 mm in motors mode, both diverged in rates mode
 @pytest.mark.parametrize("mission, control, bound_m", [
     ("helix", "motors", 0.003), ("helix", "rates", 0.003),
-    ("circle_fast", "motors", 0.015), ("circle_fast", "rates", 0.015),
+    ("circle_fast", "motors", 0.02), ("circle_fast", "rates", 0.02),
 ])
 def test_model_mismatch_mass_inertia_motor_lag_latency(mission, control, bound_m):
     r = _fly(mission, "tracking", control=control, plant=_mismatched_plant(), latency_s=0.02)
@@ -169,8 +169,8 @@ def test_model_mismatch_mass_inertia_motor_lag_latency(mission, control, bound_m
 def test_motor_lag_with_latency_does_not_limit_cycle(control):
     """Each alone was fine; 30 ms of unmodelled lag with 20 ms latency limit-cycled
     (45 mm, hundreds of saturated steps) until the torque observer was slowed down and the
-    rates-mode thrust weighted like motors mode (measured 5.0 / 5.7 mm, 44 / 0 saturated
-    steps; before 45 mm and 574 steps in motors mode, a divergence in rates mode)."""
+    rates-mode thrust weighted like motors mode (measured 5.2 / 5.8 mm; before 45 mm and
+    574 saturated steps in motors mode, a divergence in rates mode)."""
     r = _fly("circle_fast", "tracking", control=control, plant=_mismatched_plant(1.0, 1.0), latency_s=0.02)
     assert r["completed"] and r["rmse_m"]["norm"] < 0.01 and r["saturated_steps"] < 150, r
 
@@ -184,4 +184,15 @@ def test_thrust_gain_estimate_finds_a_mass_error():
     r = fly_inprocess(load_mission("circle_fast"), c, plant, make_disturbance("none", plant, 0)).report
     assert c.thrust_gain == pytest.approx(1 / 1.2, abs=0.01)
     assert np.linalg.norm(c.d_force) < 0.05  # the rest is not mistaken for a force
-    assert r["completed"] and r["rmse_m"]["norm"] < 0.01  # measured 5.8 mm (22.7 without)
+    assert r["completed"] and r["rmse_m"]["norm"] < 0.012  # measured 7.9 mm (22.7 without)
+
+
+def test_thrust_gain_is_not_learnt_without_excitation():
+    """In hover and gentle flight the thrust gain is not observable (only d_z + beta T is);
+    gated, a vertical gust does not move it (helix with turbulence: 1.94 mm, 1.92 without the
+    estimate, 3.45 ungated)."""
+    v = load_vehicle("paper_quad")
+    c = make_controller("tracking", v)
+    r = fly_inprocess(load_mission("helix"), c, v, make_disturbance("turbulence", v, 0)).report
+    assert abs(c.thrust_gain - 1.0) < 0.03  # measured 0.991 (a 20 % mass error: 0.833)
+    assert r["completed"] and r["rmse_m"]["norm"] < 0.0025

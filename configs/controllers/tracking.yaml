@@ -17,8 +17,11 @@ observer:
   # (30 ms + 20 ms) a 0.1 s torque estimate closes a fast loop through the observer and
   # limit-cycles (circle_fast: 45 mm -> 5 mm RMSE with 1.0 s); torque disturbances here are slow.
   torque_time_constant_s: 1.0
-  # thrust gain (a mass error) estimated with the force (Kalman filter); 0 = off
+  # thrust gain (a mass error) estimated with the force (Kalman filter); 0 = off. Learnt
+  # only while the thrust vector changes by >= 0.2 x the weight (1 s average): in hover or
+  # a gentle flight it is not observable and would take up vertical gusts
   thrust_gain_time_constant_s: 0.3
+  thrust_gain_excitation: 0.2
 rates_interface:
   # body-rate setpoint bound: the loop's reference needs 8.3 rad/s at the top (thrust
   # direction turns fastest where the thrust is smallest); PX4's acro maximum is 720 deg/s

@@ -86,6 +86,8 @@ class TrackingMPC:
         self.dob_tau_torque_s = dob.number("torque_time_constant_s", self.dob_tau_s, gt=0.0)
         # thrust-gain estimate (0 = off): the time constant of its estimate at hover thrust
         self.gain_tau_s = dob.number("thrust_gain_time_constant_s", 0.0, ge=0.0)
+        # ... learnt only while the thrust vector changes by this fraction of the weight
+        self.gain_excitation = dob.number("thrust_gain_excitation", 0.2, ge=0.0)
         self.state_delay_s = cfg.number("state_delay_s", 0.0, ge=0.0)
         self.qp_form = cfg.string("qp_form", "condensed", choices=("condensed", "sparse"))
         self.keep_qp = False
@@ -332,7 +334,11 @@ class TrackingMPC:
         gain k = dt / (tau + dt), q / r = k^2 / (1 - k)); beta gets the same relation for
         ``thrust_gain_time_constant_s`` at hover thrust. In hover the split between d_z and
         beta is not observable (only their sum is, and the sum is what the MPC uses); a
-        changing thrust vector separates them."""
+        changing thrust vector separates them, so beta's random walk only runs (its variance
+        only grows) while the thrust vector differs from its 1 s average by
+        ``thrust_gain_excitation`` x the weight (full rate at and above): otherwise a
+        vertical gust in a gentle flight moves beta (helix with turbulence: 1.9 mm RMSE
+        without the estimate, 3.4 with it ungated, 2.0 gated)."""
         dt = self.period_s
         k = dt / (self.dob_tau_s + dt)
         q_d = k * k / (1.0 - k)
@@ -342,18 +348,23 @@ class TrackingMPC:
             p_b = kb / self.vehicle.weight_N**2
         else:
             q_b = p_b = 0.0
-        # Cap on beta's variance (30 x its steady state at hover thrust): in hover beta is
-        # unobservable and its variance would grow without bound, so that a vertical gust
-        # then moves beta (helix with wind: 2.64 mm RMSE without the estimate, 2.99 uncapped,
-        # 2.84 capped; the cap does not bind on circle_fast, where beta is excited).
-        self._kf_pb_max = 30.0 * p_b
+        self._kf_pb_max = 100.0 * p_b  # a bound on beta's variance, for long excitation
         self._kf_q = np.array([q_d, q_d, q_d, q_b])
         self._kf_s = np.zeros(4)
         self._kf_P = np.diag([k, k, k, 0.0])  # steady-state force variance (r = 1); beta known
+        self._phi_lp = None
+        self._exc_k = dt / (1.0 + dt)
+        self._exc_ref = self.gain_excitation * self.vehicle.weight_N
 
     def _update_force(self, r: np.ndarray, phi: np.ndarray) -> None:
         s, P = self._kf_s, self._kf_P
-        P[np.diag_indices(4)] += self._kf_q
+        if self._phi_lp is None:
+            self._phi_lp = phi.copy()
+        self._phi_lp += self._exc_k * (phi - self._phi_lp)
+        exc = 1.0
+        if self._exc_ref > 0:  # excitation gate for beta's random walk
+            exc = min(1.0, (float(np.linalg.norm(phi - self._phi_lp)) / self._exc_ref) ** 2)
+        P[np.diag_indices(4)] += self._kf_q * np.array([1.0, 1.0, 1.0, exc])
         if P[3, 3] > self._kf_pb_max:
             f = np.sqrt(self._kf_pb_max / P[3, 3])
             P[3, :] *= f
