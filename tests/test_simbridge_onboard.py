@@ -120,7 +120,7 @@ def test_codec_classifies_every_kind_of_bad_datagram():
         bytes(bad_crc): ["bad_crc"],
         good[:7]: ["truncated"],
         bytes(unknown): ["unknown_id"],
-        b"": [],
+        b"": ["garbage"],  # an empty datagram is counted too
     }
     for data, kinds in cases.items():
         d = codec.decode(data)
