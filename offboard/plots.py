@@ -605,8 +605,9 @@ def campaign_figure(rows: Sequence[Mapping[str, Any]], title: str = "") -> Figur
                     continue
                 xs.append(x)
                 hs.append(g.mean_m * 1e3)
-                lo.append((g.mean_m - g.min_m) * 1e3)
-                hi.append((g.max_m - g.mean_m) * 1e3)
+                # identical runs: the mean can round below the min by an ulp
+                lo.append(max(0.0, (g.mean_m - g.min_m) * 1e3))
+                hi.append(max(0.0, (g.max_m - g.mean_m) * 1e3))
                 labels.append(_fmt_mm(g.mean_m * 1e3) + ("" if g.completed == g.runs else
                                                           f"\n{g.completed}/{g.runs}"))
             if xs:

@@ -318,3 +318,13 @@ def test_cli_bad_file_one_line_exit_2(tmp_path):
     assert p.stdout == ""
     missing = plot_flight.main([str(tmp_path / "nope.csv")])
     assert missing == 2
+
+
+def test_campaign_figure_with_identical_seeds():
+    """Seeds that fly the same flight (no disturbance): mean == min == max up to rounding."""
+    v = 0.007566899017869498  # the mean of three of these rounds below v
+    assert float(np.mean([v, v, v])) < v
+    rows = [{"mission": "helix", "controller": "tracking", "disturbance": "none", "completed": "True",
+             "rmse_m.norm": repr(v)} for _ in range(3)]
+    fig = plots.campaign_figure(rows)
+    assert len(fig.axes) == 1
