@@ -181,8 +181,11 @@ def _dashboard_hook(args, mission, controller, vehicle, link_based: bool = False
     from offboard import dashboard as db
     from offboard.live import LiveDashboard, RateMeter, link_snapshot
 
+    from simbridge.thrust_curve import ThrustCurve
+
     dash = LiveDashboard()
     hist: deque = deque(maxlen=500)
+    curve = ThrustCurve.for_vehicle(vehicle)
     meter = RateMeter()
 
     def hook(t_s, x, ref_point, cmd, link=None):
@@ -202,6 +205,11 @@ def _dashboard_hook(args, mission, controller, vehicle, link_based: bool = False
             snap = dataclasses.replace(snap, mode=ls.mode, armed=ls.armed, system_status=ls.system_status,
                                        failsafe=ls.failsafe, stream_rates_hz=ls.stream_rates_hz,
                                        packets_lost=ls.packets_lost, heartbeat_age_s=ls.heartbeat_age_s)
+            if snap.motor_speeds is None:  # over MAVLink: the vehicle's own outputs
+                fac = min(1.0, max(0.0, link.params.get("THR_MDL_FAC", 0.0)))
+                speeds = link.motor_speeds(curve if fac == 0.0 else ThrustCurve.for_vehicle(vehicle, fac))
+                if speeds is not None:
+                    snap = dataclasses.replace(snap, motor_speeds=speeds)
         dash.push(snap)
 
     return dash, hook

@@ -119,6 +119,8 @@ class ClientLink:
         self.acks: dict[int, tuple[int, float]] = {}  # command -> (result, wall time)
         self.params: dict[str, float] = {}
         self.statustexts: deque[tuple[float, int, str]] = deque(maxlen=MAX_TEXTS)
+        # the vehicle's motor outputs (SERVO_OUTPUT_RAW, PWM 1000..2000, 900 disarmed), for display
+        self.motor_pwm: tuple[int, ...] | None = None
         self._seq: dict[tuple[int, int], int] = {}
         self._last_boot_ms: int | None = None
 
@@ -245,7 +247,17 @@ class ClientLink:
             self.statustexts.append((wall_s, m.severity, m.text))
         elif t == "EXTENDED_SYS_STATE":
             self.vehicle.landed_state = m.landed_state
+        elif t == "SERVO_OUTPUT_RAW":
+            self.motor_pwm = (m.servo1_raw, m.servo2_raw, m.servo3_raw, m.servo4_raw)
         return True
+
+    def motor_speeds(self, curve) -> tuple[float, ...] | None:
+        """Rotor speeds (rad/s) from the last SERVO_OUTPUT_RAW through the thrust curve
+        (``simbridge.thrust_curve.ThrustCurve``); None before one came."""
+        if self.motor_pwm is None:
+            return None
+        return tuple(curve.rotor_speed(min(1.0, max(0.0, (pwm - 1000) / 1000.0))) if pwm >= 1000 else 0.0
+                     for pwm in self.motor_pwm)
 
     def _fresh(self, attr: str, t_ms: int) -> bool:
         """Reject stale samples; detect a vehicle reboot (its clock restarts)."""

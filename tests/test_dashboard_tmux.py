@@ -152,3 +152,7 @@ def test_dashboard_in_a_real_terminal_while_flying(tmp_path):
         assert p["active"] and p["no_loss"] and 0.0 <= p["hb_age"] < 2.0, p["screen"]
         now, median, p99 = p["solve"]
         assert 0.0 < median <= p99 and now > 0.0
+        # motor speeds from the vehicle's SERVO_OUTPUT_RAW, as bars: 4 motors, hovering-ish
+        bars = re.findall(r"│ M(\d)\s+\S+\s+(\d+)\s+(\d+) %", p["screen"])
+        assert [b[0] for b in bars] == ["1", "2", "3", "4"], p["screen"]
+        assert all(100 < int(w) < 600 for _, w, _ in bars), bars

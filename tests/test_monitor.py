@@ -37,3 +37,27 @@ def test_monitor_shows_the_vehicle_on_the_gcs_link():
     assert pos != "-" and len(pos.split(",")) == 3, last
     assert "hb_age_s=" in last and "lost=0" in last, last
     assert rc == 0
+
+
+def test_client_link_motor_speeds_from_servo_output_raw():
+    import math
+
+    from pymavlink.dialects.v20 import common as M
+
+    from offboard.link import ClientLink
+    from simbridge.thrust_curve import ThrustCurve
+    from simbridge.vehicle import load_vehicle
+
+    v = load_vehicle("paper_quad")
+    curve = ThrustCurve.for_vehicle(v)
+    link = ClientLink()
+    assert link.motor_speeds(curve) is None
+    vehicle = M.MAVLink(None, 1, 1)
+    hb = M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 0, 0, 3, 3)
+    link.receive(bytes(hb.pack(vehicle)), 0.0)
+    msg = M.MAVLink_servo_output_raw_message(1000, 0, 1000, 1250, 1500, 2000, *([0] * 4))
+    link.receive(bytes(msg.pack(vehicle)), 0.1)
+    w = link.motor_speeds(curve)
+    wmax = v.omega_max_rad_s
+    assert w[0] == max(v.omega_min_rad_s, 0.0) and w[3] == wmax
+    assert math.isclose(w[1], wmax * math.sqrt(0.25)) and math.isclose(w[2], wmax * math.sqrt(0.5))
