@@ -238,6 +238,7 @@ class MavlinkFlight:
         self._ts_pending: dict[int, None] = {}  # ts1 of our TIMESYNC requests not yet answered
         self.delay_s: float | None = None  # median loop delay measured
         self.applied_delay_s = 0.0  # what the controller compensates
+        self.time_shift_s = 0.0  # the controller is asked for the state stamp + this
         self._delay_set_t = -1e9
 
     # -- I/O helpers -----------------------------------------------------------------
@@ -460,6 +461,7 @@ class MavlinkFlight:
             self.ctrl.set_state_delay(q)
             self.applied_delay_s = q
             self._delay_set_t = t
+        self.time_shift_s = q
 
     def _wait_mode(self, name: str) -> None:
         t0 = self._state_t() or 0.0
@@ -494,7 +496,7 @@ class MavlinkFlight:
                     last_ctrl_t = t
                     self._retune_delay(t)
                     # the command acts once the loop delay is over: ask for that instant
-                    cmd = ctrl.update(t + self.applied_delay_s, x, plan.ref)
+                    cmd = ctrl.update(t + self.time_shift_s, x, plan.ref)
                     self.solve_times.append(cmd.solve_time_s)
                     self.saturated += int(cmd.saturated)
                     self.fallbacks += int(cmd.status != "ok")
