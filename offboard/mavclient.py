@@ -345,6 +345,12 @@ class MavlinkFlight:
             t_sent = self._state_t() or 0.0
             while True:
                 ack = self.link.acks.get(command)
+                if ack is None and self.lockstep:
+                    # the vehicle answers at receipt, without advancing time: wait for the ACK
+                    # before ticking, so that the number of ticks (and the run) never depends
+                    # on how fast the answer came back
+                    self._settle(lambda: command in self.link.acks)
+                    ack = self.link.acks.get(command)
                 if ack is not None:
                     break
                 t, _ = self._tick(cmd_during)
@@ -463,8 +469,17 @@ class MavlinkFlight:
             self._delay_set_t = t
         self.time_shift_s = q
 
+    def _settle(self, cond: Callable[[], bool], timeout_s: float = 1.0) -> None:
+        """Lockstep: wait (wall clock) for an answer the vehicle sends without advancing time."""
+        try:
+            self._wait(cond, timeout_s, "an answer")
+        except FlightError:
+            pass  # not answered: the caller ticks and retries as in real time
+
     def _wait_mode(self, name: str) -> None:
         t0 = self._state_t() or 0.0
+        if self.lockstep:  # the mode change's HEARTBEAT goes out at once
+            self._settle(lambda: self.link.vehicle.mode == name)
         while self.link.vehicle.mode != name:
             t, _ = self._tick(None)
             if t - t0 > 3.0:
