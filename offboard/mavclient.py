@@ -208,7 +208,8 @@ class EmbeddedSim:
 class LinkFigures:
     deadline_misses: int = 0
     ticks: int = 0
-    jitter_ms: list = field(default_factory=list)
+    jitter_ms: list = field(default_factory=list)  # vehicle-time spacing error of control steps
+    ctrl_wall_s: list = field(default_factory=list)  # wall-clock instant of each control step
     delay_ms: list = field(default_factory=list)  # TIMESYNC loop delays (state stamp -> command arrival)
     stream_retries: int = 0
 
@@ -230,6 +231,8 @@ class MavlinkFlight:
         self.link = ClientLink()
         self.curve = ThrustCurve.for_vehicle(vehicle)
         self.figs = LinkFigures()
+        self._n_ticks = 0
+        self._in_loop = False  # True while the MPC flies the vehicle (OFFBOARD): loop figures
         self.rows: list = []
         self.notes: list[str] = []
         self.interrupted = False
@@ -319,7 +322,8 @@ class MavlinkFlight:
         """Send one setpoint, then wait for the state of the next tick."""
         t_before = self._state_t()
         sp = self._setpoint(cmd, t_before or 0.0)
-        if not self.lockstep and t_before is not None and self.figs.ticks % TIMESYNC_EVERY == 0:
+        self._n_ticks += 1
+        if not self.lockstep and t_before is not None and self._n_ticks % TIMESYNC_EVERY == 0:
             ts1 = int(round(t_before * 1e9))
             if len(self._ts_pending) > 64:  # answers lost: forget the oldest
                 del self._ts_pending[next(iter(self._ts_pending))]
@@ -327,12 +331,13 @@ class MavlinkFlight:
             self._send_together([sp, self.link.pack(M.MAVLink_timesync_message(0, ts1))])
         else:
             self._send(sp)
-        self.figs.ticks += 1
         target = (t_before or 0.0) + self.q - 5e-4
         self._wait(lambda: (self._state_t() or -1.0) >= target, self.wait_timeout, "the next vehicle state")
         t, x = self._state()
-        if not self.lockstep and t - target > self.q:
-            self.figs.deadline_misses += int((t - target) // self.q)
+        if self._in_loop:  # the control loop's figures (not the idle stream before OFFBOARD)
+            self.figs.ticks += 1
+            if not self.lockstep and t - target > self.q:
+                self.figs.deadline_misses += int((t - target) // self.q)
         return t, x
 
     def _command(self, data_fn: Callable[[], bytes], command: int, accept=(M.MAV_RESULT_ACCEPTED,),
@@ -411,7 +416,11 @@ class MavlinkFlight:
         self.plan = FlightPlan(self.mission, self.ctrl, x[0:3].copy(), t)
         self._command(lambda: link.set_mode(*MODE_OFFBOARD), M.MAV_CMD_DO_SET_MODE)
         self._wait_mode("OFFBOARD")
-        exit_code = self._fly(wall0)
+        self._in_loop = True
+        try:
+            exit_code = self._fly(wall0)
+        finally:
+            self._in_loop = False
         return self._finish(wall0), exit_code
 
     def _set_streams(self) -> None:
@@ -506,6 +515,8 @@ class MavlinkFlight:
                 if k % every == 0:
                     if not plan.control_tick(t, x):
                         break
+                    # wall-clock instant of each control step (jitter), and vehicle time (skips)
+                    self.figs.ctrl_wall_s.append(time.perf_counter())
                     if last_ctrl_t is not None:
                         self.figs.jitter_ms.append(abs((t - last_ctrl_t) - ctrl.period_s) * 1e3)
                     last_ctrl_t = t
@@ -563,7 +574,11 @@ class MavlinkFlight:
                               seed=self.seed, sim_time_s=sim, wall_time_s=wall, solve_times=self.solve_times,
                               saturated=self.saturated, fallbacks=self.fallbacks, vehicle_name=self.vehicle.name)
         s = self.link.stats
-        jit = np.array(self.figs.jitter_ms) if self.figs.jitter_ms else np.zeros(1)
+        # loop jitter: how far the wall-clock interval between control steps strays from its
+        # median (the period / speed factor at real time); p99 over the flight
+        w = np.diff(np.array(self.figs.ctrl_wall_s))
+        jit = np.abs(w - np.median(w)) * 1e3 if len(w) else np.zeros(1)
+        skipped = np.array(self.figs.jitter_ms) if self.figs.jitter_ms else np.zeros(1)
         report["link"] = {
             "lockstep": self.lockstep,
             "messages_received": s.rx_messages,
@@ -573,6 +588,8 @@ class MavlinkFlight:
             "stale_samples": s.stale,
             "vehicle_reboots": s.reboots,
             "loop_jitter_p99_ms": float(np.percentile(jit, 99)),
+            "loop_period_median_ms": float(np.median(w) * 1e3) if len(w) else float("nan"),
+            "vehicle_time_jitter_p99_ms": float(np.percentile(skipped, 99)),
             "deadline_misses": self.figs.deadline_misses,
             "deadline_miss_pct": 100.0 * self.figs.deadline_misses / max(1, self.figs.ticks),
             "ticks": self.figs.ticks,

@@ -80,7 +80,8 @@ def test_two_lockstep_runs_give_identical_reports(tmp_path):
     assert pa.returncode == 0 and pb.returncode == 0
     for k in WALL_FIELDS:
         a.pop(k, None), b.pop(k, None)
-    for k in ("messages_received", "messages_sent"):  # wall-clock keepalives and param-read retries
+    # wall-clock keepalives and param-read retries; the loop's wall-clock jitter
+    for k in ("messages_received", "messages_sent", "loop_jitter_p99_ms", "loop_period_median_ms"):
         a["link"].pop(k), b["link"].pop(k)
     assert json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
     assert a["disturbance"] == "turbulence" and a["rmse_m"]["norm"] > 0.1  # the wind really blew

@@ -15,8 +15,8 @@ machine's load hits both alike.
 Per run: ``deadline_miss_pct`` and ``loop_jitter_p99_ms`` (the report's ``link``: ticks the
 client served late, and the control period's p99 deviation), the solve time median and p99,
 RMSE, and the CPU time of the whole process tree (client, its simbridge, the drawing
-process). ``loop_jitter_p99_ms`` is measured on the vehicle's clock, in whole 10 ms ticks:
-it is 0 until control steps are skipped. A benchmark reports numbers; nothing here passes
+process). ``loop_jitter_p99_ms`` is the p99 of how far the wall-clock interval between
+control steps strays from its median. A benchmark reports numbers; nothing here passes
 or fails.
 """
 
