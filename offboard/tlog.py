@@ -12,9 +12,10 @@ client received from the vehicle and every frame it sent, each prefixed with the
 - the state each setpoint was computed from: the last ``LOCAL_POSITION_NED`` (position,
   velocity, NED) and ``ATTITUDE_QUATERNION`` (q body FRD -> NED, body rates FRD) the client
   had received when it sent the setpoint (the log is in the client's order of receiving and
-  sending; stale samples skipped as ``ClientLink`` skips them), and its time, the older of
-  the two stamps, which the setpoint carries too (``SET_ACTUATOR_CONTROL_TARGET.time_usec``,
-  ``SET_ATTITUDE_TARGET.time_boot_ms``);
+  sending; stale samples skipped as ``ClientLink`` skips them); when the two stamps differ
+  (real time: a lost or late datagram) the older sample is carried forward to the newer
+  stamp as the client does (``_client_state``), and that time is the one the setpoint
+  carries too (``SET_ACTUATOR_CONTROL_TARGET.time_usec``, ``SET_ATTITUDE_TARGET.time_boot_ms``);
 - motors interface: ``SET_ACTUATOR_CONTROL_TARGET.controls[0:4]`` are the normalized motor
   commands; through PX4's ``THR_MDL_FAC`` curve (the PARAM_VALUE in the log, else 0, as the
   client) they give the rotor speed commands ``motorN_rad_s`` and, through the vehicle's
@@ -29,7 +30,8 @@ client received from the vehicle and every frame it sent, each prefixed with the
 - the reference: a tlog carries none (the client sends no position target and switches the
   vehicle's POSITION_TARGET_LOCAL_NED stream off). Given the ``Mission`` that was flown,
   ``read_tlog`` recomputes it by replaying the client's ``FlightPlan`` on the logged states
-  (take-off from the first state, the phase switch at the same control step, mission time
+  (take-off from the state the client had when it asked for OFFBOARD, where it builds its
+  plan, the phase switch at the same control step, mission time
   0 there), which reproduces the CSV's ``t_s``, ``phase`` and ``ref_*`` columns (see
   tests/test_tlog.py). Without a mission the ``ref_*`` columns are NaN, ``t_s`` is time
   since the first controller command and ``phase`` is ``offboard``; plots that need the
@@ -48,6 +50,7 @@ import numpy as np
 
 from offboard.link import px4_mode_name
 from offboard.logs import COLUMNS
+from simbridge import quat
 from simbridge.thrust_curve import ThrustCurve
 
 if TYPE_CHECKING:
@@ -119,6 +122,26 @@ def _latest(times: np.ndarray, at: np.ndarray) -> np.ndarray:
     return np.searchsorted(times, at, side="right") - 1
 
 
+MAX_CARRY_S = 0.05  # as offboard.mavclient.MAX_EXTRAPOLATE_S
+
+
+def _client_state(pos: tuple, att: tuple) -> tuple:
+    """The 13-state the client computed from (``MavlinkFlight._state``): when the last
+    position and attitude samples differ in time (real time, a lost or late datagram), the
+    older one is carried forward to the newer one's time, position by its velocity, attitude
+    by its body rates, over at most 50 ms. Equal stamps (lockstep) pass unchanged."""
+    x = np.array([*pos[1:], *att[1:]], dtype=float)
+    dt = abs(att[0] - pos[0]) / 1e3
+    if dt == 0.0 or dt > MAX_CARRY_S:
+        return tuple(x)
+    if pos[0] < att[0]:
+        x[0:3] += x[3:6] * dt
+    else:
+        qn = quat.multiply(x[6:10], np.concatenate([[1.0], 0.5 * dt * x[10:13]]))
+        x[6:10] = qn / np.linalg.norm(qn)
+    return tuple(x)
+
+
 def read_tlog(path: Path, vehicle: VehicleParams | None = None, mission: Mission | None = None) -> TlogFlight:
     """Columns of a client flight from its ``.tlog`` (see the module docstring).
 
@@ -140,6 +163,7 @@ def read_tlog(path: Path, vehicle: VehicleParams | None = None, mission: Mission
     out_t, out_u = [], []
     rows = []  # (t_ms, kind, values) of the client's setpoints in the OFFBOARD span
     mode, started, ended = "", False, False
+    plan_start = None  # (t s, state) the client's FlightPlan started from
     end_reason = ""
     for m in msgs:
         t = m.get_type()
@@ -170,7 +194,7 @@ def read_tlog(path: Path, vehicle: VehicleParams | None = None, mission: Mission
             if mode == "OFFBOARD":
                 started = True
             if started and cur_pos is not None and cur_att is not None:
-                state = (*cur_pos[1:], *cur_att[1:])
+                state = _client_state(cur_pos, cur_att)
                 if t == "SET_ACTUATOR_CONTROL_TARGET":
                     rows.append((m.time_usec / 1e3, "motors", tuple(m.controls[0:4]), state))
                 else:
@@ -178,6 +202,12 @@ def read_tlog(path: Path, vehicle: VehicleParams | None = None, mission: Mission
                                  (m.thrust, m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate), state))
         elif started and t == "COMMAND_LONG":
             ended, end_reason = True, f"client sent command {m.command}"
+        elif (t == "COMMAND_LONG" and m.command == 176 and int(m.param2) == 6 and plan_start is None
+              and cur_pos is not None and cur_att is not None):
+            # the client builds its take-off plan from the state it has just before asking for
+            # OFFBOARD (PX4 main mode 6): the plan's start time and position
+            plan_start = (max(cur_pos[0], cur_att[0]) / 1e3 if abs(cur_pos[0] - cur_att[0]) <= 1e3 * MAX_CARRY_S
+                          else min(cur_pos[0], cur_att[0]) / 1e3, np.array(_client_state(cur_pos, cur_att)))
     if not rows:
         if started:  # setpoints in OFFBOARD, but no state before them
             raise TlogError(f"{path.name}: no LOCAL_POSITION_NED / ATTITUDE_QUATERNION before the "
@@ -236,7 +266,7 @@ def read_tlog(path: Path, vehicle: VehicleParams | None = None, mission: Mission
     phase = np.full(n, "offboard", dtype="<U8")
     ref = np.full((n, 7), np.nan)
     if mission is not None:
-        t_s, phase, ref, n_kept, why = _replay(mission, t_s, X)
+        t_s, phase, ref, n_kept, why = _replay(mission, t_s, X, plan_start)
         reference = (f"recomputed from mission {mission.name!r} (the client's FlightPlan replayed on the "
                      "logged states; a .tlog carries no reference)")
         if n_kept < n:
@@ -258,12 +288,14 @@ def read_tlog(path: Path, vehicle: VehicleParams | None = None, mission: Mission
     return TlogFlight(ordered, control, reference, params, notes)
 
 
-def _replay(mission: Mission, t_s: np.ndarray, X: np.ndarray):
-    """The client's FlightPlan on the logged states: (mission time, phase, ref, rows kept, why)."""
+def _replay(mission: Mission, t_s: np.ndarray, X: np.ndarray, start=None):
+    """The client's FlightPlan on the logged states: (mission time, phase, ref, rows kept, why).
+    ``start``: (t s, state) the plan was built from (default: the first row)."""
     from offboard.runner import FlightPlan
 
     n = len(t_s)
-    plan = FlightPlan(mission, _NoPrepare(), X[0, 0:3].copy(), float(t_s[0]))  # type: ignore[arg-type]
+    t0, x0 = start if start is not None else (float(t_s[0]), X[0])
+    plan = FlightPlan(mission, _NoPrepare(), np.asarray(x0)[0:3].copy(), float(t0))  # type: ignore[arg-type]
     mt = np.empty(n)
     phase = np.empty(n, dtype="<U8")
     ref = np.empty((n, 7))
