@@ -96,6 +96,17 @@ def arm_offboard_hover(core: VehicleCore, cl: Client, z: float = -2.0, settle_s:
 
 
 # ------------------------------------------------------------------ real processes
+def free_port() -> int:
+    """A UDP port on loopback that nobody has bound (free at the moment of asking)."""
+    import socket
+
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
 def udp_client(source_system: int = 255):
     """A pymavlink client listening on an ephemeral loopback port; returns (conn, port)."""
     conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=source_system, source_component=190)

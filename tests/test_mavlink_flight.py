@@ -21,6 +21,7 @@ from offboard.missions import load_mission
 from offboard.runner import fly_inprocess
 from simbridge.disturbances import make_disturbance
 from simbridge.vehicle import load_vehicle
+from simbridge_helpers import free_port
 
 ROOT = Path(__file__).resolve().parent.parent
 WALL_FIELDS = ("wall_time_s", "realtime_factor", "solve_time_ms", "log_csv", "log_tlog")
@@ -129,14 +130,7 @@ def test_logs_csv_and_tlog(tmp_path):
 
 
 # ------------------------------------------------------------------ external vehicle
-def _free_port() -> int:
-    import socket
-
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
+_free_port = free_port
 
 
 class Vehicle:

@@ -3,19 +3,11 @@
 from __future__ import annotations
 
 import os
-import socket
 import subprocess
 import sys
 
 from simbridge_helpers import ROOT, Simbridge
-
-
-def _free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
+from simbridge_helpers import free_port as _free_port
 
 
 def test_monitor_shows_the_vehicle_on_the_gcs_link():
