@@ -19,10 +19,19 @@
 - OSQP in sparse form: the constraint matrix keeps a fixed sparsity pattern; each step only
   its values (``Ax``), the bounds and the initial state change. Reference and linearization
   are computed in vectorized chunks on the controller's time grid and cached.
+- Solver-failure injection (fault tests, off by default): ``inject_failure`` in the config,
+  ``{fraction: 0.05, seed: 0, burst_start_step: 300, burst_steps: 10}``, or the environment
+  variable ``QUATMPC_INJECT_SOLVER_FAILURE="fraction=0.05,seed=0,burst=300+10"`` (it wins over
+  the config, so a client process can be faulted from outside). A step chosen by it (counted
+  from ``reset()``: every step with probability ``fraction`` from its own seeded generator,
+  and steps ``burst_start_step .. +burst_steps-1``) is solved as usual, but its result is
+  treated as an OSQP failure: the explicit fallback runs and the command's status is
+  ``"osqp: injected failure"``.
 """
 
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
@@ -38,6 +47,29 @@ from simbridge.vehicle import VehicleParams
 
 NX, NU = 12, 4
 CHUNK = 400
+INJECT_ENV = "QUATMPC_INJECT_SOLVER_FAILURE"
+
+
+def _parse_injection(text: str) -> dict:
+    """``fraction=F,seed=S,burst=START+COUNT`` (any subset) -> the config's keys."""
+    out: dict = {}
+    for item in filter(None, (t.strip() for t in text.split(","))):
+        key, _, val = item.partition("=")
+        try:
+            if key == "fraction":
+                out["fraction"] = float(val)
+            elif key == "seed":
+                out["seed"] = int(val)
+            elif key == "burst":
+                a, _, b = val.partition("+")
+                out["burst_start_step"], out["burst_steps"] = int(a), int(b)
+            else:
+                raise ValueError(key)
+        except ValueError:
+            raise ValueError(f"{INJECT_ENV}={text!r}: expected fraction=F,seed=S,burst=START+COUNT") from None
+    if not 0.0 <= out.get("fraction", 0.0) <= 1.0:
+        raise ValueError(f"{INJECT_ENV}={text!r}: fraction must be in [0, 1]")
+    return out
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
@@ -119,6 +151,13 @@ class TrackingMPC:
             self.u_scale = np.array([1.0, self.rate_scale, self.rate_scale, self.rate_scale])
             self.u_lo = np.array([self.thr_min, -self.rate_lim, -self.rate_lim, -self.rate_lim])
             self.u_hi = np.array([1.0, self.rate_lim, self.rate_lim, self.rate_lim])
+        inj = cfg.sub("inject_failure", {})
+        self.inject = {"fraction": inj.number("fraction", 0.0, ge=0.0, le=1.0),
+                       "seed": inj.integer("seed", 0, ge=0),
+                       "burst_start_step": inj.integer("burst_start_step", -1),
+                       "burst_steps": inj.integer("burst_steps", 0, ge=0)}
+        if os.environ.get(INJECT_ENV):
+            self.inject |= _parse_injection(os.environ[INJECT_ENV])
         if self.qp_form == "sparse":
             self._build()
         else:
@@ -301,6 +340,19 @@ class TrackingMPC:
         self._x_seen_prev = None
         self.set_state_delay(self.state_delay_s)
         self.fallbacks = 0
+        self.steps = 0
+        self.injected = 0
+        self._inject_rng = np.random.default_rng(self.inject["seed"])
+
+    def _injected_failure(self) -> bool:
+        """This step's solve is to be reported failed (see the module docstring)."""
+        k = self.steps
+        inj = self.inject
+        hit = inj["fraction"] > 0 and self._inject_rng.random() < inj["fraction"]
+        b0 = inj["burst_start_step"]
+        hit = hit or (b0 >= 0 and b0 <= k < b0 + inj["burst_steps"])
+        self.injected += int(hit)
+        return hit
 
     def set_state_delay(self, delay_s: float) -> None:
         """Telemetry latency to compensate: the state seen is this old. The controller
@@ -453,6 +505,8 @@ class TrackingMPC:
     # -- the step ------------------------------------------------------------------
     def update(self, t_s: float, x: np.ndarray, ref: Reference) -> Command:
         t0 = time.perf_counter()
+        inject = self._injected_failure()
+        self.steps += 1
         i = int(round(t_s / self.period_s))
         c = self._cache
         if c is None or c[0] != id(ref) or i < c[1] or i > c[1] + c[6]:
@@ -498,6 +552,8 @@ class TrackingMPC:
             l[nxv:], u[nxv:] = lb, ub
             self._solver.update(Ax=self._Adata, l=l, u=u)
             res = self._solver.solve(raise_error=False)
+        if inject:
+            return self._fallback(t0, "osqp: injected failure", ff[0])
         self.last_solution = res.x
         self.last_inputs = res.x[nxv:]
         if res.info.status_val not in (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE,

@@ -1,0 +1,324 @@
+"""Faults (issue 7): a hung controller, a ground station that goes away, a vehicle restarted
+under a running controller, an MPC whose solver fails. Real simbridge and offboard-mpc
+processes on free loopback ports at a speed factor (timeouts are simulated time, so they are
+asserted in simulated time, read from the vehicle's own stamps on the GCS link); the solver
+faults in process. A short soak (tools/soak.py) checks memory and solve time stay flat."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as M
+
+from offboard.controllers import make_controller
+from offboard.controllers.tracking import INJECT_ENV
+from offboard.missions import load_mission
+from offboard.runner import fly_inprocess
+from simbridge.disturbances import make_disturbance
+
+ROOT = Path(__file__).resolve().parent.parent
+SPEED = "4"
+
+
+def _env(**extra) -> dict:
+    return dict(os.environ, PYTHONPATH=str(ROOT), **extra)
+
+
+def _free_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def _mode(m) -> tuple[int, int] | None:
+    if m.get_type() != "HEARTBEAT":
+        return None
+    return (m.custom_mode >> 16) & 0xFF, (m.custom_mode >> 24) & 0xFF
+
+
+OFFBOARD, HOLD, RTL, LAND = (6, 0), (4, 3), (4, 5), (4, 6)
+
+
+class Vehicle:
+    """A simbridge process (fixed local ports, so that a second one can take its place) whose
+    GCS link we watch; ``t`` is the vehicle's clock from the last ATTITUDE (50 Hz)."""
+
+    def __init__(self, *args: str, gcs_local: int | None = None, api_local: int | None = None,
+                 gcs=None, api_port: int | None = None):
+        self.gcs = gcs or mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
+        self.api_port = api_port or _free_port()
+        self.gcs_local, self.api_local = gcs_local or _free_port(), api_local or _free_port()
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "simbridge", "--udp", str(self.gcs.port.getsockname()[1]),
+             "--api-udp", str(self.api_port), "--gcs-local-port", str(self.gcs_local),
+             "--api-local-port", str(self.api_local), "--speed-factor", SPEED, *args],
+            cwd=ROOT, env=_env(), stderr=subprocess.PIPE, text=True)
+        assert "ready" in self.proc.stderr.readline()
+        self.texts: list[str] = []
+        self.t: float | None = None
+        self.wait(lambda m: m.get_type() == "HEARTBEAT", 5, "a HEARTBEAT")
+        self.gcs.mav.heartbeat_send(6, 8, 0, 0, 4)  # we are a ground station: full streams
+
+    def wait(self, cond, timeout: float, what: str):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            m = self.gcs.recv_match(blocking=True, timeout=0.2)
+            if m is None:
+                continue
+            if m.get_type() == "STATUSTEXT":
+                self.texts.append(m.text)
+            elif m.get_type() == "ATTITUDE":
+                self.t = m.time_boot_ms / 1e3
+            if cond(m):
+                return m
+        raise AssertionError(f"timed out waiting for {what}; texts {self.texts}")
+
+    def next_t(self) -> float:
+        """The vehicle time of the next ATTITUDE after everything already queued."""
+        while self.gcs.recv_match(blocking=False) is not None:
+            pass
+        return self.wait(lambda m: m.get_type() == "ATTITUDE", 2, "ATTITUDE").time_boot_ms / 1e3
+
+    def set_int_param(self, name: str, value: int) -> None:
+        f = struct.unpack("<f", struct.pack("<i", value))[0]  # PX4: INT32 bytewise in the float
+        self.gcs.mav.param_set_send(1, 1, name.encode(), f, M.MAV_PARAM_TYPE_INT32)
+        pv = self.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name, 3, name)
+        assert struct.unpack("<i", struct.pack("<f", pv.param_value))[0] == value
+
+    def kill(self) -> None:
+        self.proc.kill()
+        self.proc.wait(5)
+
+    def stop(self) -> tuple[int, str]:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+        rc = self.proc.wait(10)
+        return rc, self.proc.stderr.read()
+
+
+def _client(api_port: int, *args: str, env=None) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "offboard", "--connect", f"udpin:127.0.0.1:{api_port}",
+                             "--quiet", *args], cwd=ROOT, env=env or _env(), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def _until_mode(veh: Vehicle, mode: tuple[int, int], timeout: float) -> float:
+    """Wait for a HEARTBEAT in ``mode``; returns the vehicle time of the last ATTITUDE before it
+    (the mode-change HEARTBEAT goes out at once, ATTITUDE every 20 ms)."""
+    veh.wait(lambda m: _mode(m) == mode, timeout, f"mode {mode}")
+    return veh.t
+
+
+@pytest.fixture
+def hover_mission(tmp_path):
+    p = tmp_path / "hover3.yaml"
+    p.write_text("name: hover3\nduration_s: 3.0\ntrajectory:\n  type: steps\n  start_ned_m: [0.0, 0.0, -1.5]\n"
+                 "  steps: []\n")
+    return str(p)
+
+
+# ------------------------------------------------------------------ 1. controller hung
+@pytest.mark.parametrize("action, param", [(RTL, None), (LAND, 4)], ids=["default-return", "obl-rc-act-land"])
+def test_hung_controller_hold_then_failsafe_action_then_client_stops(action, param):
+    veh = Vehicle()
+    c = None
+    try:
+        if param is not None:
+            veh.set_int_param("COM_OBL_RC_ACT", param)  # 4 = Land
+        c = _client(veh.api_port, "--mission", "helix", "--controller", "paper")
+        veh.wait(lambda m: _mode(m) == OFFBOARD and m.base_mode & 128, 30, "armed OFFBOARD")
+        veh.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.z < -0.8, 30, "the climb")
+        c.send_signal(signal.SIGSTOP)  # the process lives, its loop does not: no more setpoints
+        t_stop = veh.next_t()
+        t_hold = _until_mode(veh, HOLD, 5)
+        hb = veh.wait(lambda m: m.get_type() == "HEARTBEAT", 2, "HEARTBEAT")
+        assert hb.system_status == M.MAV_STATE_CRITICAL and hb.base_mode & 128
+        assert any(t.startswith("Failsafe activated: offboard lost") for t in veh.texts), veh.texts
+        # COM_OF_LOSS_T = 1 s after the last setpoint (sent <= 10 ms before the stop; the first
+        # ATTITUDE after the stop is at most 20 ms + the GCS path late)
+        assert 0.9 <= t_hold - t_stop <= 1.03, (t_stop, t_hold)
+        # COM_FAIL_ACT_T = 5 s of Hold, then the action (no RC: NAV_RCL_ACT = 2, Return)
+        t_act = _until_mode(veh, action, 10)
+        assert abs(t_act - t_hold - 5.0) <= 0.05, (t_hold, t_act)
+        c.send_signal(signal.SIGCONT)
+        out, err = c.communicate(timeout=30)
+        # it reads its backlog (one batch per wake-up) and names the mode of the newest HEARTBEAT
+        # in it: the failsafe's Hold or its action
+        name = "AUTO_RTL" if action == RTL else "AUTO_LAND"
+        assert c.returncode == 3, err
+        assert re.search(rf"left OFFBOARD \(now (AUTO_LOITER|{name}), armed True\) \(Failsafe", err), err
+        # the woken client never took the vehicle back: still in the failsafe action
+        t_end = veh.t + 2.0
+        seen = []
+        veh.wait(lambda m: (seen.append(_mode(m)) if m.get_type() == "HEARTBEAT" else None) or
+                 (veh.t is not None and veh.t > t_end), 10, "2 s more")
+        assert seen and set(seen) == {action}, seen
+    finally:
+        if c is not None and c.poll() is None:
+            c.send_signal(signal.SIGCONT)
+            c.kill()
+            c.wait()
+        rc, err = veh.stop()
+        veh.gcs.close()
+    assert rc == 0, err
+
+
+# ------------------------------------------------------------------ 2. GCS gone
+def test_gcs_gone_mid_flight_offboard_flight_continues(hover_mission):
+    veh = Vehicle()
+    gport = veh.gcs.port.getsockname()[1]
+    try:
+        c = _client(veh.api_port, "--mission", hover_mission, "--controller", "tracking", "--report-json", "-")
+        veh.wait(lambda m: _mode(m) == OFFBOARD and m.base_mode & 128, 30, "armed OFFBOARD")
+        veh.gcs.close()  # the GCS stops talking and its port is gone (ICMP port unreachable)
+        out, err = c.communicate(timeout=60)
+        # simbridge, as PX4 without NAV_DLL_ACT, has no GCS-loss failsafe: the mission completes
+        assert c.returncode == 0, err
+        r = json.loads(out)
+        assert r["completed"] and r["vehicle_landed_disarmed"] and not r["abort_reason"], r
+        assert r["rmse_m"]["norm"] < 0.02 and r["fallback_steps"] == 0, r
+        assert veh.proc.poll() is None  # sending into a closed port did not kill the vehicle
+        # a GCS back on the same port is served again: landed (the client ended in Land), disarmed
+        veh.gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gport}", source_system=255, source_component=190)
+        hb = veh.wait(lambda m: m.get_type() == "HEARTBEAT", 5, "HEARTBEAT after the GCS came back")
+        assert _mode(hb) == LAND and not hb.base_mode & 128 and hb.system_status == M.MAV_STATE_STANDBY
+    finally:
+        rc, err = veh.stop()
+        veh.gcs.close()
+    assert rc == 0, err
+
+
+# ------------------------------------------------------------------ 3. vehicle restarted
+def test_vehicle_restarted_under_the_controller_client_stops_without_commanding():
+    veh = Vehicle()
+    c = None
+    veh2 = None
+    try:
+        c = _client(veh.api_port, "--mission", "helix", "--controller", "paper", "--report-json", "-")
+        veh.wait(lambda m: _mode(m) == OFFBOARD and m.base_mode & 128, 30, "armed OFFBOARD")
+        veh.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.z < -0.8, 30, "the climb")
+        t_old = veh.t
+        veh.kill()  # the vehicle dies mid-flight ...
+        # ... and a new one boots on the same ports (clock from 0, disarmed, Hold)
+        veh2 = Vehicle(gcs_local=veh.gcs_local, api_local=veh.api_local, gcs=veh.gcs, api_port=veh.api_port)
+        seen = set()  # (mode, armed) of every HEARTBEAT of the new vehicle while the client lives
+        end = time.monotonic() + 30
+        while c.poll() is None and time.monotonic() < end:
+            m = veh2.gcs.recv_match(blocking=True, timeout=0.1)
+            if m is not None and m.get_type() == "HEARTBEAT":
+                seen.add((_mode(m), bool(m.base_mode & 128)))
+            elif m is not None and m.get_type() == "ATTITUDE":
+                veh2.t = m.time_boot_ms / 1e3
+        out, err = c.communicate(timeout=5)
+        t_exit = veh2.t
+        assert c.returncode == 3 and "left OFFBOARD (now AUTO_LOITER, armed False)" in err, err
+        r = json.loads(out)
+        assert r["link"]["vehicle_reboots"] == 1 and not r["completed"], r["link"]
+        # the new vehicle was never armed nor put in OFFBOARD by the old controller
+        assert seen == {(HOLD, False)}, seen
+        print(f"t_old {t_old:.2f} s, new vehicle at {t_exit:.2f} s when the client exited")
+    finally:
+        if c is not None and c.poll() is None:
+            c.kill()
+            c.wait()
+        if veh2 is not None:
+            rc, err = veh2.stop()
+            assert rc == 0, err
+        veh.gcs.close()
+
+
+# ------------------------------------------------------------------ 4. solver failure
+def _mission15(tmp_path) -> str:
+    p = tmp_path / "helix15.yaml"
+    p.write_text((ROOT / "configs/missions/helix.yaml").read_text().replace("duration_s: 42.0", "duration_s: 15.0"))
+    return str(p)
+
+
+def _fly_tracking(mission: str, monkeypatch, inject: str):
+    from simbridge.vehicle import load_vehicle
+
+    v = load_vehicle("paper_quad")
+    monkeypatch.setenv(INJECT_ENV, inject)
+    ctrl = make_controller("tracking", v, "rates")
+    statuses: list[str] = []
+    r = fly_inprocess(load_mission(mission), ctrl, v, make_disturbance("turbulence", v, 3), seed=3,
+                      disturbance_name="turbulence", on_step=lambda t, x, rp, cmd: statuses.append(cmd.status)).report
+    return r, statuses, ctrl
+
+
+def test_solver_failures_fall_back_and_say_so(tmp_path, monkeypatch):
+    mission = _mission15(tmp_path)
+    clean, st0, _ = _fly_tracking(mission, monkeypatch, "")
+    assert clean["completed"] and clean["fallback_steps"] == 0 and set(st0) == {"ok"}
+    n = len(st0)
+
+    # 5 % of the steps at random
+    r, st, ctrl = _fly_tracking(mission, monkeypatch, "fraction=0.05,seed=1")
+    bad = [i for i, s in enumerate(st) if s != "ok"]
+    assert r["completed"] and r["fallback_steps"] == len(bad) == ctrl.injected
+    assert 0.035 * n < len(bad) < 0.065 * n, (len(bad), n)
+    assert {st[i] for i in bad} == {"osqp: injected failure"}
+    assert r["rmse_m"]["norm"] <= 1.05 * clean["rmse_m"]["norm"], (r["rmse_m"], clean["rmse_m"])  # measured +0.7 %
+
+    # a burst of 10 steps (0.1 s open loop on the feedforward)
+    r, st, _ = _fly_tracking(mission, monkeypatch, "burst=800+10")
+    bad = [i for i, s in enumerate(st) if s != "ok"]
+    assert r["fallback_steps"] == 10 and bad == list(range(800, 810))
+    assert r["completed"] and r["rmse_m"]["norm"] <= 1.05 * clean["rmse_m"]["norm"]
+
+    # a burst of 50 steps (0.5 s open loop in turbulence): the hook really bites, the error
+    # grows while it lasts (measured 5.8 -> 16 mm max) and the MPC brings it back (RMSE 2.9 -> 3.7 mm)
+    r, st, _ = _fly_tracking(mission, monkeypatch, "burst=800+50")
+    assert r["fallback_steps"] == 50 and r["completed"]
+    assert r["max_error_m"] > 2.0 * clean["max_error_m"], (r["max_error_m"], clean["max_error_m"])
+    assert r["max_error_m"] < 0.03 and r["rmse_m"]["norm"] < 1.5 * clean["rmse_m"]["norm"], r["rmse_m"]
+
+
+def test_injection_is_off_by_default_and_bad_values_are_refused(monkeypatch):
+    from offboard.controllers.tracking import _parse_injection
+    from simbridge.vehicle import load_vehicle
+
+    monkeypatch.delenv(INJECT_ENV, raising=False)
+    ctrl = make_controller("tracking", load_vehicle("paper_quad"), "rates")
+    assert ctrl.inject == {"fraction": 0.0, "seed": 0, "burst_start_step": -1, "burst_steps": 0}
+    assert not any(ctrl._injected_failure() for _ in range(1000))
+    assert _parse_injection("fraction=0.1,burst=5+3") == {"fraction": 0.1, "burst_start_step": 5, "burst_steps": 3}
+    for bad in ("fraction=2", "burst=5", "nope=1"):
+        with pytest.raises(ValueError, match=INJECT_ENV):
+            _parse_injection(bad)
+
+
+# ------------------------------------------------------------------ soak (short)
+def test_short_soak_memory_and_solve_time_stay_flat():
+    """tools/soak.py for 2.5 min of vehicle time (3 helix flights in lockstep, one simbridge,
+    one client process). The hour-long run is in the README; here generous bounds."""
+    p = subprocess.run([sys.executable, "tools/soak.py", "--sim-minutes", "2.5", "--json", "-"], cwd=ROOT,
+                       env=_env(), capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    r = json.loads(p.stdout)
+    flights = r["flights"][1:]
+    assert len(flights) == 3 and r["sim_s"] >= 150.0, r["sim_s"]
+    assert all(f["exit_code"] == 0 and f["completed"] and f["landed_disarmed"] for f in flights), flights
+    assert all(f["rmse_mm"] < 1.0 and f["fallback_steps"] == 0 and f["lost"] == 0 for f in flights), flights
+    assert r["simbridge_exit"] == 0 and "rejections: none" in r["simbridge_summary"], r["simbridge_summary"]
+    sim, cli = r["rss_sim_mb"], r["rss_client_mb"]
+    assert sim["end"] - sim["after_first"] < 5.0, sim  # measured +0.1 MB
+    assert cli["end"] - cli["after_first"] < 25.0, cli  # measured +13.5 MB (flight 2), then flat
+    assert flights[-1]["rss_client_mb"] - flights[-2]["rss_client_mb"] < 5.0, cli
+    sv = r["solve_median_ms"]
+    assert sv["last"] < 1.5 * sv["first"] + 0.2, sv
+    tw = r["tick_wall_median_ms"]
+    assert tw["last"] < 1.5 * tw["first"] + 0.5, tw
