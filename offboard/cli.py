@@ -42,6 +42,12 @@ def build_parser() -> argparse.ArgumentParser:
                          "simbridge child process; inprocess: no sockets, the physics in this process")
     ap.add_argument("--realtime", action="store_true", help="embedded simbridge in real time instead of lockstep")
     ap.add_argument("--speed-factor", type=float, default=1.0, help="embedded simbridge speed factor with --realtime")
+    ap.add_argument("--signing-key-file", metavar="PATH", default=None,
+                    help="MAVLink 2 signing key (32 raw bytes or 64 hex digits) from this file; default "
+                         "$QUATMPC_SIGNING_KEY if set. The embedded simbridge gets the same key")
+    ap.add_argument("--signing-key-env", metavar="NAME", default=None,
+                    help="read the signing key (hex) from this environment variable instead")
+    ap.add_argument("--signing-key", metavar="KEY", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--dt-ms", type=float, default=1.0, help="physics step in ms (RK4, default 1 = 1 kHz)")
     ap.add_argument("--log", metavar="DIR", default=None,
                     help="write a CSV flight log (one row per control step) into DIR, and over MAVLink a .tlog")
@@ -128,6 +134,13 @@ def _run(args, out: Console, err: Console) -> int:
     disturbance = make_disturbance(args.disturbance, plant, args.seed)
     dist_name = Path(args.disturbance).stem
 
+    if args.signing_key is not None:
+        raise ConfigError("--signing-key", "", "a key on the command line is visible to every user (ps, shell "
+                          "history); use --signing-key-file PATH or --signing-key-env NAME")
+    if args.signing_key_file is not None and args.signing_key_env is not None:
+        raise ConfigError("--signing-key-file and --signing-key-env", "", "give one of them")
+    if args.sim == "inprocess" and (args.signing_key_file or args.signing_key_env):
+        raise ConfigError("--signing-key-file/--signing-key-env", "", "no MAVLink link with --sim inprocess")
     if args.sim == "inprocess" and args.connect:
         raise ConfigError("--connect", "", "cannot be used with --sim inprocess")
     base = f"{mission.name}-{controller.name}-{args.control}-{dist_name}-s{args.seed}"
@@ -250,6 +263,13 @@ def _output(args, out: Console, report: dict, code: int) -> int:
 def _run_mavlink(args, out, err, mission, vehicle, controller, dist_name, base, log_dir) -> int:
     from offboard.mavclient import EmbeddedSim, MavlinkFlight, Tlog, UdpTransport, probe_heartbeat
 
+    from simbridge.signing import SigningKeyError, load_key
+
+    try:
+        key = load_key(args.signing_key_file, args.signing_key_env)
+    except SigningKeyError as e:
+        flag = "--signing-key-file " if args.signing_key_file is not None else ""
+        raise ConfigError(flag + e.where, "", e.message) from None
     sim = None
     url = args.connect
     if url is None and args.sim == "auto" and probe_heartbeat(DEFAULT_CONNECT, PROBE_S):
@@ -260,7 +280,7 @@ def _run_mavlink(args, out, err, mission, vehicle, controller, dist_name, base, 
         lockstep = not args.realtime
         try:
             sim = EmbeddedSim(transport.port, vehicle=args.vehicle, disturbance=args.disturbance, seed=args.seed,
-                              lockstep=lockstep, speed_factor=args.speed_factor)
+                              lockstep=lockstep, speed_factor=args.speed_factor, signing_key=key)
         except BaseException:
             transport.close()
             raise
@@ -272,7 +292,8 @@ def _run_mavlink(args, out, err, mission, vehicle, controller, dist_name, base, 
         flight = _with_progress(args, err, mission, controller, lambda progress: MavlinkFlight(
             transport, mission, controller, vehicle, lockstep=lockstep, disturbance_name=dist_name,
             seed=args.seed, progress=progress, tlog=tlog, keep_records=bool(args.plot), on_step=hook,
-            csv_path=(log_dir / f"{base}.csv") if log_dir else None).run(), quiet=dash is not None)
+            csv_path=(log_dir / f"{base}.csv") if log_dir else None, signing_key=key).run(),
+            quiet=dash is not None)
     finally:
         if dash is not None:
             dash.close()

@@ -22,7 +22,13 @@ Hostile or broken input never raises and never reaches the state the controller 
   before it is compared with the newest one, so it cannot fake a reboot either;
 * a COMMAND_ACK addressed to another client is ``wrong_target``; a non-finite PARAM_VALUE
   is ``non_finite``; STATUSTEXTs keep the newest ``MAX_TEXTS``, parameters at most
-  ``MAX_PARAMS`` names.
+  ``MAX_PARAMS`` names;
+* with a signing key (``ClientLink(signing=Signing(key))``, MAVLink 2 signing) every frame
+  sent is signed and every frame received must be authentic and new: the others are counted
+  in ``bad_by_kind`` as unsigned, bad_signature, replay or old_timestamp
+  (``simbridge.signing``) and never reach the state. Without a key, signed frames are
+  decoded unchecked and counted in ``signed_seen``, so the client can say why a vehicle
+  that signs ignores it.
 """
 
 from __future__ import annotations
@@ -36,6 +42,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as M
 
 from simbridge.codec import LinkCodec
+from simbridge.signing import Signing
 
 PX4_MAIN = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED"}
 PX4_AUTO_SUB = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND"}
@@ -104,10 +111,13 @@ def _finite(*vals) -> bool:
 
 
 class ClientLink:
-    def __init__(self, sysid: int = 245, compid: int = 190):
+    def __init__(self, sysid: int = 245, compid: int = 190, signing: Signing | None = None):
         self.sysid, self.compid = sysid, compid
         self._tx = M.MAVLink(None, sysid, compid)
-        self._codec = LinkCodec(sysid, compid)
+        self.signing = signing
+        if signing is not None:
+            signing.setup(self._tx)
+        self._codec = LinkCodec(sysid, compid, signing)
         self.vehicle = VehicleView()
         self.stats = LinkStats()
         self.att_ms: int | None = None
@@ -125,7 +135,14 @@ class ClientLink:
         self._last_boot_ms: int | None = None
 
     # -- out -----------------------------------------------------------------------
+    @property
+    def signed_seen(self) -> int:
+        """Frames received with a signature (whether or not we could check it)."""
+        return self._codec.signed_seen
+
     def pack(self, msg) -> bytes:
+        if self.signing is not None:
+            self.signing.prepare(self._tx)
         buf = bytes(msg.pack(self._tx))
         self._tx.seq = (self._tx.seq + 1) % 256
         self.stats.tx_messages += 1

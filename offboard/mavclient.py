@@ -27,6 +27,12 @@ in vehicle time, so the speed factor does not matter). Its running median is giv
 controller that can compensate (``set_state_delay``; the controller is then called with
 the time the command will act, the state stamp plus that delay), as the in-process runner
 does for ``--latency-ms``. Lockstep sends no TIMESYNC: there the delay is zero.
+
+MAVLink 2 signing (``signing_key``): every frame is signed and the vehicle's telemetry must
+be authentic (``offboard.link``). A vehicle that signs while the client has no key ignores
+the client's unsigned commands; the client notices at its first unanswered request and
+stops with a line that says so, instead of retrying blindly. The embedded simbridge gets the
+key through its environment (``QUATMPC_SIGNING_KEY``), never its command line.
 """
 
 from __future__ import annotations
@@ -52,6 +58,7 @@ from offboard.logs import record_row, write_csv
 from offboard.missions import Mission
 from offboard.runner import Flight, FlightPlan, build_report
 from simbridge import quat
+from simbridge.signing import ENV_VAR, REJECT_KINDS, Signing
 from simbridge.thrust_curve import ThrustCurve
 from simbridge.vehicle import VehicleParams
 
@@ -173,13 +180,16 @@ class EmbeddedSim:
     """A simbridge child process sending its API link to ``api_port`` on loopback."""
 
     def __init__(self, api_port: int, *, vehicle: str, disturbance: str, seed: int, lockstep: bool,
-                 speed_factor: float = 1.0, extra: tuple[str, ...] = ()):
+                 speed_factor: float = 1.0, extra: tuple[str, ...] = (), signing_key: bytes | None = None):
         cmd = [sys.executable, "-m", "simbridge", "--udp", str(_free_udp_port()), "--api-udp", str(api_port),
                "--gcs-local-port", "0", "--api-local-port", "0", "--vehicle", vehicle,
                "--disturbance", disturbance, "--seed", str(seed), *extra]
         cmd += ["--lockstep"] if lockstep else ["--speed-factor", repr(speed_factor)]
         env = dict(os.environ)
         env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+        env.pop(ENV_VAR, None)
+        if signing_key is not None:  # the environment, not argv: ps shows argv to every user
+            env[ENV_VAR] = signing_key.hex()
         self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                      stderr=subprocess.PIPE, text=True, env=env, cwd=str(ROOT))
         line = self.proc.stderr.readline()
@@ -220,7 +230,8 @@ class MavlinkFlight:
                  disturbance_name: str = "none", seed: int = 0, heartbeat_timeout_s: float = 10.0,
                  progress: Callable[[float], None] | None = None, tlog: Tlog | None = None,
                  csv_path: Path | None = None, wait_timeout_s: float = 5.0, keep_records: bool = False,
-                 on_step: Callable | None = None, compensate_delay: bool = True):
+                 on_step: Callable | None = None, compensate_delay: bool = True,
+                 signing_key: bytes | None = None):
         self.tr, self.mission, self.ctrl, self.vehicle = transport, mission, controller, vehicle
         self.lockstep, self.q = lockstep, quantum_s
         self.dist_name, self.seed = disturbance_name, seed
@@ -228,7 +239,7 @@ class MavlinkFlight:
         self.progress, self.tlog, self.csv_path = progress, tlog, csv_path
         self.keep_records, self.on_step = keep_records, on_step
         self.records: list = []
-        self.link = ClientLink()
+        self.link = ClientLink(signing=Signing(signing_key) if signing_key is not None else None)
         self.curve = ThrustCurve.for_vehicle(vehicle)
         self.figs = LinkFigures()
         self._n_ticks = 0
@@ -277,7 +288,7 @@ class MavlinkFlight:
         while not cond():
             left = end - time.monotonic()
             if left <= 0:
-                raise FlightError(f"timed out after {timeout_s:g} s waiting for {what}")
+                raise FlightError(f"timed out after {timeout_s:g} s waiting for {what}{self._signing_hint()}")
             self._pump(min(left, 0.05))
 
     def _state(self) -> tuple[float, np.ndarray] | None:
@@ -370,7 +381,27 @@ class MavlinkFlight:
             t0 = self._state_t() or 0.0
             while (self._state_t() or 0.0) - t0 < spacing_s:
                 self._tick(cmd_during)
-        raise FlightError(f"command {command} not accepted after {tries} tries{self._last_text()}")
+        self._check_signing()
+        raise FlightError(f"command {command} not accepted after {tries} tries{self._last_text()}{self._signing_hint()}")
+
+    def _signing_hint(self) -> str:
+        """Why the vehicle may not be talking to us, when signing is the reason."""
+        link = self.link
+        refused = {k: link.stats.bad_by_kind[k] for k in REJECT_KINDS if link.stats.bad_by_kind.get(k)}
+        if refused:
+            what = ", ".join(f"{v} {k}" for k, v in refused.items())
+            if "unsigned" in refused and len(refused) == 1:
+                return f"; refused the vehicle's frames ({what}): it does not sign; is its signing key set?"
+            return f"; refused the vehicle's frames ({what}): not our signing key?"
+        return ""
+
+    def _check_signing(self) -> None:
+        """A request went unanswered: if the vehicle signs and we do not, that is why."""
+        link = self.link
+        if link.signing is None and link.signed_seen:
+            raise FlightError("the vehicle signs its messages (MAVLink 2 signing) and ignores our unsigned "
+                              "requests: give its key with --signing-key-file PATH or $QUATMPC_SIGNING_KEY"
+                              f"{self._last_text()}")
 
     def _last_text(self) -> str:
         return f" ({self.link.statustexts[-1][2]})" if self.link.statustexts else ""
@@ -392,6 +423,7 @@ class MavlinkFlight:
                     self._wait(lambda: name in link.params, 1.0, f"parameter {name}")
                     break
                 except FlightError:
+                    self._check_signing()
                     continue
         if "THR_MDL_FAC" in link.params:
             self.curve = ThrustCurve.for_vehicle(self.vehicle, min(1.0, max(0.0, link.params["THR_MDL_FAC"])))
@@ -581,6 +613,7 @@ class MavlinkFlight:
         skipped = np.array(self.figs.jitter_ms) if self.figs.jitter_ms else np.zeros(1)
         report["link"] = {
             "lockstep": self.lockstep,
+            "signing": self.link.signing is not None,
             "messages_received": s.rx_messages,
             "messages_sent": s.tx_messages,
             "messages_lost": s.lost,

@@ -4,7 +4,11 @@
               [--lockstep [--lockstep-step-ms 10]] [--instance N] [--bind 127.0.0.1]
               [--disturbance NAME] [--seed N] [--sim-config NAME]
               [--link-loss P] [--link-latency MS] [--link-jitter MS] [--link-duplicate P]
-              [--link-reorder P]
+              [--link-reorder P] [--signing-key-file PATH | --signing-key-env NAME]
+
+MAVLink 2 signing: the key (32 raw bytes or 64 hex digits) comes from a file or an
+environment variable (``QUATMPC_SIGNING_KEY`` when neither flag is given), never from the
+command line. Binding anything but loopback warns on stderr while signing is off.
 
 Bad arguments or configs print one line naming the file and key and exit 2. SIGINT and
 SIGTERM stop it cleanly (exit 0) after a one-line summary on stderr. SIGUSR1 toggles a cut of
@@ -61,6 +65,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--disturbance", default=None, help="disturbance config name (configs/disturbances)")
     p.add_argument("--seed", type=int, default=0, help="seed of every random generator")
     p.add_argument("--sim-config", default=None, help="home / telemetry config (configs/simbridge)")
+    s = p.add_argument_group("MAVLink 2 signing (32-byte key, raw or 64 hex digits; default: $QUATMPC_SIGNING_KEY "
+                             "if set)")
+    s.add_argument("--signing-key-file", metavar="PATH", default=None, help="read the signing key from this file")
+    s.add_argument("--signing-key-env", metavar="NAME", default=None,
+                   help="read the signing key (hex) from this environment variable")
+    s.add_argument("--signing-key", metavar="KEY", default=None, help=argparse.SUPPRESS)
     g = p.add_argument_group("impaired links (both links; V for both directions or RECEIVE,SEND as seen "
                              "from the vehicle; simulated time; real time only; seeded by --seed)")
     g.add_argument("--link-loss", default="0", metavar="P", help="probability a datagram is lost")
@@ -87,6 +97,34 @@ def impairments(args):
     return specs
 
 
+def signing_key(args) -> bytes | None:
+    """The key of --signing-key-file / --signing-key-env / $QUATMPC_SIGNING_KEY; ValueError
+    (naming the flag, file or variable) when it cannot be had."""
+    from .signing import SigningKeyError, load_key
+
+    if args.signing_key is not None:
+        raise ValueError("--signing-key: a key on the command line is visible to every user (ps, shell "
+                         "history); use --signing-key-file PATH or --signing-key-env NAME")
+    if args.signing_key_file is not None and args.signing_key_env is not None:
+        raise ValueError("--signing-key-file and --signing-key-env: give one of them")
+    try:
+        return load_key(args.signing_key_file, args.signing_key_env)
+    except SigningKeyError as e:
+        flag = "--signing-key-file " if args.signing_key_file is not None else ""
+        raise ValueError(f"{flag}{e}") from None
+
+
+def is_loopback(host: str) -> bool:
+    import ipaddress
+
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
 def make_bridge(args):
     """Build core + bridge from parsed args; raises ConfigError / ValueError on bad input."""
     from .core import CoreConfig, VehicleCore
@@ -99,6 +137,7 @@ def make_bridge(args):
     if not 1 <= args.lockstep_step_ms <= 1000:
         raise ValueError(f"--lockstep-step-ms {args.lockstep_step_ms} not in 1..1000")
     specs = impairments(args)
+    key = signing_key(args)
     vehicle = load_vehicle(args.vehicle)
     sim = load_sim_config(args.sim_config) if args.sim_config else SimConfig()
     disturbance = None
@@ -132,6 +171,7 @@ def make_bridge(args):
         lockstep=args.lockstep,
         impairments=specs,
         impair_seed=args.seed,
+        signing_key=key,
     )
     return bridge
 
@@ -169,6 +209,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, ValueError) as e:
         print(f"simbridge: error: {e}", file=sys.stderr)
         return 2
+    if not is_loopback(args.bind) and not bridge.signing:
+        print(f"simbridge: warning: --bind {args.bind} is not loopback and signing is off: anyone who can reach "
+              f"it can arm and fly the vehicle (set --signing-key-file PATH)", file=sys.stderr, flush=True)
     try:
         asyncio.run(_serve(bridge))
     except OSError as e:

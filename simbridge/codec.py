@@ -14,6 +14,12 @@ unknown_id     a well-formed frame of a message id this dialect lacks
 truncated      a datagram ending inside a frame
 malformed      anything else the decoder refused (bad length, flags)
 ============== ==========================================================
+
+With a ``simbridge.signing.Signing`` (MAVLink 2 signing) every frame sent is signed and
+every good frame received is checked; one that fails is not returned but counted as
+``unsigned``, ``bad_signature``, ``replay`` or ``old_timestamp`` (``signing.REJECT_KINDS``).
+Without one, signed frames are decoded as any other (their signature is not checked) and
+counted in ``signed_seen``, so a client can tell that the vehicle signs.
 """
 
 from __future__ import annotations
@@ -23,7 +29,9 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
 
-BAD_KINDS = ("garbage", "bad_crc", "unknown_id", "truncated", "malformed")
+from .signing import REJECT_KINDS, Signing
+
+BAD_KINDS = ("garbage", "bad_crc", "unknown_id", "truncated", "malformed") + REJECT_KINDS
 MAGIC_V2 = mavlink.PROTOCOL_MARKER_V2  # 0xFD
 MAGIC_V1 = mavlink.PROTOCOL_MARKER_V1  # 0xFE
 
@@ -48,13 +56,19 @@ class Decoded:
 class LinkCodec:
     """Frames for one link; all frames go out from (sysid, compid)."""
 
-    def __init__(self, sysid: int, compid: int):
+    def __init__(self, sysid: int, compid: int, signing: Signing | None = None):
         self._mav = mavlink.MAVLink(None, sysid, compid)
         self._mav.robust_parsing = True
-        self._rx = mavlink.MAVLink(None, 0, 0)
+        self._rx = mavlink.MAVLink(None, 0, 0)  # no key: pymavlink only parses, we verify
         self._rx.robust_parsing = True
+        self.signing = signing
+        self.signed_seen = 0  # good frames that carried a signature (checked or not)
+        if signing is not None:
+            signing.setup(self._mav)
 
     def encode(self, msg) -> bytes:
+        if self.signing is not None:
+            self.signing.prepare(self._mav)
         buf = msg.pack(self._mav)
         self._mav.seq = (self._mav.seq + 1) % 256
         return bytes(buf)
@@ -78,7 +92,14 @@ class LinkCodec:
             elif isinstance(m, mavlink.MAVLink_unknown):  # an id this dialect lacks
                 out.errors.append("unknown_id")
             else:
-                out.messages.append(m)
+                buf = m.get_msgbuf()
+                if buf[0] == MAGIC_V2 and buf[2] & mavlink.MAVLINK_IFLAG_SIGNED:
+                    self.signed_seen += 1
+                why = None if self.signing is None else self.signing.check(buf, m.get_srcSystem(), m.get_srcComponent())
+                if why is None:
+                    out.messages.append(m)
+                else:
+                    out.errors.append(why)
         if rx.buf_len() > 0:
             out.errors.append("truncated")
         # drop any partial frame: the next datagram starts afresh

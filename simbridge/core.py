@@ -24,6 +24,10 @@ Rejection kinds (``rejections``; the codec's frame kinds come in through ``bad_f
 garbage, bad_crc,      datagrams the codec could not turn into a message (``codec``)
 truncated, unknown_id,
 malformed
+unsigned,              with a signing key (``simbridge.signing``): a frame without a
+bad_signature,         signature, with a wrong one, with a timestamp not above its stream's
+replay, old_timestamp  last, or a new stream more than a minute old; the codec drops these
+                       before the core, so they never act (HEARTBEAT included)
 wrong_target           a command / setpoint / param message for another system/component
 nan_setpoint           a setpoint with a non-finite field it uses
 out_of_range           a setpoint beyond the plausibility bounds (``MAX_*``)

@@ -23,6 +23,11 @@ sends are offered at the simulated time they are produced and go out when due. D
 simulated time, so they scale with the speed factor, as the vehicle's timeouts do. A "cut"
 (``set_cut``; the CLI toggles it on SIGUSR1) drops everything the vehicle would receive,
 datagrams already in flight included, until it is lifted.
+
+MAVLink 2 signing (``signing_key``, see ``simbridge.signing``): each link signs what it
+sends (link_id 0 on the GCS link, 1 on the API link) and refuses what is not authentic.
+Then only a datagram with at least one authentic message teaches a link its partner
+address: otherwise anyone who sends first would receive the vehicle's telemetry and ACKs.
 """
 
 from __future__ import annotations
@@ -35,6 +40,7 @@ from dataclasses import dataclass, field
 from .codec import LinkCodec
 from .core import API, GCS, LINK_NAMES, VehicleCore
 from .impair import DIRECTION_NAMES, RX, TX, DeliveryQueue, ImpairSpec, ImpairStats, LinkImpairment, impair_rng
+from .signing import Signing
 
 LATE_TOLERANCE_S = 0.005
 LOCKSTEP_IDLE_S = 0.5
@@ -101,6 +107,8 @@ class UdpBridge:
         lockstep: bool = False,
         impairments: tuple[ImpairSpec, ImpairSpec] | None = None,
         impair_seed: int = 0,
+        signing_key: bytes | None = None,
+        signing_clock=None,
     ):
         """``impairments``: (vehicle-receive, vehicle-send) specs applied on both links, each
         link direction with its own generator derived from ``impair_seed``."""
@@ -125,7 +133,11 @@ class UdpBridge:
         self.remote_ports = [gcs_remote_port, api_remote_port]
         self.speed_factor = float(speed_factor)
         self.lockstep = lockstep
-        self.codecs = [LinkCodec(core.sysid, core.compid), LinkCodec(core.sysid, core.compid)]
+        self.signing = signing_key is not None
+        clock = {} if signing_clock is None else {"clock": signing_clock}
+        self.codecs = [LinkCodec(core.sysid, core.compid,
+                                 Signing(signing_key, link_id=link, **clock) if self.signing else None)
+                       for link in (GCS, API)]
         self.endpoints: list[_Endpoint] = []
         self.stats = Stats()
         self._stop = asyncio.Event()
@@ -153,6 +165,7 @@ class UdpBridge:
             for link in (GCS, API)
         ]
         text = f"sysid {self.core.sysid}, " + ", ".join(parts) + f", {mode}"
+        text += ", signing on" if self.signing else ", signing off"
         for d in (RX, TX):
             sp = self.impair_specs[d]
             if sp.active:
@@ -195,8 +208,7 @@ class UdpBridge:
         self._flush(t)
 
     def _deliver(self, link: int, data: bytes, addr) -> None:
-        self.endpoints[link].learn(addr)
-        self.on_datagram(link, data)
+        self.on_datagram(link, data, addr)
 
     def _flush(self, t: float) -> None:
         """Release held datagrams that waited too long, then everything due by ``t``."""
@@ -237,10 +249,12 @@ class UdpBridge:
         if impaired:
             self._flush(self._now_s())
 
-    def on_datagram(self, link: int, data: bytes) -> None:
+    def on_datagram(self, link: int, data: bytes, addr=None) -> None:
         self.stats.rx_datagrams[link] += 1
         core = self.core
         dec = self.codecs[link].decode(data)
+        if addr is not None and (dec.messages or not self.signing):
+            self.endpoints[link].learn(addr)
         out: list = []
         for kind in dec.errors:
             out += core.bad_frame(link, kind)
