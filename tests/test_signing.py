@@ -189,6 +189,21 @@ def test_altered_signature_rejected():
     assert acks(v.datagram(bytes(f))) == [] and rejections(v) == {"bad_signature": 2}
 
 
+def test_no_single_bit_flip_anywhere_in_a_signed_frame_gets_through():
+    v, c = Vehicle(), Sender()
+    frame = c.arm()
+    kinds = set()
+    for i in range(len(frame)):
+        for bit in (0x01, 0x80):
+            f = bytearray(frame)
+            f[i] ^= bit
+            dec = v.codecs[API].decode(bytes(f))
+            assert dec.messages == [] and dec.errors, (i, bit)
+            kinds.update(dec.errors)
+    assert {"bad_crc", "bad_signature"} <= kinds and "replay" not in kinds
+    assert len(accepted_acks(v.datagram(frame))) == 1  # the intact frame still counts as new
+
+
 def test_replayed_frame_rejected():
     v, c = Vehicle(), Sender()
     frame = c.arm()
@@ -312,7 +327,7 @@ def short_mission(tmp_path):
 def _fly(tmp_path, *args, env=None):
     out = tmp_path / f"r{time.monotonic_ns()}.json"
     p = subprocess.run([sys.executable, "-m", "offboard", "--sim", "embedded", "--quiet", "--report-json", str(out),
-                        *args], cwd=ROOT, capture_output=True, text=True, timeout=120, env=env or _env())
+                        *args], cwd=ROOT, capture_output=True, text=True, timeout=120, env=env or _env(), check=False)
     assert p.returncode == 0, p.stderr
     return json.loads(out.read_text())
 
@@ -343,7 +358,7 @@ def test_key_only_on_the_vehicle_refuses_the_client_clearly(short_mission):
     try:
         assert "signing on" in sb.stderr.readline()
         p = subprocess.run([sys.executable, "-m", "offboard", "--connect", f"udpin:127.0.0.1:{api}", "--quiet",
-                            "--mission", short_mission], cwd=ROOT, capture_output=True, text=True, timeout=60,
+                            "--mission", short_mission], cwd=ROOT, capture_output=True, text=True, timeout=60, check=False,
                            env=_env())
         assert p.returncode == 1, p.stderr
         lines = p.stderr.strip().splitlines()
@@ -358,7 +373,8 @@ def test_key_only_on_the_vehicle_refuses_the_client_clearly(short_mission):
 
 def _simbridge(*args, env=None, timeout=10):
     return subprocess.run([sys.executable, "-m", "simbridge", "--gcs-local-port", "0", "--api-local-port", "0",
-                           *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout, env=env or _env())
+                           *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout, env=env or _env(),
+                          check=False)
 
 
 @pytest.mark.parametrize("args, env, fragment", [
@@ -376,7 +392,7 @@ def test_offboard_key_errors_are_one_line_exit_2(tmp_path):
     bad = tmp_path / "bad.key"
     bad.write_bytes(b"1234")
     p = subprocess.run([sys.executable, "-m", "offboard", "--sim", "embedded", "--signing-key-file", str(bad)],
-                       cwd=ROOT, capture_output=True, text=True, timeout=30, env=_env())
+                       cwd=ROOT, capture_output=True, text=True, timeout=30, env=_env(), check=False)
     assert p.returncode == 2 and p.stderr.count("\n") == 1, p.stderr
     assert f"--signing-key-file {bad}: a signing key must be 32 raw bytes or 64 hex digits" in p.stderr
 
@@ -428,3 +444,35 @@ def test_only_an_authentic_datagram_teaches_the_partner_address():
                 ep.transport.close()
 
     asyncio.run(run())
+
+
+class _FakeTransport:
+    """Hands the client a vehicle's heartbeats, one per recv; swallows what it sends."""
+
+    def __init__(self, codec: LinkCodec):
+        self.codec, self.sent = codec, []
+
+    def send(self, data: bytes) -> None:
+        self.sent.append(data)
+
+    def recv(self, timeout_s: float) -> list[bytes]:
+        time.sleep(min(timeout_s, 0.01))
+        return [self.codec.encode(M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 0, 0, 3, 3))]
+
+
+@pytest.mark.parametrize("vehicle_key, why", [(None, r"\d+ unsigned\): it does not sign; is its signing key set\?"),
+                                              (OTHER_KEY, r"\d+ bad_signature\): not our signing key\?")])
+def test_client_with_a_key_says_why_the_vehicle_is_not_heard(vehicle_key, why):
+    from offboard.controllers import make_controller
+    from offboard.mavclient import FlightError, MavlinkFlight
+    from offboard.missions import load_mission
+    from simbridge.vehicle import load_vehicle
+
+    v = load_vehicle("paper_quad")
+    tr = _FakeTransport(LinkCodec(1, 1, Signing(vehicle_key, 1) if vehicle_key else None))
+    fl = MavlinkFlight(tr, load_mission("step"), make_controller("paper", v, "rates"), v, lockstep=True,
+                       heartbeat_timeout_s=0.3, signing_key=KEY)
+    with pytest.raises(FlightError, match=r"^timed out after 0.3 s waiting for a HEARTBEAT; refused the vehicle's "
+                                          r"frames \(" + why + "$"):
+        fl.run()
+    assert tr.sent == []  # nothing went out to a vehicle it cannot trust
