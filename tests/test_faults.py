@@ -131,13 +131,14 @@ def hover_mission(tmp_path):
 
 
 # ------------------------------------------------------------------ 1. controller hung
-@pytest.mark.parametrize("action, param", [(RTL, None), (LAND, 4)], ids=["default-return", "obl-rc-act-land"])
+@pytest.mark.parametrize("action, param", [(RTL, None), (LAND, ("COM_OBL_RC_ACT", 4)), (LAND, ("NAV_RCL_ACT", 3))],
+                         ids=["default-return", "obl-rc-act-land", "nav-rcl-act-land"])
 def test_hung_controller_hold_then_failsafe_action_then_client_stops(action, param):
     veh = Vehicle()
     c = None
     try:
-        if param is not None:
-            veh.set_int_param("COM_OBL_RC_ACT", param)  # 4 = Land
+        if param is not None:  # COM_OBL_RC_ACT 4 = Land; or its RC-less fallback NAV_RCL_ACT 3 = Land
+            veh.set_int_param(*param)
         c = _client(veh.api_port, "--mission", "helix", "--controller", "paper")
         veh.wait(lambda m: _mode(m) == OFFBOARD and m.base_mode & 128, 30, "armed OFFBOARD")
         veh.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.z < -0.8, 30, "the climb")
@@ -150,7 +151,8 @@ def test_hung_controller_hold_then_failsafe_action_then_client_stops(action, par
         # COM_OF_LOSS_T = 1 s after the last setpoint (sent <= 10 ms before the stop; the first
         # ATTITUDE after the stop is at most 20 ms + the GCS path late)
         assert 0.9 <= t_hold - t_stop <= 1.03, (t_stop, t_hold)
-        # COM_FAIL_ACT_T = 5 s of Hold, then the action (no RC: NAV_RCL_ACT = 2, Return)
+        # COM_FAIL_ACT_T = 5 s of Hold, then the action (defaults: COM_OBL_RC_ACT 0 -> no RC ->
+        # NAV_RCL_ACT 2, Return)
         t_act = _until_mode(veh, action, 10)
         assert abs(t_act - t_hold - 5.0) <= 0.05, (t_hold, t_act)
         c.send_signal(signal.SIGCONT)
