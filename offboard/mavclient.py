@@ -107,6 +107,8 @@ class UdpTransport:
         self.sock = socket.socket(fam, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         self.peer = None
+        self.locked = False
+        self.foreign = 0  # datagrams from others than the locked peer, dropped
         if kind == "udpin":
             try:
                 self.sock.bind((host, port))
@@ -131,6 +133,13 @@ class UdpTransport:
             pass  # e.g. ICMP port unreachable; counted by the vehicle side as loss
 
     def recv(self, timeout_s: float) -> list[bytes]:
+        return [d for d, _ in self.recv_from(timeout_s)]
+
+    def recv_from(self, timeout_s: float) -> list[tuple[bytes, tuple]]:
+        """Datagrams with their source. Until ``lock`` an ``udpin`` socket answers whoever
+        sent last; once locked to the vehicle, datagrams from anyone else are dropped and
+        counted in ``foreign`` (another vehicle or a stray sender on the port never becomes
+        the one we command)."""
         out = []
         r, _, _ = select.select([self.sock], [], [], max(0.0, timeout_s))
         if not r:
@@ -142,10 +151,19 @@ class UdpTransport:
                 break
             except OSError:
                 break
-            if self.peer is None or addr[:2] != self.peer[:2]:
-                self.peer = addr[:2]
-            out.append(data)
+            src = addr[:2]
+            if self.locked:
+                if src != self.peer:
+                    self.foreign += 1
+                    continue
+            elif self.peer is None or src != self.peer[:2]:
+                self.peer = src
+            out.append((data, src))
         return out
+
+    def lock(self, addr: tuple) -> None:
+        """From now on talk only to ``addr`` (the vehicle)."""
+        self.peer, self.locked = tuple(addr[:2]), True
 
     def close(self) -> None:
         self.sock.close()
@@ -270,8 +288,12 @@ class MavlinkFlight:
 
     def _pump(self, timeout_s: float) -> None:
         now = time.monotonic()
-        for d in self.tr.recv(timeout_s):
+        tr = self.tr
+        pairs = tr.recv_from(timeout_s) if hasattr(tr, "recv_from") else [(d, None) for d in tr.recv(timeout_s)]
+        for d, src in pairs:
             msgs = self.link.receive(d, now)
+            if src is not None and not tr.locked and self.link.vehicle.heartbeat_wall_s is not None:
+                tr.lock(src)  # the autopilot ClientLink bound to sent this: only it from now on
             for m in msgs:
                 t = m.get_type()
                 if t == "MESSAGE_INTERVAL":
@@ -625,6 +647,7 @@ class MavlinkFlight:
             "vehicle_time_jitter_p99_ms": float(np.percentile(skipped, 99)),
             "deadline_misses": self.figs.deadline_misses,
             "deadline_miss_pct": 100.0 * self.figs.deadline_misses / max(1, self.figs.ticks),
+            "foreign_datagrams": getattr(self.tr, "foreign", 0),
             "ticks": self.figs.ticks,
             "loop_delay_ms": (None if not self.figs.delay_ms else
                               {"median": float(np.median(self.figs.delay_ms)),
