@@ -79,6 +79,10 @@ class FlightError(RuntimeError):
     """The flight could not be flown (refused vehicle, timeouts, denied commands)."""
 
 
+class VehicleRebooted(FlightError):
+    """The vehicle's clock went back under a running flight: a new boot, not ours to command."""
+
+
 # ---------------------------------------------------------------------------------------
 # transport
 # ---------------------------------------------------------------------------------------
@@ -365,7 +369,12 @@ class MavlinkFlight:
         else:
             self._send(sp)
         target = (t_before or 0.0) + self.q - 5e-4
-        self._wait(lambda: (self._state_t() or -1.0) >= target, self.wait_timeout, "the next vehicle state")
+        boots = self.link.stats.reboots
+        self._wait(lambda: (self._state_t() or -1.0) >= target or self.link.stats.reboots != boots,
+                   self.wait_timeout, "the next vehicle state")
+        if self.link.stats.reboots != boots:
+            raise VehicleRebooted(f"vehicle rebooted (its clock went back from {t_before or 0.0:.2f} s): "
+                                  "not commanding the new boot")
         t, x = self._state()
         if self._in_loop:  # the control loop's figures (not the idle stream before OFFBOARD)
             self.figs.ticks += 1
@@ -460,6 +469,11 @@ class MavlinkFlight:
         t0 = self._state_t()
         while (self._state_t() or 0.0) - t0 < 0.5:
             self._tick(None)
+        if not link.vehicle.armed and link.vehicle.mode in ("AUTO_LAND", "AUTO_RTL"):
+            # a vehicle left in Land / Return after an earlier flight refuses to arm there (as
+            # PX4): Hold first, as a MAVSDK user would
+            self._command(lambda: link.set_mode(*MODE_HOLD), M.MAV_CMD_DO_SET_MODE)
+            self._wait_mode("AUTO_LOITER")
         if not link.vehicle.armed:
             self._command(lambda: link.command_long(M.MAV_CMD_COMPONENT_ARM_DISARM, 1), M.MAV_CMD_COMPONENT_ARM_DISARM)
         # the take-off plan precomputes its reference (tenths of a second of wall time, longer
@@ -601,6 +615,10 @@ class MavlinkFlight:
             self.interrupted = True
             plan.abort = "interrupted (Ctrl-C): Hold, then Land"
             exit_code = 130
+        except VehicleRebooted as e:  # a new vehicle: say so, command nothing, report
+            plan.abort = str(e)
+            self.t_last = t
+            return 3
         self.t_last = t
         self._hold_and_land()
         if plan.abort and exit_code == 0:

@@ -226,11 +226,14 @@ def test_vehicle_restarted_under_the_controller_client_stops_without_commanding(
                 veh2.t = m.time_boot_ms / 1e3
         out, err = c.communicate(timeout=5)
         t_exit = veh2.t
-        assert c.returncode == 3 and "left OFFBOARD (now AUTO_LOITER, armed False)" in err, err
+        assert c.returncode == 3 and "vehicle rebooted" in err and "not commanding the new boot" in err, err
+        assert t_exit < t_old, (t_old, t_exit)  # noticed at the new boot, not when its clock caught up
         r = json.loads(out)
         assert r["link"]["vehicle_reboots"] == 1 and not r["completed"], r["link"]
         # the new vehicle was never armed nor put in OFFBOARD by the old controller
-        assert seen == {(HOLD, False)}, seen
+        assert seen <= {(HOLD, False)}, seen
+        hb = veh2.wait(lambda m: m.get_type() == "HEARTBEAT", 10, "a heartbeat of the new vehicle")
+        assert (_mode(hb), bool(hb.base_mode & 128)) == (HOLD, False)
         print(f"t_old {t_old:.2f} s, new vehicle at {t_exit:.2f} s when the client exited")
     finally:
         if c is not None and c.poll() is None:

@@ -242,3 +242,19 @@ def test_refuses_a_vehicle_that_is_not_a_px4_quadrotor():
         if c.poll() is None:
             c.kill()
         fake.close()
+
+
+def test_two_missions_back_to_back_on_one_vehicle(short_mission):
+    """After a flight the vehicle is left disarmed in Land, where it refuses to arm (as PX4):
+    the next client switches it to Hold first and flies again."""
+    v = Vehicle("--lockstep")
+    try:
+        url = f"udpin:127.0.0.1:{v.api_port}"
+        for k in range(2):
+            p = client("--connect", url, "--mission", short_mission, "--quiet", "--report-json", "-", timeout=120)
+            assert p.returncode == 0, (k, p.stderr)
+            r = json.loads(p.stdout)
+            assert r["completed"] and r["vehicle_landed_disarmed"], (k, r)
+        v.wait(lambda m: _mode_is(m, 4, 6) and not m.base_mode & 128, 10, "disarmed in Land after the second flight")
+    finally:
+        v.stop()
