@@ -658,6 +658,8 @@ class MavlinkFlight:
             "messages_sent": s.tx_messages,
             "messages_lost": s.lost,
             "bad_frames": s.bad_frames,
+            "bad_frames_by_kind": dict(s.bad_by_kind),  # what the codec refused (garbage, bad_crc, ...)
+            "rejected_by_kind": dict(s.rejected),  # decoded but refused (foreign_source, non_finite, ...)
             "stale_samples": s.stale,
             "vehicle_reboots": s.reboots,
             "loop_jitter_p99_ms": float(np.percentile(jit, 99)),
