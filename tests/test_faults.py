@@ -10,7 +10,6 @@ import json
 import os
 import re
 import signal
-import socket
 import struct
 import subprocess
 import sys
@@ -26,6 +25,7 @@ from offboard.controllers.tracking import INJECT_ENV
 from offboard.missions import load_mission
 from offboard.runner import fly_inprocess
 from simbridge.disturbances import make_disturbance
+from simbridge_helpers import free_port
 
 ROOT = Path(__file__).resolve().parent.parent
 SPEED = "4"
@@ -35,12 +35,7 @@ def _env(**extra) -> dict:
     return dict(os.environ, PYTHONPATH=str(ROOT), **extra)
 
 
-def _free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
+_free_port = free_port  # tests/simbridge_helpers.py
 
 
 def _mode(m) -> tuple[int, int] | None:

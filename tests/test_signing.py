@@ -30,6 +30,7 @@ from simbridge.signing import (
     timestamp_of_unix,
 )
 from tests.simbridge_helpers import acks, make_core, of_type
+from simbridge_helpers import free_port
 
 ROOT = Path(__file__).resolve().parent.parent
 KEY = bytes(range(32))
@@ -300,12 +301,7 @@ def _env(**extra):
     return env
 
 
-def _free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
+_free_port = free_port  # tests/simbridge_helpers.py
 
 
 @pytest.fixture
