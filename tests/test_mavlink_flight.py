@@ -56,6 +56,10 @@ def inproc_report(mission, controller, control, disturbance="none", seed=0):
     ("helix", "paper", "rates"),
     ("lissajous", "tracking", "motors"),
     ("helix", "tracking", "rates"),
+    # every mission in both control modes
+    ("step", "tracking", "rates"),
+    ("helix", "tracking", "motors"),
+    ("lissajous", "tracking", "rates"),
 ])
 def test_flies_over_mavlink_as_well_as_in_process(tmp_path, mission, controller, control):
     r, p = mav_report(tmp_path, "--mission", mission, "--controller", controller, "--control", control)
