@@ -546,7 +546,7 @@ class MavlinkFlight:
             self._delay_set_t = t
         self.time_shift_s = q
 
-    def _settle(self, cond: Callable[[], bool], timeout_s: float = 1.0) -> None:
+    def _settle(self, cond: Callable[[], bool], timeout_s: float = 5.0) -> None:
         """Lockstep: wait (wall clock) for an answer the vehicle sends without advancing time."""
         try:
             self._wait(cond, timeout_s, "an answer")
