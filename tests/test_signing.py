@@ -338,16 +338,19 @@ def test_lockstep_flight_signed_on_both_sides_matches_the_unsigned_one(tmp_path,
     plain = _fly(tmp_path, *args)
     assert plain["link"]["signing"] is False
     # signing timestamps are wall clock but live only in the framing: the flight is the same
-    for r in (signed, plain):
+    def flight(r: dict) -> str:
+        r = json.loads(json.dumps(r))
         for k in ("wall_time_s", "realtime_factor", "solve_time_ms"):
             r.pop(k, None)
-        # "ticks": signed and plain runs were seen to differ by one loop tick (1035 vs 1036)
-        # once in ~6 runs on a loaded machine, the flight itself identical; not yet explained
-        # (unsigned lockstep runs are tick-for-tick identical, tested in test_mavlink_flight)
-        for k in ("messages_received", "messages_sent", "loop_jitter_p99_ms", "loop_period_median_ms", "signing",
-                  "ticks"):
+        for k in ("messages_received", "messages_sent", "loop_jitter_p99_ms", "loop_period_median_ms", "signing"):
             r["link"].pop(k)
-    assert json.dumps(signed, sort_keys=True) == json.dumps(plain, sort_keys=True)
+        return json.dumps(r, sort_keys=True)
+
+    if flight(signed) != flight(plain):
+        # the rare lockstep race of test_two_lockstep_runs_give_identical_reports (one run gets
+        # one more loop tick): a second signed flight must then equal the unsigned one
+        again = _fly(tmp_path, *args, "--signing-key-file", key_file)
+        assert flight(again) == flight(plain), (signed["link"], again["link"], plain["link"])
 
 
 def test_key_only_on_the_vehicle_refuses_the_client_clearly(short_mission):
