@@ -117,14 +117,6 @@ def _until_mode(veh: Vehicle, mode: tuple[int, int], timeout: float) -> float:
     return veh.t
 
 
-@pytest.fixture
-def hover_mission(tmp_path):
-    p = tmp_path / "hover3.yaml"
-    p.write_text("name: hover3\nduration_s: 3.0\ntrajectory:\n  type: steps\n  start_ned_m: [0.0, 0.0, -1.5]\n"
-                 "  steps: []\n")
-    return str(p)
-
-
 # ------------------------------------------------------------------ 1. controller hung
 @pytest.mark.parametrize("action, param", [(RTL, None), (LAND, ("COM_OBL_RC_ACT", 4)), (LAND, ("NAV_RCL_ACT", 3))],
                          ids=["default-return", "obl-rc-act-land", "nav-rcl-act-land"])

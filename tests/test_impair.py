@@ -173,14 +173,6 @@ def _env():
     return dict(os.environ, PYTHONPATH=str(ROOT))
 
 
-@pytest.fixture
-def hover_mission(tmp_path):
-    p = tmp_path / "hover3.yaml"
-    p.write_text("name: hover3\nduration_s: 3.0\ntrajectory:\n  type: steps\n  start_ned_m: [0.0, 0.0, -1.5]\n"
-                 "  steps: []\n")
-    return str(p)
-
-
 LOSSY = ("--link-loss", "0.1", "--link-latency", "20")
 MESSY = ("--link-loss", "0.05", "--link-latency", "10", "--link-jitter", "5", "--link-duplicate", "0.05",
          "--link-reorder", "0.05")

@@ -188,11 +188,8 @@ def _mode_is(m, main, sub=0):
 
 
 @pytest.fixture
-def short_mission(tmp_path):
-    p = tmp_path / "hover3.yaml"
-    p.write_text("name: hover3\nduration_s: 3.0\ntrajectory:\n  type: steps\n  start_ned_m: [0.0, 0.0, -1.5]\n"
-                 "  steps: []\n")
-    return str(p)
+def short_mission(hover_mission):
+    return hover_mission  # conftest.py
 
 
 def test_failsafe_when_the_controller_dies_then_a_new_one_takes_over(short_mission):
