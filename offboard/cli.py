@@ -8,7 +8,7 @@ from pathlib import Path
 
 from rich.console import Console
 
-from simbridge.config import ConfigError, available
+from simbridge.model.config import ConfigError, available
 
 DEFAULT_CONNECT = "udpin:127.0.0.1:14540"
 PROBE_S = 3.0
@@ -107,7 +107,7 @@ def _run(args, out: Console, err: Console) -> int:
     from offboard.missions import load_mission
     from offboard.runner import fly_inprocess
     from simbridge.disturbances import make_disturbance
-    from simbridge.vehicle import load_vehicle
+    from simbridge.model.vehicle import load_vehicle
 
     if not (0.05 <= args.dt_ms <= 10.0):
         raise ConfigError("--dt-ms", "", "must be between 0.05 and 10 ms")
@@ -194,7 +194,7 @@ def _dashboard_hook(args, mission, controller, vehicle, link_based: bool = False
     from offboard import dashboard as db
     from offboard.live import LiveDashboard, RateMeter, link_snapshot
 
-    from simbridge.thrust_curve import ThrustCurve
+    from simbridge.model.thrust_curve import ThrustCurve
 
     dash = LiveDashboard()
     hist: deque = deque(maxlen=500)
@@ -263,7 +263,7 @@ def _output(args, out: Console, report: dict, code: int) -> int:
 def _run_mavlink(args, out, err, mission, vehicle, controller, dist_name, base, log_dir) -> int:
     from offboard.mavclient import EmbeddedSim, MavlinkFlight, Tlog, UdpTransport, probe_heartbeat
 
-    from simbridge.signing import SigningKeyError, load_key
+    from simbridge.protocol.signing import SigningKeyError, load_key
 
     try:
         key = load_key(args.signing_key_file, args.signing_key_env)

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from offboard.missions import Reference
-from simbridge.vehicle import VehicleParams
+from simbridge.model.vehicle import VehicleParams
 
 H_FD = 1e-3
 E3 = np.array([0.0, 0.0, 1.0])

@@ -12,7 +12,7 @@ vehicle's messages give the number lost. A thin socket adapter lives in ``offboa
 Hostile or broken input never raises and never reaches the state the controller reads:
 
 * frames the codec refuses are counted by kind in ``stats.bad_by_kind`` (``bad_frames`` is
-  their total): garbage, bad_crc, unknown_id, truncated, malformed (``simbridge.codec``);
+  their total): garbage, bad_crc, unknown_id, truncated, malformed (``simbridge.protocol.codec``);
 * the vehicle is the first autopilot that sends a HEARTBEAT (autopilot not
   MAV_AUTOPILOT_INVALID, which ground stations send); anything from another system or
   component is counted in ``stats.rejected["foreign_source"]`` and ignored, so a second
@@ -26,7 +26,7 @@ Hostile or broken input never raises and never reaches the state the controller 
 * with a signing key (``ClientLink(signing=Signing(key))``, MAVLink 2 signing) every frame
   sent is signed and every frame received must be authentic and new: the others are counted
   in ``bad_by_kind`` as unsigned, bad_signature, replay or old_timestamp
-  (``simbridge.signing``) and never reach the state. Without a key, signed frames are
+  (``simbridge.protocol.signing``) and never reach the state. Without a key, signed frames are
   decoded unchecked and counted in ``signed_seen``, so the client can say why a vehicle
   that signs ignores it.
 """
@@ -41,14 +41,13 @@ from dataclasses import dataclass, field
 import numpy as np
 from pymavlink.dialects.v20 import common as M
 
-from simbridge.codec import LinkCodec
-from simbridge.signing import Signing
+from simbridge.protocol.codec import LinkCodec
+from simbridge.protocol.px4 import Mode, int_from_float_bits, mode_name
+from simbridge.protocol.signing import Signing
 
-PX4_MAIN = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED"}
-PX4_AUTO_SUB = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND"}
-MODE_OFFBOARD = (6, 0)
-MODE_HOLD = (4, 3)
-MODE_LAND = (4, 6)
+MODE_OFFBOARD = (Mode.OFFBOARD.main, Mode.OFFBOARD.sub)
+MODE_HOLD = (Mode.AUTO_LOITER.main, Mode.AUTO_LOITER.sub)
+MODE_LAND = (Mode.AUTO_LAND.main, Mode.AUTO_LAND.sub)
 
 # plausibility bounds of the vehicle state (far beyond any flight; beyond them it is garbage)
 MAX_POS_M = 1.0e6
@@ -59,16 +58,6 @@ MAX_TEXTS = 256
 MAX_PARAMS = 4096
 
 
-def px4_mode_name(custom_mode: int) -> str:
-    main = (custom_mode >> 16) & 0xFF
-    sub = (custom_mode >> 24) & 0xFF
-    name = PX4_MAIN.get(main, f"MODE{main}")
-    if main == 4:
-        name = f"AUTO_{PX4_AUTO_SUB.get(sub, sub)}"
-    return name
-
-
-@dataclass
 class VehicleView:
     sysid: int | None = None
     compid: int | None = None
@@ -86,7 +75,7 @@ class VehicleView:
 
     @property
     def mode(self) -> str:
-        return px4_mode_name(self.custom_mode)
+        return mode_name(self.custom_mode)
 
     @property
     def is_px4_quad(self) -> bool:
@@ -254,7 +243,7 @@ class ClientLink:
             name = name.rstrip("\x00")
             val = m.param_value
             if m.param_type == M.MAV_PARAM_TYPE_INT32:  # PX4: bytewise in the float
-                val = float(struct.unpack("<i", struct.pack("<f", val))[0])
+                val = float(int_from_float_bits(val))
             elif not math.isfinite(val):
                 return self._reject("non_finite")
             if name not in self.params and len(self.params) >= MAX_PARAMS:
@@ -270,7 +259,7 @@ class ClientLink:
 
     def motor_speeds(self, curve) -> tuple[float, ...] | None:
         """Rotor speeds (rad/s) from the last SERVO_OUTPUT_RAW through the thrust curve
-        (``simbridge.thrust_curve.ThrustCurve``); None before one came."""
+        (``simbridge.model.thrust_curve.ThrustCurve``); None before one came."""
         if self.motor_pwm is None:
             return None
         return tuple(curve.rotor_speed(min(1.0, max(0.0, (pwm - 1000) / 1000.0))) if pwm >= 1000 else 0.0

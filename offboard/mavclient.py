@@ -57,10 +57,10 @@ from offboard.link import MODE_HOLD, MODE_OFFBOARD, ClientLink
 from offboard.logs import record_row, write_csv
 from offboard.missions import Mission
 from offboard.runner import Flight, FlightPlan, build_report
-from simbridge import quat
-from simbridge.signing import ENV_VAR, REJECT_KINDS, Signing
-from simbridge.thrust_curve import ThrustCurve
-from simbridge.vehicle import VehicleParams
+from simbridge.model import quat
+from simbridge.protocol.signing import ENV_VAR, REJECT_KINDS, Signing
+from simbridge.model.thrust_curve import ThrustCurve
+from simbridge.model.vehicle import VehicleParams
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -458,10 +458,10 @@ class MavlinkFlight:
                     continue
         if "THR_MDL_FAC" in link.params:
             self.curve = ThrustCurve.for_vehicle(self.vehicle, min(1.0, max(0.0, link.params["THR_MDL_FAC"])))
-        if "MPC_THR_HOVER" in link.params and hasattr(self.ctrl, "T_max"):
+        if "MPC_THR_HOVER" in link.params:
             h = link.params["MPC_THR_HOVER"]
             if 0.02 < h < 0.98:  # max thrust from the vehicle's own hover thrust
-                self.ctrl.T_max = self.vehicle.weight_N / h
+                self.ctrl.set_max_thrust(self.vehicle.weight_N / h)
         self._set_streams()
         # the setpoint stream (proof of life) before arming and OFFBOARD, as PX4 requires
         self._send(self._setpoint(None, 0.0))
@@ -532,7 +532,7 @@ class MavlinkFlight:
     def _retune_delay(self, t: float, first: bool = False) -> None:
         """Give the controller the measured loop delay in whole control periods (below half a
         period nothing changes), at most once per ``DELAY_RETUNE_S``."""
-        if not self.compensate_delay or not hasattr(self.ctrl, "set_state_delay"):
+        if not self.compensate_delay:
             return
         d = self._measured_delay()
         if d is None:

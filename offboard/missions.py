@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from simbridge.config import ConfigError, Reader, open_config
+from simbridge.model.config import ConfigError, Reader, open_config
 
 AXES = ("x", "y", "z")
 

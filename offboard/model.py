@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import expm
 
-from simbridge.vehicle import VehicleParams
+from simbridge.model.vehicle import VehicleParams
 
 NX, NU = 12, 4
 

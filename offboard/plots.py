@@ -45,7 +45,7 @@ if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
-    from simbridge.vehicle import VehicleParams
+    from simbridge.model.vehicle import VehicleParams
 
 FLIGHT_FIGURES = ("path3d", "error", "effort", "motors")
 CONVENTIONS = ("wrench", "paper", "rates")

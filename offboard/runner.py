@@ -20,10 +20,10 @@ import numpy as np
 from offboard.controllers.base import Command, Controller
 from offboard.missions import Mission, RefPoint, Reference, hold
 from offboard.report import FlightLog, compute_metrics, timing_stats
-from simbridge import quat
+from simbridge.model import quat
 from simbridge.disturbances import Disturbance
 from simbridge.physics import Plant, State
-from simbridge.vehicle import VehicleParams
+from simbridge.model.vehicle import VehicleParams
 
 START_TOL_M = 0.10
 START_TOL_M_S = 0.10

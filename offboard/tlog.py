@@ -48,14 +48,14 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from offboard.link import px4_mode_name
+from simbridge.protocol.px4 import mode_name
 from offboard.logs import COLUMNS
-from simbridge import quat
-from simbridge.thrust_curve import ThrustCurve
+from simbridge.model import quat
+from simbridge.model.thrust_curve import ThrustCurve
 
 if TYPE_CHECKING:
     from offboard.missions import Mission
-    from simbridge.vehicle import VehicleParams
+    from simbridge.model.vehicle import VehicleParams
 
 SETPOINTS = ("SET_ACTUATOR_CONTROL_TARGET", "SET_ATTITUDE_TARGET")
 OUT_COLUMNS = ("out1_rad_s", "out2_rad_s", "out3_rad_s", "out4_rad_s")
@@ -170,7 +170,7 @@ def read_tlog(path: Path, vehicle: VehicleParams | None = None, mission: Mission
         src = m.get_srcSystem()
         if src == vsys:
             if t == "HEARTBEAT" and m.get_srcComponent() == 1:
-                mode = px4_mode_name(m.custom_mode)
+                mode = mode_name(m.custom_mode)
                 if started and not ended and mode != "OFFBOARD":
                     ended, end_reason = True, f"vehicle left OFFBOARD (now {mode})"
             elif t == "LOCAL_POSITION_NED":

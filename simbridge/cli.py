@@ -27,7 +27,7 @@ import signal
 import sys
 import time
 
-from .config import ConfigError
+from .model.config import ConfigError
 
 
 class _Parser(argparse.ArgumentParser):
@@ -100,7 +100,7 @@ def impairments(args):
 def signing_key(args) -> bytes | None:
     """The key of --signing-key-file / --signing-key-env / $QUATMPC_SIGNING_KEY; ValueError
     (naming the flag, file or variable) when it cannot be had."""
-    from .signing import SigningKeyError, load_key
+    from .protocol.signing import SigningKeyError, load_key
 
     if args.signing_key is not None:
         raise ValueError("--signing-key: a key on the command line is visible to every user (ps, shell "
@@ -130,7 +130,7 @@ def make_bridge(args):
     from .core import CoreConfig, VehicleCore
     from .simconfig import SimConfig, load_sim_config
     from .udp import UdpBridge
-    from .vehicle import load_vehicle
+    from .model.vehicle import load_vehicle
 
     if not 0 <= args.instance <= 200:
         raise ValueError(f"--instance {args.instance} not in 0..200")

@@ -24,7 +24,7 @@ Rejection kinds (``rejections``; the codec's frame kinds come in through ``bad_f
 garbage, bad_crc,      datagrams the codec could not turn into a message (``codec``)
 truncated, unknown_id,
 malformed
-unsigned,              with a signing key (``simbridge.signing``): a frame without a
+unsigned,              with a signing key (``simbridge.protocol.signing``): a frame without a
 bad_signature,         signature, with a wrong one, with a timestamp not above its stream's
 replay, old_timestamp  last, or a new stream more than a minute old; the codec drops these
                        before the core, so they never act (HEARTBEAT included)
@@ -51,7 +51,6 @@ PX4 behaviour copied here is cited inline (file names relative to PX4-Autopilot)
 
 from __future__ import annotations
 
-import enum
 import math
 from collections import Counter, deque
 from dataclasses import dataclass, field
@@ -59,12 +58,13 @@ from dataclasses import dataclass, field
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from .codec import float_bits_from_int, int_from_float_bits, thrust_body_of
+from .protocol.codec import thrust_body_of
+from .protocol.px4 import Mode, float_bits_from_int, int_from_float_bits
 from .onboard import NAN, Cascade, Limits, PositionSetpoint, yaw_of
 from .params import INT32, ParamTable, specs
 from .physics import Plant, State
-from .thrust_curve import ThrustCurve
-from .vehicle import VehicleParams
+from .model.thrust_curve import ThrustCurve
+from .model.vehicle import VehicleParams
 
 M = mavlink
 GCS, API = 0, 1
@@ -76,53 +76,6 @@ RATE_DIV, ATT_DIV, POS_DIV, CMDR_DIV = 2, 4, 20, 10  # 500 Hz, 250 Hz, 50 Hz, 10
 
 EARTH_R_M = 6378137.0
 UNIX_EPOCH_2026_US = 1_767_225_600_000_000
-
-
-class Mode(enum.Enum):
-    """PX4 navigation states, as (main_mode, sub_mode, label): ``px4_custom_mode.h``."""
-
-    MANUAL = (1, 0, "Manual")
-    ALTCTL = (2, 0, "Altitude")
-    POSCTL = (3, 0, "Position")
-    AUTO_TAKEOFF = (4, 2, "Takeoff")
-    AUTO_LOITER = (4, 3, "Hold")
-    AUTO_MISSION = (4, 4, "Mission")
-    AUTO_RTL = (4, 5, "Return")
-    AUTO_LAND = (4, 6, "Land")
-    ACRO = (5, 0, "Acro")
-    OFFBOARD = (6, 0, "Offboard")
-    STABILIZED = (7, 0, "Stabilized")
-
-    @property
-    def main(self) -> int:
-        return self.value[0]
-
-    @property
-    def sub(self) -> int:
-        return self.value[1]
-
-    @property
-    def label(self) -> str:
-        return self.value[2]
-
-    @property
-    def custom_mode(self) -> int:
-        return (self.main << 16) | (self.sub << 24)
-
-    @classmethod
-    def from_px4(cls, main: int, sub: int) -> Mode | None:
-        for m in cls:
-            if m.main == main and (m.sub == sub or (main != 4 and sub == 0)):
-                return m
-        if main in (1, 2, 3, 5, 6, 7):  # non-auto modes ignore the sub mode
-            for m in cls:
-                if m.main == main:
-                    return m
-        return None
-
-    @classmethod
-    def from_custom_mode(cls, custom_mode: int) -> Mode | None:
-        return cls.from_px4((custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF)
 
 
 HOLD_LIKE = (Mode.AUTO_LOITER, Mode.POSCTL, Mode.ALTCTL)

@@ -21,8 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .config import ConfigError, Reader, open_config
-from .vehicle import VehicleParams
+from .model.config import ConfigError, Reader, open_config
+from .model.vehicle import VehicleParams
 
 ZERO3 = (0.0, 0.0, 0.0)
 

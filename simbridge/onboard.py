@@ -20,7 +20,7 @@ same defaults fly both ``paper_quad`` (hover 0.141) and ``iris_x`` (hover 0.521)
 
 Public, documented API (the offboard package uses ``RateController`` for ``--control rates``)::
 
-    rc = RateController(params)                      # params: simbridge.vehicle.VehicleParams
+    rc = RateController(params)                      # params: simbridge.model.vehicle.VehicleParams
     omega_cmd = rc.update(dt_s, rates_sp_frd_rad_s, thrust_norm, state)   # -> np.ndarray[4]
 
 ``thrust_norm`` is the collective thrust normalized so that 1.0 = every motor at maximum
@@ -35,8 +35,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .thrust_curve import ThrustCurve
-from .vehicle import VehicleParams
+from .model.thrust_curve import ThrustCurve
+from .model.vehicle import VehicleParams
 
 G = 9.81  # PX4's CONSTANTS_ONE_G, used only to scale hover thrust
 

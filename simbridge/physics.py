@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .vehicle import VehicleParams
+from .model.vehicle import VehicleParams
 
 N_STATE = 17
 POS, VEL, QUAT, RATES, ROTORS = slice(0, 3), slice(3, 6), slice(6, 10), slice(10, 13), slice(13, 17)
@@ -61,7 +61,7 @@ def derivative(
     tau_ext_frd: np.ndarray = np.zeros(3),
 ) -> np.ndarray:
     """Vector form of eqs. (2), (7), (8): the reference implementation (slow, clear)."""
-    from .quat import multiply, to_dcm
+    from .model.quat import multiply, to_dcm
 
     v, q, w, W = x[VEL], x[QUAT], x[RATES], x[ROTORS]
     if p.motor_time_constant_s > 0:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from .config import Reader, open_config
+from .model.config import Reader, open_config
 from .core import TelemetryConfig
 
 

@@ -24,7 +24,7 @@ simulated time, so they scale with the speed factor, as the vehicle's timeouts d
 (``set_cut``; the CLI toggles it on SIGUSR1) drops everything the vehicle would receive,
 datagrams already in flight included, until it is lifted.
 
-MAVLink 2 signing (``signing_key``, see ``simbridge.signing``): each link signs what it
+MAVLink 2 signing (``signing_key``, see ``simbridge.protocol.signing``): each link signs what it
 sends (link_id 0 on the GCS link, 1 on the API link) and refuses what is not authentic.
 Then only a datagram with at least one authentic message teaches a link its partner
 address: otherwise anyone who sends first would receive the vehicle's telemetry and ACKs.
@@ -37,10 +37,9 @@ import socket
 import time
 from dataclasses import dataclass, field
 
-from .codec import LinkCodec
 from .core import API, GCS, LINK_NAMES, VehicleCore
 from .impair import DIRECTION_NAMES, RX, TX, DeliveryQueue, ImpairSpec, ImpairStats, LinkImpairment, impair_rng
-from .signing import Signing
+from .endpoint import VehicleEndpoint
 
 LATE_TOLERANCE_S = 0.005
 LOCKSTEP_IDLE_S = 0.5
@@ -134,10 +133,8 @@ class UdpBridge:
         self.speed_factor = float(speed_factor)
         self.lockstep = lockstep
         self.signing = signing_key is not None
-        clock = {} if signing_clock is None else {"clock": signing_clock}
-        self.codecs = [LinkCodec(core.sysid, core.compid,
-                                 Signing(signing_key, link_id=link, **clock) if self.signing else None)
-                       for link in (GCS, API)]
+        self.endpoint = VehicleEndpoint(core, lockstep=lockstep, signing_key=signing_key,
+                                        signing_clock=signing_clock)
         self.endpoints: list[_Endpoint] = []
         self.stats = Stats()
         self._stop = asyncio.Event()
@@ -239,7 +236,7 @@ class UdpBridge:
         for link, msg in out:
             if msg.get_type() == "HEARTBEAT" and link == GCS:
                 self._last_heartbeat_wall = time.monotonic()
-            data = self.codecs[link].encode(msg)
+            data = self.endpoint.encode(link, msg)
             model = self.models[link][TX]
             if model is None:
                 self._sendto(link, data)
@@ -251,20 +248,12 @@ class UdpBridge:
 
     def on_datagram(self, link: int, data: bytes, addr=None) -> None:
         self.stats.rx_datagrams[link] += 1
-        core = self.core
-        dec = self.codecs[link].decode(data)
-        if addr is not None and (dec.messages or not self.signing):
+        reply = self.endpoint.on_datagram(link, data)
+        if addr is not None and (reply.decoded or not self.signing):
             self.endpoints[link].learn(addr)
-        out: list = []
-        for kind in dec.errors:
-            out += core.bad_frame(link, kind)
-        for msg in dec.messages:
-            out += core.receive(link, msg)
-            if core.last_setpoint_accepted:
-                self._last_setpoint_wall = time.monotonic()
-                if self.lockstep:
-                    out += core.lockstep_quantum()
-        self._send(out)
+        if reply.setpoint_accepted:
+            self._last_setpoint_wall = time.monotonic()
+        self._send(reply.out)
 
     # ------------------------------------------------------------------ running
     def stop(self) -> None:

@@ -12,7 +12,7 @@ import offboard  # noqa: E402,F401  (before numpy: one BLAS thread per process)
 
 @pytest.fixture(scope="session")
 def paper_quad():
-    from simbridge.vehicle import load_vehicle
+    from simbridge.model.vehicle import load_vehicle
 
     return load_vehicle("paper_quad")
 

@@ -13,9 +13,9 @@ from pathlib import Path
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as M
 
-from simbridge.codec import LinkCodec
+from simbridge.protocol.codec import LinkCodec
 from simbridge.core import API, GCS, CoreConfig, VehicleCore
-from simbridge.vehicle import load_vehicle
+from simbridge.model.vehicle import load_vehicle
 
 ROOT = Path(__file__).resolve().parent.parent
 NAN = float("nan")

@@ -12,7 +12,7 @@ from rich.console import Console
 
 from offboard import dashboard as db
 from offboard.controllers.base import Command
-from simbridge import quat
+from simbridge.model import quat
 
 Q = tuple(float(c) for c in quat.from_euler(math.radians(10), math.radians(-5), math.radians(30)))
 

@@ -240,7 +240,7 @@ def _mission15(tmp_path) -> str:
 
 
 def _fly_tracking(mission: str, monkeypatch, inject: str):
-    from simbridge.vehicle import load_vehicle
+    from simbridge.model.vehicle import load_vehicle
 
     v = load_vehicle("paper_quad")
     monkeypatch.setenv(INJECT_ENV, inject)
@@ -281,7 +281,7 @@ def test_solver_failures_fall_back_and_say_so(tmp_path, monkeypatch):
 
 def test_injection_is_off_by_default_and_bad_values_are_refused(monkeypatch):
     from offboard.controllers.tracking import _parse_injection
-    from simbridge.vehicle import load_vehicle
+    from simbridge.model.vehicle import load_vehicle
 
     monkeypatch.delenv(INJECT_ENV, raising=False)
     ctrl = make_controller("tracking", load_vehicle("paper_quad"), "rates")

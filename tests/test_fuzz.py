@@ -23,8 +23,9 @@ from pymavlink.dialects.v10 import common as M1
 from pymavlink.dialects.v20 import common as M
 
 from offboard.link import ClientLink
-from simbridge.codec import BAD_KINDS, LinkCodec
-from simbridge.core import API, GCS, REJECT_TEXT_INTERVAL_US, TEXT_BURST, Mode
+from simbridge.protocol.codec import BAD_KINDS, LinkCodec
+from simbridge.core import API, GCS, REJECT_TEXT_INTERVAL_US, TEXT_BURST
+from simbridge.protocol.px4 import Mode
 from simbridge_helpers import Client, acks, arm_offboard_hover, make_core, of_type, texts
 
 FUZZ = settings(max_examples=80, deadline=None, derandomize=True, database=None,

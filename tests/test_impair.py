@@ -122,7 +122,7 @@ def test_impairments_leave_the_vehicle_random_stream_alone():
     from simbridge.core import CoreConfig, VehicleCore
     from simbridge.simconfig import load_sim_config
     from simbridge.udp import UdpBridge
-    from simbridge.vehicle import load_vehicle
+    from simbridge.model.vehicle import load_vehicle
 
     def core():
         v = load_vehicle("paper_quad")
@@ -301,7 +301,7 @@ def test_client_carries_the_older_sample_forward_over_a_lost_one(paper_quad):
     from offboard.controllers import make_controller
     from offboard.mavclient import MavlinkFlight, UdpTransport
     from offboard.missions import load_mission
-    from simbridge import quat
+    from simbridge.model import quat
 
     tr = UdpTransport("udpin:127.0.0.1:0")
     try:

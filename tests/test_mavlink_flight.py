@@ -20,7 +20,7 @@ from offboard.controllers import make_controller
 from offboard.missions import load_mission
 from offboard.runner import fly_inprocess
 from simbridge.disturbances import make_disturbance
-from simbridge.vehicle import load_vehicle
+from simbridge.model.vehicle import load_vehicle
 from simbridge_helpers import free_port
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from offboard.missions import load_mission, parse_mission
-from simbridge.config import ConfigError, Reader, available
+from simbridge.model.config import ConfigError, Reader, available
 
 
 @pytest.mark.parametrize("name", ["helix", "lissajous"])

@@ -37,8 +37,8 @@ def test_client_link_motor_speeds_from_servo_output_raw():
     from pymavlink.dialects.v20 import common as M
 
     from offboard.link import ClientLink
-    from simbridge.thrust_curve import ThrustCurve
-    from simbridge.vehicle import load_vehicle
+    from simbridge.model.thrust_curve import ThrustCurve
+    from simbridge.model.vehicle import load_vehicle
 
     v = load_vehicle("paper_quad")
     curve = ThrustCurve.for_vehicle(v)

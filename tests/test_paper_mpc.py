@@ -7,8 +7,8 @@ from offboard.controllers import make_controller
 from offboard.controllers.paper import PaperMPC
 from offboard.model import hover_model, paper_to_wrench, zoh
 from offboard.runner import MinJerk
-from simbridge import quat
-from simbridge.config import Reader
+from simbridge.model import quat
+from simbridge.model.config import Reader
 from simbridge.physics import State, derivative
 
 PAPER_POLES = [0, 0, 0, -0.1538, -0.1538, -0.2308, 0, 0, 0, -13.3333, -13.3333, -11.5385]

@@ -1,4 +1,4 @@
-"""Truth physics (simbridge.physics, simbridge.vehicle) against numbers derived by hand.
+"""Truth physics (simbridge.physics, simbridge.model.vehicle) against numbers derived by hand.
 
 References are the paper's equations (shared/paper/quaternion-mpc-quadrotor.md): the mixer
 (3)-(6), the vector forms (2), (7), (8) and the component forms (9)-(18) with their typos
@@ -17,8 +17,8 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from simbridge.physics import QUAT, RATES, ROTORS, VEL, Plant, State, derivative
-from simbridge.quat import from_euler, tilt_deg, to_dcm, to_euler
-from simbridge.vehicle import VehicleParams, load_vehicle
+from simbridge.model.quat import from_euler, tilt_deg, to_dcm, to_euler
+from simbridge.model.vehicle import VehicleParams, load_vehicle
 
 DT_S = 1e-3
 VEHICLES = ("paper_quad", "iris_x")

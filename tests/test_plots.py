@@ -97,7 +97,7 @@ def bound_lines(ax) -> dict[str, float]:
 
 @pytest.fixture(scope="module")
 def vehicle():
-    from simbridge.vehicle import load_vehicle
+    from simbridge.model.vehicle import load_vehicle
 
     return load_vehicle("paper_quad")
 

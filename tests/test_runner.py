@@ -14,7 +14,7 @@ from offboard.controllers import make_controller
 from offboard.missions import load_mission
 from offboard.runner import fly_inprocess
 from simbridge.disturbances import make_disturbance
-from simbridge.vehicle import load_vehicle
+from simbridge.model.vehicle import load_vehicle
 
 
 def fly(mission, controller="paper", disturbance="none", seed=0, vehicle="paper_quad", **kw):

@@ -17,9 +17,9 @@ import pytest
 from pymavlink.dialects.v20 import common as M
 
 from offboard.link import ClientLink
-from simbridge.codec import LinkCodec
+from simbridge.protocol.codec import LinkCodec
 from simbridge.core import API, GCS
-from simbridge.signing import (
+from simbridge.protocol.signing import (
     EPOCH_2015_UNIX_S,
     NEW_STREAM_MAX_AGE,
     UNITS_PER_S,
@@ -469,7 +469,7 @@ def test_client_with_a_key_says_why_the_vehicle_is_not_heard(vehicle_key, why):
     from offboard.controllers import make_controller
     from offboard.mavclient import FlightError, MavlinkFlight
     from offboard.missions import load_mission
-    from simbridge.vehicle import load_vehicle
+    from simbridge.model.vehicle import load_vehicle
 
     v = load_vehicle("paper_quad")
     tr = _FakeTransport(LinkCodec(1, 1, Signing(vehicle_key, 1) if vehicle_key else None))

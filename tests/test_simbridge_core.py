@@ -20,7 +20,8 @@ from simbridge_helpers import (
     texts,
 )
 
-from simbridge.core import API, API_RATES_HZ, GCS, GCS_RATES_HZ, STREAM_IDS, Mode
+from simbridge.core import API, API_RATES_HZ, GCS, GCS_RATES_HZ, STREAM_IDS
+from simbridge.protocol.px4 import Mode
 
 HOLD = 0x03040000
 OFFBOARD = 0x00060000
@@ -507,7 +508,7 @@ def test_lockstep_quantum_contract():
 def test_two_identical_runs_are_bit_identical_with_noise_and_disturbance():
     from simbridge.core import TelemetryConfig
     from simbridge.disturbances import make_disturbance
-    from simbridge.vehicle import load_vehicle
+    from simbridge.model.vehicle import load_vehicle
 
     def run():
         v = load_vehicle("paper_quad")

@@ -10,11 +10,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as M
 
-from simbridge.codec import LinkCodec
+from simbridge.protocol.codec import LinkCodec
 from simbridge.onboard import Mixer, RateController
 from simbridge.physics import Plant
-from simbridge.thrust_curve import ThrustCurve
-from simbridge.vehicle import load_vehicle
+from simbridge.model.thrust_curve import ThrustCurve
+from simbridge.model.vehicle import load_vehicle
 
 
 @pytest.mark.parametrize("name,hover", [("paper_quad", 0.1415), ("iris_x", 0.5206)])

@@ -26,7 +26,7 @@ from offboard import plots
 from offboard.logs import COLUMNS, read_csv
 from offboard.missions import load_mission
 from offboard.tlog import OUT_COLUMNS, TlogError, read_tlog
-from simbridge.vehicle import load_vehicle
+from simbridge.model.vehicle import load_vehicle
 
 ROOT = Path(__file__).resolve().parent.parent
 # 3 s: hover at the start point, a 0.3 m step east at 1 s (so the reference moves)

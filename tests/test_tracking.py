@@ -9,10 +9,10 @@ from offboard.controllers import make_controller
 from offboard.flatness import flat_reference
 from offboard.missions import Mission, Reference, RefPoint, load_mission
 from offboard.runner import fly_inprocess
-from simbridge import quat
+from simbridge.model import quat
 from simbridge.disturbances import Wind, make_disturbance
 from simbridge.physics import Plant, State
-from simbridge.vehicle import load_vehicle
+from simbridge.model.vehicle import load_vehicle
 
 
 @pytest.fixture(scope="module")

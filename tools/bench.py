@@ -25,7 +25,7 @@ from offboard.missions import load_mission  # noqa: E402
 from offboard.runner import fly_inprocess  # noqa: E402
 from simbridge.disturbances import make_disturbance  # noqa: E402
 from simbridge.physics import Plant  # noqa: E402
-from simbridge.vehicle import load_vehicle  # noqa: E402
+from simbridge.model.vehicle import load_vehicle  # noqa: E402
 
 
 def physics_us(vehicle: str, n: int = 20000) -> float:

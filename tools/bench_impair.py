@@ -43,7 +43,7 @@ def fly(mission_name: str, speed: float, disturbance: str, seed: int, link_args:
     from offboard.controllers import make_controller
     from offboard.mavclient import MavlinkFlight, UdpTransport
     from offboard.missions import load_mission
-    from simbridge.vehicle import load_vehicle
+    from simbridge.model.vehicle import load_vehicle
 
     vehicle = load_vehicle("paper_quad")
     transport = UdpTransport("udpin:127.0.0.1:0")

@@ -28,7 +28,7 @@ from offboard.controllers import make_controller  # noqa: E402
 from offboard.missions import load_mission  # noqa: E402
 from offboard.runner import fly_inprocess  # noqa: E402
 from simbridge.disturbances import make_disturbance  # noqa: E402
-from simbridge.vehicle import load_vehicle  # noqa: E402
+from simbridge.model.vehicle import load_vehicle  # noqa: E402
 
 
 def build_cvxpy(N: int, nx: int, nu: int, qd: np.ndarray, rd: np.ndarray, terminal: float):

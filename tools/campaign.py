@@ -41,7 +41,7 @@ import numpy as np
 from rich import box
 from rich.table import Table
 
-from simbridge.config import ConfigError, available, resolve
+from simbridge.model.config import ConfigError, available, resolve
 
 AXES = ("norm", "x", "y", "z")
 KINDS = ("missions", "controllers", "disturbances")
@@ -165,7 +165,7 @@ def prepare(campaign: Campaign) -> tuple[Campaign, dict[tuple[str, str], str]]:
     from offboard.controllers import make_controller
     from offboard.missions import load_mission
     from simbridge.disturbances import make_disturbance
-    from simbridge.vehicle import load_vehicle
+    from simbridge.model.vehicle import load_vehicle
 
     vehicle = load_vehicle(campaign.vehicle)
     vehicle_spec = _portable("vehicles", campaign.vehicle)
@@ -217,7 +217,7 @@ def run_one(mission: str, controller: str, disturbance: str, seed: int, vehicle:
         from offboard.missions import load_mission
         from offboard.runner import fly_inprocess
         from simbridge.disturbances import make_disturbance
-        from simbridge.vehicle import load_vehicle
+        from simbridge.model.vehicle import load_vehicle
 
         v = load_vehicle(vehicle)
         name, control = split_control(controller)

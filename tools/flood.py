@@ -46,9 +46,9 @@ sys.path.insert(0, str(ROOT))
 from pymavlink.dialects.v10 import common as M1  # noqa: E402
 from pymavlink.dialects.v20 import common as M  # noqa: E402
 
-from simbridge.codec import LinkCodec  # noqa: E402
+from simbridge.protocol.codec import LinkCodec  # noqa: E402
 from simbridge.core import API, CoreConfig, VehicleCore  # noqa: E402
-from simbridge.vehicle import load_vehicle  # noqa: E402
+from simbridge.model.vehicle import load_vehicle  # noqa: E402
 
 NAN, INF = float("nan"), float("inf")
 VEHICLE = 1  # the sysid under attack
@@ -299,7 +299,7 @@ def fly(mission_name: str, *, flood_count: int = 0, seed: int = 0, controller_na
     from offboard.controllers import make_controller
     from offboard.mavclient import FlightError, MavlinkFlight, UdpTransport
     from offboard.missions import load_mission
-    from simbridge.vehicle import load_vehicle
+    from simbridge.model.vehicle import load_vehicle
 
     vehicle = load_vehicle("paper_quad")
     tr = UdpTransport("udpin:127.0.0.1:0")

@@ -30,7 +30,7 @@ from pathlib import Path
 if __package__ in (None, ""):  # run as a script: the packages live beside tools/
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from simbridge.config import ConfigError, open_config
+from simbridge.model.config import ConfigError, open_config
 
 LOG_NAME = re.compile(r"^(?P<mission>[^-]+)-(?P<controller>.+)-(?P<control>motors|rates)-"
                       r"(?P<disturbance>.+)-s(?P<seed>\d+)$")
@@ -116,7 +116,7 @@ def _tlog(args, plot_flight) -> list[Path]:
     from offboard.missions import load_mission
     from offboard.plots import PlotError, unavailable
     from offboard.tlog import TlogError, read_tlog
-    from simbridge.vehicle import load_vehicle
+    from simbridge.model.vehicle import load_vehicle
 
     path: Path = args.log
     vehicle = load_vehicle(args.vehicle)
@@ -153,7 +153,7 @@ def _tlog(args, plot_flight) -> list[Path]:
 def _flight(args, plot_flight) -> list[Path]:
     from offboard.logs import read_csv
     from offboard.plots import PlotError
-    from simbridge.vehicle import load_vehicle
+    from simbridge.model.vehicle import load_vehicle
 
     path: Path = args.log
     if path.suffix == ".tlog":

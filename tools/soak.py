@@ -32,7 +32,7 @@ import offboard  # noqa: E402,F401  (one BLAS thread, before numpy)
 from offboard.controllers import make_controller  # noqa: E402
 from offboard.mavclient import MavlinkFlight, UdpTransport  # noqa: E402
 from offboard.missions import load_mission  # noqa: E402
-from simbridge.vehicle import load_vehicle  # noqa: E402
+from simbridge.model.vehicle import load_vehicle  # noqa: E402
 
 
 def rss_mb(pid: int | str = "self") -> float:

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from simbridge.config import ConfigError, available, open_config
-from simbridge.vehicle import VehicleParams
+from simbridge.model.config import ConfigError, available, open_config
+from simbridge.model.vehicle import VehicleParams
 
 from .base import Command, Controller
 

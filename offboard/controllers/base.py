@@ -16,7 +16,7 @@ from typing import Protocol
 import numpy as np
 
 from offboard.missions import Reference
-from simbridge.vehicle import VehicleParams
+from simbridge.model.vehicle import VehicleParams
 
 
 

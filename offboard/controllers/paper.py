@@ -24,9 +24,9 @@ import scipy.sparse as sp
 from offboard.controllers.base import Command, allocate_motors
 from offboard.missions import Reference
 from offboard.model import NU, NX, hover_model, paper_to_wrench, wrench_to_paper
-from simbridge import quat
-from simbridge.config import Reader
-from simbridge.vehicle import VehicleParams
+from simbridge.model import quat
+from simbridge.model.config import Reader
+from simbridge.model.vehicle import VehicleParams
 
 
 class PaperMPC:
@@ -115,6 +115,17 @@ class PaperMPC:
     def reset(self) -> None:
         self._last_U: np.ndarray | None = None
         self.fallbacks = 0
+
+    def prepare(self, ref: Reference, t0_s: float, t1_s: float) -> None:
+        """Nothing to precompute: the paper's MPC samples its reference each step."""
+
+    def set_state_delay(self, delay_s: float) -> None:
+        """The paper's controller does not compensate telemetry latency (as published)."""
+
+    def set_max_thrust(self, T_max_N: float) -> None:
+        """Collective thrust at full command (rates mode scales thrust by it): the vehicle's
+        own figure, from its hover thrust (``MPC_THR_HOVER``), once it is known."""
+        self.T_max = float(T_max_N)
 
     # -- the step --------------------------------------------------------------------
     def error_state(self, x: np.ndarray, ref_q: np.ndarray) -> np.ndarray:

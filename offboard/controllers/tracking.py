@@ -41,9 +41,9 @@ import scipy.sparse as sp
 from offboard.controllers.base import Command
 from offboard.flatness import flat_reference
 from offboard.missions import Reference
-from simbridge import quat
-from simbridge.config import Reader
-from simbridge.vehicle import VehicleParams
+from simbridge.model import quat
+from simbridge.model.config import Reader
+from simbridge.model.vehicle import VehicleParams
 
 NX, NU = 12, 4
 CHUNK = 400
@@ -353,6 +353,11 @@ class TrackingMPC:
         hit = hit or (b0 >= 0 and b0 <= k < b0 + inj["burst_steps"])
         self.injected += int(hit)
         return hit
+
+    def set_max_thrust(self, T_max_N: float) -> None:
+        """Collective thrust at full command: the vehicle's own figure, from its hover thrust
+        (``MPC_THR_HOVER``); call before ``prepare`` (the feedforward is built from it)."""
+        self.T_max = float(T_max_N)
 
     def set_state_delay(self, delay_s: float) -> None:
         """Telemetry latency to compensate: the state seen is this old. The controller

@@ -29,7 +29,7 @@ def config_root() -> Path:
     env = os.environ.get("QUATMPC_CONFIGS")
     if env:
         return Path(env)
-    return Path(__file__).resolve().parent.parent / "configs"
+    return Path(__file__).resolve().parent.parent.parent / "configs"
 
 
 def available(kind: str) -> list[str]:

@@ -15,7 +15,7 @@ truncated      a datagram ending inside a frame
 malformed      anything else the decoder refused (bad length, flags)
 ============== ==========================================================
 
-With a ``simbridge.signing.Signing`` (MAVLink 2 signing) every frame sent is signed and
+With a ``simbridge.protocol.signing.Signing`` (MAVLink 2 signing) every frame sent is signed and
 every good frame received is checked; one that fails is not returned but counted as
 ``unsigned``, ``bad_signature``, ``replay`` or ``old_timestamp`` (``signing.REJECT_KINDS``).
 Without one, signed frames are decoded as any other (their signature is not checked) and
@@ -132,12 +132,3 @@ def thrust_body_of(msg) -> tuple[float, float, float] | None:
         return None
     p = p[39:51].ljust(12, b"\0")
     return struct.unpack("<3f", p)
-
-
-def float_bits_from_int(v: int) -> float:
-    """PX4's bytewise encoding of an int32 param in PARAM_VALUE's float field."""
-    return struct.unpack("<f", struct.pack("<i", int(v)))[0]
-
-
-def int_from_float_bits(f: float) -> int:
-    return struct.unpack("<i", struct.pack("<f", f))[0]
