@@ -42,8 +42,9 @@ class VehicleEndpoint:
         for kind in dec.errors:
             r.out += core.bad_frame(link, kind)
         for msg in dec.messages:
-            r.out += core.receive(link, msg)
-            if core.last_setpoint_accepted:
+            events = core.receive(link, msg)
+            r.out += events
+            if events.setpoint_accepted:
                 r.setpoint_accepted = True
                 if self.lockstep:
                     r.out += core.lockstep_quantum()

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from .model.config import Reader, open_config
-from .core import TelemetryConfig
+from .sensors import TelemetryConfig
 
 
 @dataclass(frozen=True)

@@ -24,7 +24,7 @@ from pymavlink.dialects.v20 import common as M
 
 from offboard.link import ClientLink
 from simbridge.protocol.codec import BAD_KINDS, LinkCodec
-from simbridge.core import API, GCS, REJECT_TEXT_INTERVAL_US, TEXT_BURST
+from simbridge.core import API, GCS, REJECT_TEXT_INTERVAL_US, TEXT_BURST, Events
 from simbridge.protocol.px4 import Mode
 from simbridge_helpers import Client, acks, arm_offboard_hover, make_core, of_type, texts
 
@@ -59,9 +59,9 @@ def frame(msg, sysid: int = 255, compid: int = 190, seq: int = 0) -> bytes:
     return bytes(msg.pack(mav))
 
 
-def feed(core, codec: LinkCodec, data: bytes, link: int = API) -> list:
+def feed(core, codec: LinkCodec, data: bytes, link: int = API) -> Events:
     """What simbridge.udp does with one datagram."""
-    out = []
+    out = Events()
     dec = codec.decode(data)
     for kind in dec.errors:
         out += core.bad_frame(link, kind)
@@ -252,8 +252,9 @@ def test_setpoints_with_extreme_or_non_finite_fields(hovering, msgs):
     for m in msgs:
         n_before = sum(core.rejections.values())
         sp_before = core.offboard_sp
-        out += feed(core, codec, frame(m))
-        accepted = core.last_setpoint_accepted
+        got = feed(core, codec, frame(m))
+        out += got
+        accepted = got.setpoint_accepted
         # either taken (and then finite) or refused and counted, never both, never neither
         assert accepted != (sum(core.rejections.values()) == n_before + 1), (m, core.rejections)
         assert _setpoint_finite(core.offboard_sp)

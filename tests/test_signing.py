@@ -18,7 +18,7 @@ from pymavlink.dialects.v20 import common as M
 
 from offboard.link import ClientLink
 from simbridge.protocol.codec import LinkCodec
-from simbridge.core import API, GCS
+from simbridge.core import API, GCS, Events
 from simbridge.protocol.signing import (
     EPOCH_2015_UNIX_S,
     NEW_STREAM_MAX_AGE,
@@ -54,9 +54,9 @@ class Vehicle:
         self.clock = clock or Clock()
         self.codecs = [LinkCodec(1, 1, Signing(key, link, self.clock) if key else None) for link in (GCS, API)]
 
-    def datagram(self, data: bytes, link: int = API) -> list:
+    def datagram(self, data: bytes, link: int = API) -> Events:
         dec = self.codecs[link].decode(data)
-        out = []
+        out = Events()
         for kind in dec.errors:
             out += self.core.bad_frame(link, kind)
         for m in dec.messages:
@@ -147,8 +147,8 @@ def test_signature_block_is_the_spec_one_and_pymavlink_accepts_it():
 # ------------------------------------------------------------------ vehicle side (codec + core)
 def test_signed_command_and_setpoint_accepted():
     v, c = Vehicle(), Sender()
-    assert accepted_acks(v.datagram(c.rates_setpoint())) == []
-    assert v.core.last_setpoint_accepted
+    out = v.datagram(c.rates_setpoint())
+    assert accepted_acks(out) == [] and out.setpoint_accepted
     assert len(accepted_acks(v.datagram(c.arm()))) == 1 and v.core.armed
     assert rejections(v) == {}
 
@@ -156,7 +156,7 @@ def test_signed_command_and_setpoint_accepted():
 def test_unsigned_rejected_and_counted():
     v, c = Vehicle(), Sender(key=None)
     out = v.datagram(c.rates_setpoint())
-    assert not v.core.last_setpoint_accepted and not v.core.offboard_alive()
+    assert not out.setpoint_accepted and not v.core.offboard_alive()
     out += v.datagram(c.arm())
     assert acks(out) == [] and not v.core.armed
     assert rejections(v) == {"unsigned": 2}
@@ -175,8 +175,9 @@ def test_unsigned_heartbeat_is_rejected_too():
 
 def test_wrong_key_rejected():
     v, c = Vehicle(), Sender(key=OTHER_KEY)
-    out = v.datagram(c.arm()) + v.datagram(c.rates_setpoint())
-    assert acks(out) == [] and not v.core.armed and not v.core.last_setpoint_accepted
+    out = v.datagram(c.arm())
+    out += v.datagram(c.rates_setpoint())
+    assert acks(out) == [] and not v.core.armed and not out.setpoint_accepted
     assert rejections(v) == {"bad_signature": 2}
 
 
@@ -218,8 +219,7 @@ def test_timestamp_going_backwards_rejected():
     v, c = Vehicle(), Sender(clock=clock)
     assert len(accepted_acks(v.datagram(c.arm()))) == 1
     late = c.arm()  # signed before the setpoint, delivered after it
-    v.datagram(c.rates_setpoint())
-    assert v.core.last_setpoint_accepted
+    assert v.datagram(c.rates_setpoint()).setpoint_accepted
     assert acks(v.datagram(late)) == []  # older than the last accepted of its stream
     assert rejections(v) == {"replay": 1}
     # a sender restarted without its last timestamp, its clock 10 s behind: refused

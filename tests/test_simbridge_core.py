@@ -251,7 +251,8 @@ def test_offboard_attitude_rates_then_position_for_both_vehicles():
         fly_offboard(core, cl, 8.0, lambda: cl.position(2.0, -1.0, -3.0, yaw=0.5))
         pos = core.x[0:3]
         assert np.allclose(pos, (2.0, -1.0, -3.0), atol=0.1), (name, pos)
-        roll, pitch, yaw = core._msg_attitude().roll, core._msg_attitude().pitch, core._msg_attitude().yaw
+        att = core.build("ATTITUDE")
+        roll, pitch, yaw = att.roll, att.pitch, att.yaw
         assert abs(yaw - 0.5) < 0.05 and abs(roll) < 0.02 and abs(pitch) < 0.02
 
 
@@ -275,7 +276,7 @@ def test_attitude_setpoint_and_thrust_body():
     hover = core.params["MPC_THR_HOVER"]
     q = (math.cos(0.05), math.sin(0.05), 0.0, 0.0)  # 0.1 rad roll
     fly_offboard(core, cl, 1.0, lambda: cl.rates(mask=0x07, q=q, thrust=hover))
-    att = core._msg_attitude()
+    att = core.build("ATTITUDE")
     assert att.roll == pytest.approx(0.1, abs=0.01)
     # thrust_body (bit 32): thrust = -thrust_body[2]; pymavlink lacks the field, so append it
     msg = M.MAVLink_set_attitude_target_message(0, 1, 1, 0x07 | 32, list(q), 0, 0, 0, 0.0)
@@ -311,7 +312,7 @@ def test_actuator_control_target_drives_the_motors_through_the_thrust_curve():
     w = core.vehicle.omega_max_rad_s * math.sqrt(hover * 1.1)
     assert core.omega_cmd == pytest.approx([w] * 4)
     assert core.x[2] < -0.1  # 10 % above hover: climbing
-    servo = core._msg_servo_output_raw()
+    servo = core.build("SERVO_OUTPUT_RAW")
     assert servo.servo1_raw == round(1000 + 1000 * u)
     # THR_MDL_FAC changes the command -> speed mapping
     cl.set_param("THR_MDL_FAC", 1.0)
@@ -345,10 +346,10 @@ def test_bad_setpoints_are_rejected_counted_reported_once_and_never_reach_physic
     arm_offboard_hover(core, cl, z=-2.0, settle_s=3.0)
     for kind, send in BAD_SETPOINTS:
         before = core.rejections[kind]
-        first = kind not in core._reported
+        first = kind not in core.outbox.reported
         out = send(cl)
         assert core.rejections[kind] == before + 1, kind
-        assert not core.last_setpoint_accepted
+        assert not out.setpoint_accepted
         assert (len(texts(out)) >= 1) == first, kind  # one STATUSTEXT per kind
         core.advance(20)
     assert np.all(np.isfinite(core.x)) and core.x[2] == pytest.approx(-2.0, abs=0.05)

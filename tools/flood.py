@@ -147,7 +147,7 @@ class PoolBuilder:
         for m in self.check.decode(data).messages:
             before = (core.mode, core.armed, core.params.version)
             out = core.receive(API, m)
-            if core.last_setpoint_accepted or (core.mode, core.armed, core.params.version) != before:
+            if out.setpoint_accepted or (core.mode, core.armed, core.params.version) != before:
                 return False
             for _, r in out:
                 if r.get_type() == "COMMAND_ACK" and r.result == M.MAV_RESULT_ACCEPTED and r.command != 520:

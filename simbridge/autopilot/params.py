@@ -1,4 +1,6 @@
-"""The vehicle's parameter table (PX4 names, units and defaults), pure data + validation.
+"""The parameter server: the vehicle's table (PX4 names, units and defaults), validation,
+and the PARAM protocol (PX4 ``src/modules/mavlink/mavlink_parameters.cpp``: PARAM_VALUE
+answers every read and every set, accepted or not; int32 values travel bytewise in the float).
 
 Only parameters that simbridge actually reads are listed; a set value takes effect at the
 next control or commander tick. ``docs/simbridge.md`` renders the same table.
@@ -7,9 +9,13 @@ next control or commander tick. ``docs/simbridge.md`` renders the same table.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
+
+from ..protocol.px4 import float_bits_from_int, int_from_float_bits
+from .outbox import Outbox, text_bytes
 
 REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
 INT32 = mavlink.MAV_PARAM_TYPE_INT32
@@ -98,3 +104,66 @@ class ParamTable:
         self._values[name] = value
         self.version += 1
         return None
+
+
+FLOAT32_MAX = 3.4028234663852886e38
+
+
+class ParamServer:
+    """PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET over one ``ParamTable``;
+    ``on_set(name)`` runs after an accepted set (e.g. THR_MDL_FAC re-builds the thrust curve)."""
+
+    def __init__(self, table: ParamTable, outbox: Outbox, on_set: Callable[[str], None]):
+        self.table = table
+        self.outbox = outbox
+        self.on_set = on_set
+
+    def value_msg(self, name: str):
+        t = self.table
+        s = t.spec(name)
+        v = t[name]
+        f = float_bits_from_int(v) if s.type == INT32 else float(v)
+        return mavlink.MAVLink_param_value_message(text_bytes(name), f, s.type, len(t), t.index(name))
+
+    def request_list(self, link: int, msg) -> None:
+        for s in self.table.specs:
+            self.outbox.emit(link, self.value_msg(s.name))
+
+    def request_read(self, link: int, msg) -> None:
+        t = self.table
+        if msg.param_index >= 0:
+            if msg.param_index >= len(t):
+                self.outbox.reject("unknown_param", f"param index {msg.param_index} does not exist")
+                return
+            name = t.specs[msg.param_index].name
+        else:
+            name = str(msg.param_id)
+            if name not in t:
+                self.outbox.reject("unknown_param", f"param {name!r} does not exist")
+                return
+        self.outbox.emit(link, self.value_msg(name))
+
+    def set(self, link: int, msg) -> None:
+        t = self.table
+        name = str(msg.param_id)
+        if name not in t:
+            self.outbox.reject("unknown_param", f"param {name!r} does not exist")
+            return
+        s = t.spec(name)
+        v = float(msg.param_value)
+        err = None
+        if s.type == INT32:
+            if msg.param_type == REAL32 and math.isfinite(v) and v == int(v):
+                value = int(v)  # a float-typed set of an int (pymavlink's default type)
+            elif abs(v) <= FLOAT32_MAX or not math.isfinite(v):
+                value = int_from_float_bits(v)  # PX4: int32 bytewise in the float field
+            else:  # only possible for a message built in memory: no float32 holds it
+                value, err = 0, "not a float32"
+        else:
+            value = v
+        err = err or t.set(name, value)
+        if err:
+            self.outbox.reject("param_rejected", f"param {name}: {err}")
+        else:
+            self.on_set(name)
+        self.outbox.emit(link, self.value_msg(name))

@@ -1,0 +1,165 @@
+"""Flight control: which entry point of the cascade runs each tick, and at what rate
+(PX4's mc_pos_control 50 Hz, mc_att_control 250 Hz, mc_rate_control 500 Hz here).
+
+The source follows the mode: disarmed "off", armed on the ground "idle" (PX4 spins the motors
+at idle), Offboard the setpoint's kind (position / attitude / rates / actuator), the
+autonomous modes the navigator's position setpoint.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from ..model.thrust_curve import ThrustCurve
+from ..model.vehicle import VehicleParams
+from ..protocol.px4 import Mode
+from . import navigator
+from .control import AttitudeController, Gains, RateController
+from .params import ParamTable
+from .position_control import PositionController, PositionSetpoint
+from .state import (ArmingState, CommanderState, ControlState, LandState, NavigatorState,
+                    OffboardState, VehicleState)
+
+# controller rates as divisors of the 1 kHz physics
+RATE_DIV, ATT_DIV, POS_DIV = 2, 4, 20  # 500 Hz, 250 Hz, 50 Hz
+CASCADE_SOURCES = ("position", "attitude", "rates")
+
+
+@dataclass
+class Cascade:
+    """Position -> attitude -> rate chain sharing one vehicle; flight control picks the entry
+    point each tick (position setpoint, attitude setpoint, rate setpoint, or motors)."""
+
+    params: VehicleParams
+    gains: Gains = field(default_factory=Gains)
+
+    def __post_init__(self) -> None:
+        self.rate = RateController(self.params, gains=self.gains)
+        self.att = AttitudeController(self.gains)
+        self.pos = PositionController(self.gains)
+
+    def reset(self) -> None:
+        self.rate.reset()
+        self.pos.reset()
+
+
+class FlightControl:
+    """Runs the cascade on the records; ``takeoff_complete()`` is the commander's."""
+
+    def __init__(self, vehicle: VehicleParams, dt_s: float, vs: VehicleState, arming: ArmingState,
+                 land: LandState, cmdr: CommanderState, off: OffboardState, nav: NavigatorState,
+                 ctl: ControlState, params: ParamTable):
+        self.vehicle, self.dt_s = vehicle, dt_s
+        self.vs, self.arming, self.land, self.cmdr = vs, arming, land, cmdr
+        self.off, self.nav, self.ctl, self.params = off, nav, ctl, params
+        self.cascade = Cascade(vehicle)
+        self.takeoff_complete: Callable[[], None] = lambda: None
+        self._idle_speed = ThrustCurve.for_vehicle(vehicle).speed_for_fraction(
+            0.05 * vehicle.hover_thrust_normalized)
+        self.apply_thrust_curve()
+
+    def apply_thrust_curve(self) -> None:
+        """THR_MDL_FAC: t = fac u^2 + (1 - fac) u (PX4's thrust model)."""
+        self.curve = ThrustCurve.for_vehicle(self.vehicle, self.params["THR_MDL_FAC"])
+        self.cascade.rate.set_curve(self.curve)
+
+    def reset(self, off: bool) -> None:
+        """Arming (``off`` False) or disarming (True): a fresh cascade from source "off"."""
+        self.cascade.reset()
+        self.ctl.src = "off"
+        if off:
+            self.ctl.motors_off()
+
+    def source(self) -> str:
+        if not self.arming.armed:
+            return "off"
+        m = self.cmdr.mode
+        if m is Mode.OFFBOARD:
+            sp = self.off.sp
+            if sp is None:
+                return "idle"
+            if sp.kind == "position" and self.land.landed and not sp.wants_up(float(self.vs.x[2])):
+                return "idle"
+            return sp.kind
+        if m is Mode.AUTO_TAKEOFF:
+            return "position"
+        if self.land.landed:
+            return "idle"
+        return "position"
+
+    def tick(self, k: int) -> None:
+        """One rate-loop tick (physics step ``k``); the slower loops run on their divisors."""
+        ctl = self.ctl
+        src = self.source()
+        new = src != ctl.src
+        if new and src in CASCADE_SOURCES:
+            if ctl.src not in CASCADE_SOURCES:
+                self.cascade.reset()
+            else:
+                self.cascade.pos.reset()
+        ctl.src = src
+        x = self.vs.x
+        if src == "off":
+            ctl.motors_off()
+            return
+        if src == "idle":
+            ctl.omega_cmd = [self._idle_speed] * 4
+            ctl.motor_u = [self.curve.command(self.curve.fraction_for_speed(self._idle_speed))] * 4
+            ctl.thrust_sp = 0.0
+            self.cascade.reset()
+            return
+        if src == "actuator":
+            u = self.off.sp.motors
+            ctl.motor_u = list(u)
+            ctl.omega_cmd = [self.curve.rotor_speed(v) for v in u]
+            return
+        rates = (float(x[10]), float(x[11]), float(x[12]))
+        att = self.cascade.att
+        if src == "position":
+            if new or k % POS_DIV == 0:
+                self._position_step()
+            if new or k % ATT_DIV == 0:
+                ctl.rates_sp = att.update(ctl.q_sp, tuple(x[6:10]), ctl.yawrate_ff)
+        elif src == "attitude":
+            sp = self.off.sp
+            ctl.q_sp, ctl.thrust_sp = sp.q, sp.thrust
+            if new or k % ATT_DIV == 0:
+                ctl.rates_sp = att.update(ctl.q_sp, tuple(x[6:10]))
+        else:  # rates
+            sp = self.off.sp
+            ctl.rates_sp, ctl.thrust_sp = sp.rates, sp.thrust
+        rate = self.cascade.rate
+        ctl.omega_cmd = rate.update_fast(RATE_DIV * self.dt_s, ctl.rates_sp, ctl.thrust_sp, rates)
+        ctl.motor_u = rate.motor_u
+
+    def _position_step(self) -> None:
+        x = self.vs.x
+        pos = (float(x[0]), float(x[1]), float(x[2]))
+        vel = (float(x[3]), float(x[4]), float(x[5]))
+        P = self.params
+        dt = POS_DIV * self.dt_s
+        m = self.cmdr.mode
+        ctl, nav = self.ctl, self.nav
+        lim = None
+        ctl.yawrate_ff = 0.0
+        if m is Mode.OFFBOARD:
+            sp = self.off.sp.pos
+            yaw = sp.yaw_rad
+            if yaw != yaw:
+                if sp.yawspeed_rad_s == sp.yawspeed_rad_s:
+                    nav.yaw_hold = math.remainder(nav.yaw_hold + sp.yawspeed_rad_s * dt, math.tau)
+                    ctl.yawrate_ff = sp.yawspeed_rad_s
+                yaw = nav.yaw_hold
+            elif sp.yawspeed_rad_s == sp.yawspeed_rad_s:
+                ctl.yawrate_ff = sp.yawspeed_rad_s
+        else:
+            sp, yaw, lim = navigator.setpoint(nav, m, P, pos, vel, self.vs.home_ned)
+            if m is Mode.AUTO_TAKEOFF and navigator.takeoff_reached(nav, pos, vel):
+                self.takeoff_complete()
+        ctl.pos_target = PositionSetpoint(sp.pos_ned_m, sp.vel_ned_m_s, sp.acc_ned_m_s2, yaw,
+                                          sp.yawspeed_rad_s)
+        pc = self.cascade.pos
+        thr = pc.update(dt, sp, pos, vel, P["MPC_THR_HOVER"], lim or navigator.limits(P))
+        ctl.q_sp, ctl.thrust_sp = pc.attitude(thr, yaw)

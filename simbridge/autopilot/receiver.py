@@ -1,0 +1,183 @@
+"""Offboard setpoint decoding and validation (PX4 ``src/modules/mavlink/mavlink_receiver.cpp``,
+``handle_message_set_*``): one decoded message in, a ``Setpoint`` (local NED, ready for the
+cascade) or a ``Rejection`` (kind + operator text) out. Pure: the caller decides what to do.
+
+type_mask rules as PX4: an ignored field is NaN ("not controlled"); an axis with no field at
+all, a non-finite used field, a field beyond the plausibility bounds below, a non-unit
+quaternion or a frame / group this vehicle cannot follow is refused.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import common as M
+
+from ..model.quat import yaw_of
+from ..protocol.codec import thrust_body_of
+from .position_control import NAN, PositionSetpoint
+from .state import Setpoint
+
+# Setpoint plausibility bounds: beyond these a field is "out of range" and rejected.
+MAX_POS_M = 1.0e4
+MAX_VEL_M_S = 100.0
+MAX_ACC_M_S2 = 100.0
+MAX_RATE_RAD_S = 50.0
+QUAT_NORM_TOL = 1e-2  # float32 rounding of a unit quaternion is ~1e-7; 1 % is "not unit"
+
+LOCAL_FRAMES = (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_OFFSET_NED, M.MAV_FRAME_BODY_NED,
+                M.MAV_FRAME_BODY_OFFSET_NED)
+
+
+@dataclass(frozen=True)
+class Rejection:
+    kind: str  # a key of the core's ``rejections`` counter
+    text: str  # the STATUSTEXT that reports it
+
+
+def finite(*vals) -> bool:
+    for v in vals:
+        if not math.isfinite(v):
+            return False
+    return True
+
+
+def for_me(msg, sysid: int, compid: int) -> Rejection | None:
+    """None if the message targets this vehicle (0 = broadcast), else why not."""
+    ts = getattr(msg, "target_system", 0)
+    tc = getattr(msg, "target_component", 0)
+    if ts in (0, sysid) and tc in (0, compid):
+        return None
+    return Rejection("wrong_target", f"ignored {msg.get_type()} for {ts}/{tc}")
+
+
+def attitude_target(msg, keep_thrust: float) -> Setpoint | Rejection:
+    """SET_ATTITUDE_TARGET; ``keep_thrust`` is the collective thrust THROTTLE_IGNORE keeps."""
+    mask = int(msg.type_mask)
+    att_ignore = bool(mask & 128)
+    rates_used = [not (mask & b) for b in (1, 2, 4)]
+    name = "att setpoint"
+    if att_ignore and not any(rates_used):
+        return Rejection("empty_setpoint", f"{name}: attitude and all rates ignored")
+    q = None
+    if not att_ignore:
+        q = tuple(float(v) for v in msg.q)
+        if not finite(*q):
+            return Rejection("nan_setpoint", f"{name}: non-finite quaternion")
+        n = math.sqrt(sum(v * v for v in q))
+        if abs(n - 1.0) > QUAT_NORM_TOL:
+            return Rejection("non_unit_quaternion", f"{name}: quaternion norm {n:.3f} != 1")
+        q = tuple(v / n for v in q)
+    raw_rates = (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate)
+    rates = []
+    for used, r in zip(rates_used, raw_rates):
+        if not used:
+            rates.append(0.0)
+            continue
+        if not math.isfinite(r):
+            return Rejection("nan_setpoint", f"{name}: non-finite body rate")
+        if abs(r) > MAX_RATE_RAD_S:
+            return Rejection("out_of_range", f"{name}: body rate {r:g} rad/s out of range")
+        rates.append(float(r))
+    if mask & 32:  # THRUST_BODY_SET: use thrust_body (FRD, -1..1), z up is negative
+        tb = thrust_body_of(msg)
+        if tb is None or not finite(*tb):
+            return Rejection("nan_setpoint", f"{name}: bad thrust_body")
+        if any(abs(v) > 1.0 for v in tb):
+            return Rejection("out_of_range", f"{name}: thrust_body outside [-1, 1]")
+        thrust = max(0.0, -float(tb[2]))
+    elif mask & 64:  # THROTTLE_IGNORE: keep the current collective thrust
+        thrust = keep_thrust
+    else:
+        thrust = float(msg.thrust)
+        if not math.isfinite(thrust):
+            return Rejection("nan_setpoint", f"{name}: non-finite thrust")
+        if not (0.0 <= thrust <= 1.0):
+            return Rejection("out_of_range", f"{name}: thrust {thrust:g} outside [0, 1]")
+    kind = "rates" if att_ignore else "attitude"
+    return Setpoint(kind, q=q, rates=tuple(rates), thrust=thrust, type_mask=mask)
+
+
+def _fields(msg, mask: int, name: str) -> dict | Rejection:
+    raw = {
+        "pos": ((msg.x, msg.y, msg.z), (1, 2, 4), MAX_POS_M),
+        "vel": ((msg.vx, msg.vy, msg.vz), (8, 16, 32), MAX_VEL_M_S),
+        "acc": ((msg.afx, msg.afy, msg.afz), (64, 128, 256), MAX_ACC_M_S2),
+    }
+    vals = {}
+    for key, (v3, bits, bound) in raw.items():
+        out = []
+        for v, b in zip(v3, bits):
+            if mask & b:
+                out.append(NAN)
+                continue
+            if not math.isfinite(v):
+                return Rejection("nan_setpoint", f"{name}: non-finite {key}")
+            if abs(v) > bound:
+                return Rejection("out_of_range", f"{name}: {key} {v:g} out of range")
+            out.append(float(v))
+        vals[key] = out
+    for i in range(3):
+        if all(vals[k][i] != vals[k][i] for k in ("pos", "vel", "acc")):
+            return Rejection("empty_setpoint", f"{name}: axis {'xyz'[i]} has no setpoint")
+    return vals
+
+
+def position_target_local_ned(msg, x) -> Setpoint | Rejection:
+    """SET_POSITION_TARGET_LOCAL_NED; ``x`` is the current state (body and offset frames are
+    relative to it)."""
+    name = "pos setpoint"
+    frame = int(msg.coordinate_frame)
+    if frame not in LOCAL_FRAMES:
+        return Rejection("unsupported_frame", f"{name}: frame {frame} unsupported")
+    mask = int(msg.type_mask)
+    if mask & 512 and (mask & 0x1C0) != 0x1C0:
+        return Rejection("unsupported_setpoint", f"{name}: force setpoints unsupported")
+    vals = _fields(msg, mask, name)
+    if isinstance(vals, Rejection):
+        return vals
+    yaw = NAN
+    yawspeed = NAN
+    if not mask & 1024:
+        if not math.isfinite(msg.yaw):
+            return Rejection("nan_setpoint", f"{name}: non-finite yaw")
+        yaw = math.remainder(float(msg.yaw), math.tau)  # any finite yaw is an angle
+    if not mask & 2048:
+        if not math.isfinite(msg.yaw_rate):
+            return Rejection("nan_setpoint", f"{name}: non-finite yaw rate")
+        if abs(msg.yaw_rate) > MAX_RATE_RAD_S:
+            return Rejection("out_of_range", f"{name}: yaw rate out of range")
+        yawspeed = float(msg.yaw_rate)
+    # frames (PX4 mavlink_receiver): BODY_* rotate by the current heading, *OFFSET* and
+    # BODY_NED positions are relative to the current position
+    cur_yaw = yaw_of(tuple(x[6:10]))
+    pos, vel, acc = vals["pos"], vals["vel"], vals["acc"]
+    if frame in (M.MAV_FRAME_BODY_NED, M.MAV_FRAME_BODY_OFFSET_NED):
+        c, s = math.cos(cur_yaw), math.sin(cur_yaw)
+        for v in (pos, vel, acc):
+            if v[0] == v[0] and v[1] == v[1]:
+                v[0], v[1] = c * v[0] - s * v[1], s * v[0] + c * v[1]
+            elif v[0] == v[0] or v[1] == v[1]:
+                return Rejection("unsupported_setpoint", f"{name}: body frame needs x and y")
+        if yaw == yaw:
+            yaw = math.remainder(yaw + cur_yaw, math.tau)
+    if frame != M.MAV_FRAME_LOCAL_NED:
+        for i in range(3):
+            if pos[i] == pos[i]:
+                pos[i] += float(x[i])
+    sp = PositionSetpoint(tuple(pos), tuple(vel), tuple(acc), yaw, yawspeed)
+    return Setpoint("position", pos=sp, type_mask=mask)
+
+
+def actuator_control_target(msg) -> Setpoint | Rejection:
+    """SET_ACTUATOR_CONTROL_TARGET, group 0, motors 0..3 in [0, 1]."""
+    name = "motor setpoint"
+    if msg.group_mlx != 0:
+        return Rejection("unsupported_setpoint", f"{name}: only group 0 supported")
+    u = tuple(float(v) for v in msg.controls[:4])
+    if not finite(*u):
+        return Rejection("nan_setpoint", f"{name}: non-finite motor command")
+    if any(v < 0.0 or v > 1.0 for v in u):
+        return Rejection("out_of_range", f"{name}: motor command outside [0, 1]")
+    return Setpoint("actuator", motors=u)
