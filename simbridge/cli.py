@@ -128,9 +128,9 @@ def is_loopback(host: str) -> bool:
 def make_bridge(args):
     """Build core + bridge from parsed args; raises ConfigError / ValueError on bad input."""
     from .core import CoreConfig, VehicleCore
+    from .model.vehicle import load_vehicle
     from .simconfig import SimConfig, load_sim_config
     from .udp import UdpBridge
-    from .model.vehicle import load_vehicle
 
     if not 0 <= args.instance <= 200:
         raise ValueError(f"--instance {args.instance} not in 0..200")

@@ -27,33 +27,7 @@ validation), flight_control / control / position_control (the cascade), streams,
 outbox; they share the state records of ``simbridge.autopilot.state``. This module only wires
 them: the event API, message dispatch and the 1 kHz step.
 
-Rejection kinds (``rejections``; the codec's frame kinds come in through ``bad_frame``):
-
-====================== ================================================================
-garbage, bad_crc,      datagrams the codec could not turn into a message (``codec``)
-truncated, unknown_id,
-malformed
-unsigned,              with a signing key (``simbridge.protocol.signing``): a frame without a
-bad_signature,         signature, with a wrong one, with a timestamp not above its stream's
-replay, old_timestamp  last, or a new stream more than a minute old; the codec drops these
-                       before the core, so they never act (HEARTBEAT included)
-wrong_target           a command / setpoint / param message for another system/component
-nan_setpoint           a setpoint with a non-finite field it uses
-out_of_range           a setpoint beyond the plausibility bounds (``receiver.MAX_*``)
-non_unit_quaternion    an attitude setpoint whose quaternion norm is not 1
-empty_setpoint         a setpoint that ignores every field of an axis
-unsupported_frame,     a setpoint this vehicle cannot follow (frames, force, groups)
-unsupported_setpoint
-bad_command_param      a command parameter that is non-finite or out of its domain
-unsupported_command    a command this vehicle does not know (ACK UNSUPPORTED, no text)
-unknown_mode           a mode request naming no PX4 mode
-unknown_param,         PARAM_* for a name/index that does not exist, or a refused value
-param_rejected
-arming_denied,         user requests refused by PX4's rules (text on every request, as PX4,
-disarming_denied,      but at most ``TEXT_BURST`` per kind and then one per second)
-mode_rejected
-internal_error         a handler raised (never expected)
-====================== ================================================================
+Rejection kinds: see ``simbridge.autopilot.outbox``.
 """
 
 from __future__ import annotations
@@ -64,17 +38,33 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as M
 
-from .autopilot import receiver, streams
+from .autopilot import messages, receiver
 from .autopilot.commander import CMDR_DIV, Commander
 from .autopilot.flight_control import RATE_DIV, FlightControl
-from .autopilot.outbox import (API, GCS, LINK_NAMES, LINKS, REFUSAL_TEXT_INTERVAL_US,
-                               REJECT_TEXT_INTERVAL_US, TEXT_BURST, Outbox)
+from .autopilot.messages import BUILDERS, STREAM_IDS, STREAM_NAMES, Site, Snapshot
+from .autopilot.outbox import (
+    API,
+    GCS,
+    LINK_NAMES,
+    LINKS,
+    REFUSAL_TEXT_INTERVAL_US,
+    REJECT_TEXT_INTERVAL_US,
+    TEXT_BURST,
+    Outbox,
+)
 from .autopilot.params import ParamServer, ParamTable, specs
 from .autopilot.receiver import Rejection, finite
-from .autopilot.state import (ArmingState, CommanderState, ControlState, LandState, NavigatorState,
-                              OffboardState, Setpoint, VehicleState)
-from .autopilot.streams import (API_RATES_HZ, BUILDERS, GCS_RATES_HZ, MAX_INTERVAL_US, STREAM_IDS,
-                                STREAM_NAMES, Site, Snapshot)
+from .autopilot.state import (
+    ArmingState,
+    CommanderState,
+    ControlState,
+    LandState,
+    NavigatorState,
+    OffboardState,
+    Setpoint,
+    VehicleState,
+)
+from .autopilot.streams import API_RATES_HZ, GCS_RATES_HZ, Streams
 from .model.quat import yaw_of
 from .model.vehicle import VehicleParams
 from .physics import Plant
@@ -159,18 +149,18 @@ class VehicleCore:
         self.control = FlightControl(p, self.dt_s, self.vs, self.arming, self.land, self.cmdr,
                                      self.off, self.nav, self.ctl, self.params)
         self.commander = Commander(self.vs, self.arming, self.land, self.cmdr, self.nav, self.off,
-                                   self.params, self.outbox, self._heartbeat_now, self.control.reset,
-                                   cfg.home_alt_m)
+                                   self.params, self.outbox, self._heartbeat_now,
+                                   self.control.reset, cfg.home_alt_m)
         self.control.takeoff_complete = self.commander.takeoff_complete
         self.param_server = ParamServer(self.params, self.outbox, self._on_param_set)
-        self.scheduler = streams.Scheduler(self.dt_us)
-        site = streams.Site(cfg.sysid, cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m,
+        site = Site(cfg.sysid, cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m,
                             cfg.unix_time_origin_us, p.gravity_m_s2)
         self.snapshot = Snapshot(site, self.vs, self.arming, self.land, self.cmdr, self.nav,
                                  self.ctl, self.commander.battery_low,
                                  lambda: not self.commander.preflight_failures(), self.vs.x)
         tel = cfg.telemetry
         self.telemetry = Telemetry(tel, self.dt_us, cfg.seed) if tel.enabled else None
+        self.streams = Streams(self.vs, self.dt_us, self.outbox, self.snapshot, self._measured)
         # bookkeeping
         self.rx_counts: Counter = Counter()
         self.link_heard = [False, False]  # has anyone sent us a valid message on this link
@@ -190,18 +180,18 @@ class VehicleCore:
             "MISSION_REQUEST_LIST": (self._on_mission_request_list, True),
             "HEARTBEAT": (lambda link, msg: None, False),
         }
-        c = self.commander
+        c, st = self.commander, self.streams
         self._commands = {
             M.MAV_CMD_COMPONENT_ARM_DISARM: c.cmd_arm_disarm,
             M.MAV_CMD_DO_SET_MODE: c.cmd_do_set_mode,
             M.MAV_CMD_NAV_TAKEOFF: c.cmd_takeoff,
             M.MAV_CMD_NAV_LAND: c.cmd_land,
             M.MAV_CMD_NAV_RETURN_TO_LAUNCH: c.cmd_rtl,
-            M.MAV_CMD_SET_MESSAGE_INTERVAL: self._cmd_set_message_interval,
-            M.MAV_CMD_GET_MESSAGE_INTERVAL: self._cmd_get_message_interval,
-            M.MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
-            M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_request_autopilot_capabilities,
-            M.MAV_CMD_GET_HOME_POSITION: self._cmd_get_home_position,
+            M.MAV_CMD_SET_MESSAGE_INTERVAL: st.cmd_set_message_interval,
+            M.MAV_CMD_GET_MESSAGE_INTERVAL: st.cmd_get_message_interval,
+            M.MAV_CMD_REQUEST_MESSAGE: st.cmd_request_message,
+            M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: st.cmd_request_autopilot_capabilities,
+            M.MAV_CMD_GET_HOME_POSITION: st.cmd_get_home_position,
         }
 
     # ==================================================================================
@@ -223,7 +213,8 @@ class VehicleCore:
                         return self._drain()
                 handler(link, msg)
             except Exception as e:  # noqa: BLE001 - a bug, but never a vehicle down for it
-                self.outbox.reject("internal_error", f"internal error on {mtype}: {type(e).__name__}")
+                why = f"internal error on {mtype}: {type(e).__name__}"
+                self.outbox.reject("internal_error", why)
         else:
             self.rx_counts["unhandled"] += 1
         return self._drain()
@@ -250,16 +241,13 @@ class VehicleCore:
         for _ in range(n):
             self._step()
         snap = self._measured()
-        self.outbox.emit(API, streams.attitude_quaternion(snap))
-        self.outbox.emit(API, streams.local_position_ned(snap))
+        self.outbox.emit(API, messages.attitude_quaternion(snap))
+        self.outbox.emit(API, messages.local_position_ned(snap))
         return self._drain()
 
     def keepalive(self) -> Events:
         """One of each enabled stream on each link at the frozen time (lockstep idle)."""
-        snap = self._measured()
-        for link in LINKS:
-            for mid in self.scheduler.enabled(link):
-                self.outbox.emit(link, BUILDERS[mid](snap))
+        self.streams.all_enabled()
         return self._drain()
 
     def heartbeat(self) -> Events:
@@ -314,7 +302,7 @@ class VehicleCore:
         return self.commander.request_mode(mode)
 
     def system_status(self) -> int:
-        return streams.system_status(self.snapshot)
+        return messages.system_status(self.snapshot)
 
     # ==================================================================================
     # outgoing helpers
@@ -328,7 +316,7 @@ class VehicleCore:
         self.outbox.reject(r.kind, r.text)
 
     def _heartbeat_now(self) -> None:
-        self.outbox.emit_all(streams.heartbeat(self.snapshot))
+        self.outbox.emit_all(messages.heartbeat(self.snapshot))
 
     def _measured(self) -> Snapshot:
         """The snapshot with the state telemetry reports: truth, or delayed + noisy truth."""
@@ -369,48 +357,6 @@ class VehicleCore:
             self.outbox.reject("wrong_target", f"ignored SET_MODE for {msg.target_system}")
             return
         self._ack(link, msg, M.MAV_CMD_DO_SET_MODE, self.commander.set_mode_message(msg))
-
-    def _cmd_set_message_interval(self, link, p, followups) -> int:
-        if not finite(p[0], p[1]):
-            self.outbox.reject("bad_command_param", "SET_MESSAGE_INTERVAL: non-finite parameter")
-            return M.MAV_RESULT_DENIED
-        mid, interval = int(p[0]), p[1]
-        if mid == M.MAVLINK_MSG_ID_HEARTBEAT or mid not in BUILDERS:
-            return M.MAV_RESULT_FAILED
-        if interval > MAX_INTERVAL_US:
-            self.outbox.reject("bad_command_param",
-                               f"SET_MESSAGE_INTERVAL: interval {interval:g} us too long")
-            return M.MAV_RESULT_DENIED
-        return self.scheduler.set_interval(link, mid, interval, self.vs.time_us)
-
-    def _cmd_get_message_interval(self, link, p, followups) -> int:
-        if not finite(p[0]) or not 0 <= p[0] <= 0xFFFF:  # MESSAGE_INTERVAL.message_id: uint16
-            self.outbox.reject("bad_command_param", "GET_MESSAGE_INTERVAL: bad message id")
-            return M.MAV_RESULT_DENIED
-        mid = int(p[0])
-        followups.append(M.MAVLink_message_interval_message(mid, self.scheduler.interval(link, mid)))
-        return M.MAV_RESULT_ACCEPTED
-
-    def _cmd_request_message(self, link, p, followups) -> int:
-        if not finite(p[0]):
-            self.outbox.reject("bad_command_param", "REQUEST_MESSAGE: non-finite message id")
-            return M.MAV_RESULT_DENIED
-        mid = int(p[0])
-        if mid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            followups.append(streams.autopilot_version(self.snapshot))
-        elif mid in BUILDERS:
-            followups.append(BUILDERS[mid](self._measured()))
-        else:
-            return M.MAV_RESULT_DENIED
-        return M.MAV_RESULT_ACCEPTED
-
-    def _cmd_request_autopilot_capabilities(self, link, p, followups) -> int:
-        followups.append(streams.autopilot_version(self.snapshot))
-        return M.MAV_RESULT_ACCEPTED
-
-    def _cmd_get_home_position(self, link, p, followups) -> int:
-        followups.append(streams.home_position(self.snapshot))
-        return M.MAV_RESULT_ACCEPTED
 
     # ==================================================================================
     # offboard setpoints, params, timesync, mission stub
@@ -488,13 +434,5 @@ class VehicleCore:
             self.commander.cycle(self.dt_s)
         if self.telemetry is not None:
             self.telemetry.sample(vs.x)
-        if vs.time_us >= self.scheduler.next_due:
-            self._run_streams()
-
-    def _run_streams(self) -> None:
-        due = self.scheduler.due(self.vs.time_us, self.link_heard[GCS])
-        if not due:
-            return
-        snap = self._measured()
-        for link, mid in due:
-            self.outbox.emit(link, BUILDERS[mid](snap))
+        if vs.time_us >= self.streams.next_due:
+            self.streams.run(self.link_heard[GCS])

@@ -32,7 +32,8 @@ class VehicleEndpoint:
         self.lockstep = lockstep
         clock = {} if signing_clock is None else {"clock": signing_clock}
         self.codecs = [LinkCodec(core.sysid, core.compid,
-                                 Signing(signing_key, link_id=link, **clock) if signing_key is not None else None)
+                                 None if signing_key is None
+                                 else Signing(signing_key, link_id=link, **clock))
                        for link in LINKS]
 
     def on_datagram(self, link: int, data: bytes) -> Reply:

@@ -38,8 +38,17 @@ import time
 from dataclasses import dataclass, field
 
 from .core import API, GCS, LINK_NAMES, VehicleCore
-from .impair import DIRECTION_NAMES, RX, TX, DeliveryQueue, ImpairSpec, ImpairStats, LinkImpairment, impair_rng
 from .endpoint import VehicleEndpoint
+from .impair import (
+    DIRECTION_NAMES,
+    RX,
+    TX,
+    DeliveryQueue,
+    ImpairSpec,
+    ImpairStats,
+    LinkImpairment,
+    impair_rng,
+)
 
 LATE_TOLERANCE_S = 0.005
 LOCKSTEP_IDLE_S = 0.5

@@ -21,8 +21,15 @@ from . import land_detector, navigator
 from .outbox import Outbox
 from .params import ParamTable
 from .receiver import finite
-from .state import (ArmingState, CommanderState, Failsafe, LandState, NavigatorState, OffboardState,
-                    VehicleState)
+from .state import (
+    ArmingState,
+    CommanderState,
+    Failsafe,
+    LandState,
+    NavigatorState,
+    OffboardState,
+    VehicleState,
+)
 
 CMDR_DIV = 10  # the commander cycle: 100 Hz of the 1 kHz physics
 FORCE_MAGIC = 21196.0  # MAV_CMD_COMPONENT_ARM_DISARM param2: forced
@@ -227,7 +234,9 @@ class Commander:
         act = self.params["COM_OBL_RC_ACT"]
         if act in (0, 1, 2):
             rcl = self.params["NAV_RCL_ACT"]
-            return Mode.AUTO_LOITER if rcl in (0, 1) else Mode.AUTO_RTL if rcl == 2 else Mode.AUTO_LAND
+            if rcl in (0, 1):
+                return Mode.AUTO_LOITER
+            return Mode.AUTO_RTL if rcl == 2 else Mode.AUTO_LAND
         return {3: Mode.AUTO_RTL, 4: Mode.AUTO_LAND, 5: Mode.AUTO_LOITER}.get(act, Mode.AUTO_LAND)
 
     def offboard_lost(self) -> None:

@@ -15,7 +15,8 @@ buys nothing in simulation (no estimator, no filters on truth data):
   vertical-first thrust saturation, tilt limit, hover-thrust scaling).
 * ``AttitudeController``  - ``src/modules/mc_att_control/AttitudeControl/AttitudeControl.cpp``
   (reduced-attitude tilt priority, yaw weight, rate limits).
-* ``RateController``      - ``src/modules/mc_rate_control`` + ``ControlAllocationSequentialDesaturation``
+* ``RateController``      - ``src/modules/mc_rate_control`` +
+  ``ControlAllocationSequentialDesaturation``
   (airmode off: reduce thrust, then roll/pitch, then yaw, to keep motors in range).
 
 Gains are expressed in acceleration units (m/s^2 per m/s, rad/s^2 per rad/s) and turned
@@ -172,7 +173,8 @@ class RateController:
     allocator had to clip.
     """
 
-    def __init__(self, params: VehicleParams, curve: ThrustCurve | None = None, gains: Gains | None = None):
+    def __init__(self, params: VehicleParams, curve: ThrustCurve | None = None,
+                 gains: Gains | None = None):
         self.params = params
         self.gains = gains or Gains()
         self.mixer = Mixer(params, curve)
@@ -184,7 +186,10 @@ class RateController:
         self._int_lim = tuple(self.gains.rate_int_lim_frac * a for a in self._alpha_max)
         ff = self.gains.rate_ff
         kr = params.drag_rotational_N_m_s
-        self._ff = tuple(float(kr[i]) / self._I[i] for i in range(3)) if ff is None else tuple(float(v) for v in ff)
+        if ff is None:
+            self._ff = tuple(float(kr[i]) / self._I[i] for i in range(3))
+        else:
+            self._ff = tuple(float(v) for v in ff)
         self.reset()
 
     def set_curve(self, curve: ThrustCurve) -> None:
@@ -205,7 +210,7 @@ class RateController:
     def update_fast(self, dt_s: float, sp, thrust_norm: float, rates) -> list[float]:
         """Scalar fast path of ``update``: floats in, list of 4 rotor speeds out."""
         g = self.gains
-        I = self._I
+        I = self._I  # noqa: E741 - the inertia, as in the equations
         prev = self._prev_rates
         self._prev_rates = rates
         tau = [0.0, 0.0, 0.0]

@@ -19,8 +19,15 @@ from . import navigator
 from .control import AttitudeController, Gains, RateController
 from .params import ParamTable
 from .position_control import PositionController, PositionSetpoint
-from .state import (ArmingState, CommanderState, ControlState, LandState, NavigatorState,
-                    OffboardState, VehicleState)
+from .state import (
+    ArmingState,
+    CommanderState,
+    ControlState,
+    LandState,
+    NavigatorState,
+    OffboardState,
+    VehicleState,
+)
 
 # controller rates as divisors of the 1 kHz physics
 RATE_DIV, ATT_DIV, POS_DIV = 2, 4, 20  # 500 Hz, 250 Hz, 50 Hz

@@ -4,6 +4,34 @@ count since the last line, not a line per datagram).
 
 PX4 says why it refuses each user request (commander ``mavlink_log_critical``); we do too,
 but at most ``TEXT_BURST`` at once per kind and then one per ``REFUSAL_TEXT_INTERVAL_US``.
+
+Rejection kinds (``rejections``; the codec's frame kinds come in through ``bad_frame``):
+
+====================== ================================================================
+garbage, bad_crc,      datagrams the codec could not turn into a message (``codec``)
+truncated, unknown_id,
+malformed
+unsigned,              with a signing key (``simbridge.protocol.signing``): a frame without a
+bad_signature,         signature, with a wrong one, with a timestamp not above its stream's
+replay, old_timestamp  last, or a new stream more than a minute old; the codec drops these
+                       before the core, so they never act (HEARTBEAT included)
+wrong_target           a command / setpoint / param message for another system/component
+nan_setpoint           a setpoint with a non-finite field it uses
+out_of_range           a setpoint beyond the plausibility bounds (``receiver.MAX_*``)
+non_unit_quaternion    an attitude setpoint whose quaternion norm is not 1
+empty_setpoint         a setpoint that ignores every field of an axis
+unsupported_frame,     a setpoint this vehicle cannot follow (frames, force, groups)
+unsupported_setpoint
+bad_command_param      a command parameter that is non-finite or out of its domain
+unsupported_command    a command this vehicle does not know (ACK UNSUPPORTED, no text)
+unknown_mode           a mode request naming no PX4 mode
+unknown_param,         PARAM_* for a name/index that does not exist, or a refused value
+param_rejected
+arming_denied,         user requests refused by PX4's rules (text on every request, as PX4,
+disarming_denied,      but at most ``TEXT_BURST`` per kind and then one per second)
+mode_rejected
+internal_error         a handler raised (never expected)
+====================== ================================================================
 """
 
 from __future__ import annotations

@@ -1,4 +1,5 @@
-"""PX4's position / velocity loop (``src/modules/mc_pos_control/PositionControl/PositionControl.cpp``):
+"""PX4's position / velocity loop
+(``src/modules/mc_pos_control/PositionControl/PositionControl.cpp``):
 P on position, PID on velocity in acceleration units, NaN = "not controlled" per axis,
 vertical-first thrust saturation, tilt limit, hover-thrust scaling; then the thrust vector and
 heading as an attitude setpoint (``ControlMath::bodyzToAttitude``)."""
@@ -68,7 +69,8 @@ class PositionController:
             g.thr_max,
         )
 
-    def update(self, dt_s: float, sp: PositionSetpoint, pos, vel, hover_thrust: float, limits: Limits | None = None):
+    def update(self, dt_s: float, sp: PositionSetpoint, pos, vel, hover_thrust: float,
+               limits: Limits | None = None):
         g = self.gains
         lim = limits or self.default_limits(hover_thrust)
         # velocity derivative for the D term (truth velocity; light low-pass)
@@ -112,7 +114,8 @@ class PositionController:
         thr = self._acceleration_control(acc_sp, hover_thrust, lim)
 
         # vertical anti-windup
-        if (thr[2] >= -lim.thr_min and vel_err[2] >= 0.0) or (thr[2] <= -lim.thr_max and vel_err[2] <= 0.0):
+        if ((thr[2] >= -lim.thr_min and vel_err[2] >= 0.0)
+                or (thr[2] <= -lim.thr_max and vel_err[2] <= 0.0)):
             vel_err[2] = 0.0
         # vertical priority with horizontal margin
         xy_norm = math.hypot(thr[0], thr[1])
