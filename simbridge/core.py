@@ -154,7 +154,7 @@ class VehicleCore:
         self.control.takeoff_complete = self.commander.takeoff_complete
         self.param_server = ParamServer(self.params, self.outbox, self._on_param_set)
         site = Site(cfg.sysid, cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m,
-                            cfg.unix_time_origin_us, p.gravity_m_s2)
+                    cfg.unix_time_origin_us, p.gravity_m_s2)
         self.snapshot = Snapshot(site, self.vs, self.arming, self.land, self.cmdr, self.nav,
                                  self.ctl, self.commander.battery_low,
                                  lambda: not self.commander.preflight_failures(), self.vs.x)
