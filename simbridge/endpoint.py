@@ -32,7 +32,8 @@ class VehicleEndpoint:
         self.lockstep = lockstep
         clock = {} if signing_clock is None else {"clock": signing_clock}
         self.codecs = [LinkCodec(core.sysid, core.compid,
-                                 Signing(signing_key, link_id=link, **clock) if signing_key is not None else None)
+                                 None if signing_key is None
+                                 else Signing(signing_key, link_id=link, **clock))
                        for link in LINKS]
 
     def on_datagram(self, link: int, data: bytes) -> Reply:
@@ -42,8 +43,9 @@ class VehicleEndpoint:
         for kind in dec.errors:
             r.out += core.bad_frame(link, kind)
         for msg in dec.messages:
-            r.out += core.receive(link, msg)
-            if core.last_setpoint_accepted:
+            events = core.receive(link, msg)
+            r.out += events
+            if events.setpoint_accepted:
                 r.setpoint_accepted = True
                 if self.lockstep:
                     r.out += core.lockstep_quantum()

@@ -1,0 +1,186 @@
+"""The parameter server: the vehicle's table (PX4 names, units and defaults), validation,
+and the PARAM protocol (PX4 ``src/modules/mavlink/mavlink_parameters.cpp``: PARAM_VALUE
+answers every read and every set, accepted or not; int32 values travel bytewise in the float).
+
+Only parameters that simbridge actually reads are listed; a set value takes effect at the
+next control or commander tick. ``docs/simbridge.md`` renders the same table.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from ..protocol.px4 import float_bits_from_int, int_from_float_bits
+from .outbox import Outbox, text_bytes
+
+REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
+INT32 = mavlink.MAV_PARAM_TYPE_INT32
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    name: str
+    type: int  # REAL32 or INT32
+    default: float
+    lo: float
+    hi: float
+    doc: str
+    readonly: bool = False
+
+
+def specs(hover_thrust: float, sysid: int) -> tuple[ParamSpec, ...]:
+    F, I32 = REAL32, INT32
+    return (
+        ParamSpec("BAT_LOW_THR", F, 0.15, 0.12, 0.5,
+                  "battery fraction below which arming is denied"),
+        ParamSpec("COM_DISARM_LAND", F, 2.0, -1.0, 20.0, "s landed before auto-disarm (<= 0: off)"),
+        ParamSpec("COM_DISARM_PRFLT", F, 10.0, -1.0, 20.0,
+                  "s armed without take-off before auto-disarm (<= 0: off)"),
+        ParamSpec("COM_FAIL_ACT_T", F, 5.0, 0.0, 25.0,
+                  "s in Hold after a failsafe before its action"),
+        ParamSpec("COM_OBL_RC_ACT", I32, 0, 0, 7,
+                  "offboard-loss action: 0-2 use NAV_RCL_ACT (no RC), 3 Return, 4 Land, 5 Hold, "
+                  "6-7 Land"),
+        ParamSpec("COM_OF_LOSS_T", F, 1.0, 0.0, 60.0,
+                  "s of simulated time without a setpoint before offboard loss"),
+        ParamSpec("MAV_SYS_ID", I32, sysid, 1, 250,
+                  "MAVLink system id (from --instance)", readonly=True),
+        ParamSpec("MIS_TAKEOFF_ALT", F, 2.5, 0.0, 80.0,
+                  "m above home for NAV_TAKEOFF without altitude"),
+        ParamSpec("MPC_LAND_SPEED", F, 0.7, 0.3, 3.0, "m/s descent speed in Land / Return"),
+        ParamSpec("MPC_THR_HOVER", F, round(hover_thrust, 4), 0.05, 0.9,
+                  "normalized hover thrust (vehicle config default)"),
+        ParamSpec("MPC_TILTMAX_AIR", F, 45.0, 20.0, 89.0, "deg maximum tilt of position control"),
+        ParamSpec("MPC_TKO_SPEED", F, 1.5, 0.5, 5.0, "m/s climb speed in Takeoff"),
+        ParamSpec("MPC_XY_CRUISE", F, 5.0, 1.0, 20.0, "m/s horizontal speed in Return"),
+        ParamSpec("MPC_XY_VEL_MAX", F, 12.0, 0.5, 20.0, "m/s horizontal velocity limit"),
+        ParamSpec("MPC_Z_VEL_MAX_DN", F, 1.5, 0.5, 4.0, "m/s descent velocity limit"),
+        ParamSpec("MPC_Z_VEL_MAX_UP", F, 3.0, 0.5, 8.0, "m/s climb velocity limit"),
+        ParamSpec("NAV_RCL_ACT", I32, 2, 0, 6,
+                  "fallback action without RC: 0-1 Hold, 2 Return, 3-6 Land"),
+        ParamSpec("RTL_RETURN_ALT", F, 60.0, 0.0, 150.0,
+                  "m above home to climb to before returning"),
+        ParamSpec("SIM_BAT_DRAIN", F, 60.0, 1.0, 86400.0,
+                  "s of armed time to drain the simulated battery"),
+        ParamSpec("SIM_BAT_MIN_PCT", F, 50.0, 0.0, 100.0,
+                  "% the simulated battery never drains below"),
+        ParamSpec("SYS_AUTOSTART", I32, 10015, 0, 9999999,
+                  "airframe id (PX4 SITL iris)", readonly=True),
+        ParamSpec("THR_MDL_FAC", F, 0.0, 0.0, 1.0,
+                  "thrust curve factor: t = fac u^2 + (1 - fac) u"),
+    )
+
+
+class ParamTable:
+    """Name -> value with PX4's index order (sorted by name, as PX4's param list is)."""
+
+    def __init__(self, table: tuple[ParamSpec, ...]):
+        self.specs = tuple(sorted(table, key=lambda s: s.name))
+        self._by_name = {s.name: s for s in self.specs}
+        self._values = {s.name: (int(s.default) if s.type == INT32 else float(s.default))
+                        for s in self.specs}
+        self.version = 0  # bumped on every accepted set
+
+    def __len__(self) -> int:
+        return len(self.specs)
+
+    def __contains__(self, name: str) -> bool:
+        return name in self._by_name
+
+    def __getitem__(self, name: str):
+        return self._values[name]
+
+    def spec(self, name: str) -> ParamSpec:
+        return self._by_name[name]
+
+    def index(self, name: str) -> int:
+        return self.specs.index(self._by_name[name])
+
+    def set(self, name: str, value) -> str | None:
+        """Set a value; returns None on success or the reason it was refused."""
+        s = self._by_name.get(name)
+        if s is None:
+            return "unknown parameter"
+        if s.readonly:
+            return "read-only"
+        if isinstance(value, float) and not math.isfinite(value):
+            return "not finite"
+        if s.type == INT32:
+            if float(value) != int(value):
+                return "not an integer"
+            value = int(value)
+        else:
+            value = float(value)
+        if not (s.lo <= value <= s.hi):
+            return f"out of range [{s.lo:g}, {s.hi:g}]"
+        self._values[name] = value
+        self.version += 1
+        return None
+
+
+FLOAT32_MAX = 3.4028234663852886e38
+
+
+class ParamServer:
+    """PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET over one ``ParamTable``;
+    ``on_set(name)`` runs after an accepted set (e.g. THR_MDL_FAC re-builds the thrust curve)."""
+
+    def __init__(self, table: ParamTable, outbox: Outbox, on_set: Callable[[str], None]):
+        self.table = table
+        self.outbox = outbox
+        self.on_set = on_set
+
+    def value_msg(self, name: str):
+        t = self.table
+        s = t.spec(name)
+        v = t[name]
+        f = float_bits_from_int(v) if s.type == INT32 else float(v)
+        return mavlink.MAVLink_param_value_message(text_bytes(name), f, s.type, len(t),
+                                                   t.index(name))
+
+    def request_list(self, link: int, msg) -> None:
+        for s in self.table.specs:
+            self.outbox.emit(link, self.value_msg(s.name))
+
+    def request_read(self, link: int, msg) -> None:
+        t = self.table
+        if msg.param_index >= 0:
+            if msg.param_index >= len(t):
+                self.outbox.reject("unknown_param", f"param index {msg.param_index} does not exist")
+                return
+            name = t.specs[msg.param_index].name
+        else:
+            name = str(msg.param_id)
+            if name not in t:
+                self.outbox.reject("unknown_param", f"param {name!r} does not exist")
+                return
+        self.outbox.emit(link, self.value_msg(name))
+
+    def set(self, link: int, msg) -> None:
+        t = self.table
+        name = str(msg.param_id)
+        if name not in t:
+            self.outbox.reject("unknown_param", f"param {name!r} does not exist")
+            return
+        s = t.spec(name)
+        v = float(msg.param_value)
+        err = None
+        if s.type == INT32:
+            if msg.param_type == REAL32 and math.isfinite(v) and v == int(v):
+                value = int(v)  # a float-typed set of an int (pymavlink's default type)
+            elif abs(v) <= FLOAT32_MAX or not math.isfinite(v):
+                value = int_from_float_bits(v)  # PX4: int32 bytewise in the float field
+            else:  # only possible for a message built in memory: no float32 holds it
+                value, err = 0, "not a float32"
+        else:
+            value = v
+        err = err or t.set(name, value)
+        if err:
+            self.outbox.reject("param_rejected", f"param {name}: {err}")
+        else:
+            self.on_set(name)
+        self.outbox.emit(link, self.value_msg(name))
