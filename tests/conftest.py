@@ -1,11 +1,9 @@
 import os
-import sys
 from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+ROOT = Path(__file__).resolve().parent.parent  # first on sys.path: pyproject's pytest `pythonpath`
 os.environ.setdefault("QUATMPC_CONFIGS", str(ROOT / "configs"))
 import offboard  # noqa: E402,F401  (before numpy: one BLAS thread per process)
 

@@ -3,10 +3,7 @@
 from __future__ import annotations
 
 import math
-import os
 import struct
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -16,6 +13,7 @@ from pymavlink.dialects.v20 import common as M
 from simbridge.protocol.codec import LinkCodec
 from simbridge.core import API, GCS, CoreConfig, VehicleCore
 from simbridge.model.vehicle import load_vehicle
+from simbridge.spawn import SimProcess, free_udp_port, spawn
 
 ROOT = Path(__file__).resolve().parent.parent
 NAN = float("nan")
@@ -96,15 +94,7 @@ def arm_offboard_hover(core: VehicleCore, cl: Client, z: float = -2.0, settle_s:
 
 
 # ------------------------------------------------------------------ real processes
-def free_port() -> int:
-    """A UDP port on loopback that nobody has bound (free at the moment of asking)."""
-    import socket
-
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
+free_port = free_udp_port  # simbridge/spawn.py: the one free-port helper
 
 
 def udp_client(source_system: int = 255):
@@ -113,34 +103,9 @@ def udp_client(source_system: int = 255):
     return conn, conn.port.getsockname()[1]
 
 
-class Simbridge:
-    """A real ``simbridge`` subprocess on ephemeral loopback ports."""
-
-    def __init__(self, *args: str, gcs_port: int, api_port: int):
-        cmd = [
-            sys.executable, "-m", "simbridge", "--udp", str(gcs_port), "--api-udp", str(api_port),
-            "--gcs-local-port", "0", "--api-local-port", "0", *args,
-        ]
-        env = dict(os.environ, PYTHONPATH=str(ROOT))
-        self.proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, env=env, cwd=str(ROOT))
-        line = self.proc.stderr.readline()
-        if "ready" not in line:
-            self.proc.kill()
-            raise RuntimeError(f"simbridge did not start: {line}{self.proc.stderr.read()}")
-        self.ready_line = line
-        self._result: tuple[int, str] | None = None
-
-    def stop(self, sig: int = 2, timeout: float = 10.0) -> tuple[int, str]:
-        """Signal (SIGINT by default), wait, and return (exit code, rest of stderr); idempotent."""
-        if self._result is None:
-            if self.proc.poll() is None:
-                self.proc.send_signal(sig)
-            rc = self.proc.wait(timeout)
-            self._result = (rc, self.proc.stderr.read())
-        return self._result
-
-    def alive(self) -> bool:
-        return self.proc.poll() is None
+def Simbridge(*args: str, gcs_port: int, api_port: int) -> SimProcess:  # noqa: N802 (was a class)
+    """A real ``simbridge`` subprocess on ephemeral loopback ports (simbridge/spawn.py)."""
+    return spawn(*args, gcs_port=gcs_port, api_port=api_port, cwd=ROOT)
 
 
 def recv(conn, mtype, timeout: float = 5.0, cond=None):

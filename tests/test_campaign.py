@@ -16,10 +16,9 @@ from pathlib import Path
 import pytest
 from rich.console import Console
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "tools"))
+from tools import campaign
 
-import campaign
+ROOT = Path(__file__).resolve().parent.parent
 
 # measured with the wall clock, so they differ between two runs of the same flight
 TIMING = ("wall_time_s", "realtime_factor", "solve_time_ms.")
@@ -235,8 +234,9 @@ def test_bad_input_is_one_line_and_exit_2(args, words, tmp_path, capsys):
 
 
 def test_script_exits_2_on_a_bad_name(tmp_path):
-    p = subprocess.run([sys.executable, str(ROOT / "tools/campaign.py"), "--missions", "nonesuch",
-                        "--csv", str(tmp_path / "x.csv")], capture_output=True, text=True, timeout=60, check=False)
+    p = subprocess.run([sys.executable, "-m", "tools.campaign", "--missions", "nonesuch",
+                        "--csv", str(tmp_path / "x.csv")], cwd=ROOT, capture_output=True, text=True, timeout=60,
+                       check=False)
     assert p.returncode == 2
     assert p.stderr.strip().startswith("campaign: error: nonesuch: unknown mission; valid names: ")
 

@@ -25,6 +25,7 @@ from offboard.controllers.tracking import INJECT_ENV
 from offboard.missions import load_mission
 from offboard.runner import fly_inprocess
 from simbridge.disturbances import make_disturbance
+from simbridge.spawn import spawn
 from simbridge_helpers import free_port
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -56,12 +57,10 @@ class Vehicle:
         self.gcs = gcs or mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
         self.api_port = api_port or _free_port()
         self.gcs_local, self.api_local = gcs_local or _free_port(), api_local or _free_port()
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "simbridge", "--udp", str(self.gcs.port.getsockname()[1]),
-             "--api-udp", str(self.api_port), "--gcs-local-port", str(self.gcs_local),
-             "--api-local-port", str(self.api_local), "--speed-factor", SPEED, *args],
-            cwd=ROOT, env=_env(), stderr=subprocess.PIPE, text=True)
-        assert "ready" in self.proc.stderr.readline()
+        self.sim = spawn(*args, gcs_port=self.gcs.port.getsockname()[1], api_port=self.api_port,
+                         gcs_local_port=self.gcs_local, api_local_port=self.api_local,
+                         speed_factor=float(SPEED), cwd=ROOT)
+        self.proc = self.sim.proc
         self.texts: list[str] = []
         self.t: float | None = None
         self.wait(lambda m: m.get_type() == "HEARTBEAT", 5, "a HEARTBEAT")
@@ -94,14 +93,10 @@ class Vehicle:
         assert struct.unpack("<i", struct.pack("<f", pv.param_value))[0] == value
 
     def kill(self) -> None:
-        self.proc.kill()
-        self.proc.wait(5)
+        self.sim.kill()
 
     def stop(self) -> tuple[int, str]:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-        rc = self.proc.wait(10)
-        return rc, self.proc.stderr.read()
+        return self.sim.stop()
 
 
 def _client(api_port: int, *args: str, env=None) -> subprocess.Popen:
@@ -297,7 +292,7 @@ def test_injection_is_off_by_default_and_bad_values_are_refused(monkeypatch):
 def test_short_soak_memory_and_solve_time_stay_flat():
     """tools/soak.py for 2.5 min of vehicle time (3 helix flights in lockstep, one simbridge,
     one client process). The hour-long run is in the README; here generous bounds."""
-    p = subprocess.run([sys.executable, "tools/soak.py", "--sim-minutes", "2.5", "--json", "-"], cwd=ROOT,
+    p = subprocess.run([sys.executable, "-m", "tools.soak", "--sim-minutes", "2.5", "--json", "-"], cwd=ROOT,
                        env=_env(), capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stderr
     r = json.loads(p.stdout)

@@ -1,5 +1,5 @@
 """A flight under a datagram flood, over real loopback UDP: simbridge in lockstep (a
-subprocess), the offboard MAVLink client in this process, and ``tools/flood.py send`` as a
+subprocess), the offboard MAVLink client in this process, and ``python -m tools.flood send`` as a
 third process firing >= 100 k garbage and valid-but-wrong datagrams at both simbridge links
 as fast as one socket goes, from the start of the mission phase.
 
@@ -9,21 +9,19 @@ lockstep setpoint once and waits 5 s for the state (a stall: see the README's Re
 section); the client flown here re-sends it after 0.25 s without an answer
 (``flood.resending_flight_class``). Everything the flood delivers is rejected, so the
 flight is the clean one: same RMSE (the test allows the issue's 10 %), simbridge's memory
-the same. The full helix under a longer flood is ``python tools/flood.py``.
+the same. The full helix under a longer flood is ``python -m tools.flood``.
 """
 
 from __future__ import annotations
 
 import re
-import sys
 from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "tools"))
+from tools import flood
 
-import flood  # noqa: E402
+ROOT = Path(__file__).resolve().parent.parent
 
 FLOOD_DATAGRAMS = 150_000
 

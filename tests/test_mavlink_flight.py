@@ -21,6 +21,7 @@ from offboard.missions import load_mission
 from offboard.runner import fly_inprocess
 from simbridge.disturbances import make_disturbance
 from simbridge.model.vehicle import load_vehicle
+from simbridge.spawn import spawn
 from simbridge_helpers import free_port
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -153,13 +154,8 @@ class Vehicle:
 
     def __init__(self, *args):
         self.gcs = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
-        gcs_port = self.gcs.port.getsockname()[1]
-        self.api_port = _free_port()
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "simbridge", "--udp", str(gcs_port), "--api-udp", str(self.api_port),
-             "--gcs-local-port", "0", "--api-local-port", "0", *args],
-            cwd=ROOT, env=_env(), stderr=subprocess.PIPE, text=True)
-        assert "ready" in self.proc.stderr.readline()
+        self.sim = spawn(*args, gcs_port=self.gcs.port.getsockname()[1], cwd=ROOT)
+        self.api_port = self.sim.api_port
         hb = self.gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=5)
         assert hb is not None
         self.gcs.mav.heartbeat_send(6, 8, 0, 0, 4)  # we are a ground station: full streams
@@ -178,8 +174,7 @@ class Vehicle:
         raise AssertionError(f"timed out waiting for {what}; texts {self.texts}")
 
     def stop(self):
-        self.proc.send_signal(signal.SIGINT)
-        self.proc.wait(10)
+        self.sim.stop()
         self.gcs.close()
 
 

@@ -19,10 +19,9 @@ pytest.importorskip("matplotlib")
 
 from offboard import logs, plots
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "tools"))
+from tools import plot_flight
 
-import plot_flight
+ROOT = Path(__file__).resolve().parent.parent
 
 ERR_N_M = 0.002  # the synthetic flight is 2 mm north of its reference, always
 
@@ -310,7 +309,7 @@ def test_cli_flight_and_campaign(tmp_path, vehicle, capsys):
 def test_cli_bad_file_one_line_exit_2(tmp_path):
     bad = tmp_path / "junk.csv"
     bad.write_text("a,b\n1,2\n")
-    p = subprocess.run([sys.executable, str(ROOT / "tools/plot_flight.py"), str(bad)],
+    p = subprocess.run([sys.executable, "-m", "tools.plot_flight", str(bad)], cwd=ROOT,
                        capture_output=True, text=True, timeout=60, check=False)
     assert p.returncode == 2
     line = p.stderr.strip()

@@ -6,7 +6,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import signal
 import socket
 import subprocess
 import sys
@@ -29,6 +28,7 @@ from simbridge.protocol.signing import (
     load_key,
     timestamp_of_unix,
 )
+from simbridge.spawn import simbridge_command, spawn
 from tests.simbridge_helpers import acks, make_core, of_type
 from simbridge_helpers import free_port
 
@@ -354,13 +354,10 @@ def test_lockstep_flight_signed_on_both_sides_matches_the_unsigned_one(tmp_path,
 
 
 def test_key_only_on_the_vehicle_refuses_the_client_clearly(short_mission):
-    api = _free_port()
-    sb = subprocess.Popen([sys.executable, "-m", "simbridge", "--lockstep", "--udp", str(_free_port()),
-                           "--api-udp", str(api), "--gcs-local-port", "0", "--api-local-port", "0"],
-                          cwd=ROOT, env=_env(QUATMPC_SIGNING_KEY=KEY.hex()), stderr=subprocess.PIPE, text=True)
+    sb = spawn(lockstep=True, signing_key=KEY, cwd=ROOT)
     try:
-        assert "signing on" in sb.stderr.readline()
-        p = subprocess.run([sys.executable, "-m", "offboard", "--connect", f"udpin:127.0.0.1:{api}", "--quiet",
+        assert "signing on" in sb.ready_line
+        p = subprocess.run([sys.executable, "-m", "offboard", "--connect", sb.connect_url, "--quiet",
                             "--mission", short_mission], cwd=ROOT, capture_output=True, text=True, timeout=60, check=False,
                            env=_env())
         assert p.returncode == 1, p.stderr
@@ -368,15 +365,13 @@ def test_key_only_on_the_vehicle_refuses_the_client_clearly(short_mission):
         assert len(lines) == 1 and "the vehicle signs its messages" in lines[0] and "--signing-key-file" in lines[0]
         assert "ignored unsigned frame" in lines[0]  # the vehicle's own STATUSTEXT
     finally:
-        sb.send_signal(signal.SIGINT)
-        _, err = sb.communicate(timeout=10)
-    assert sb.returncode == 0
+        rc, err = sb.stop()
+    assert rc == 0
     assert "rejections: unsigned" in err
 
 
 def _simbridge(*args, env=None, timeout=10):
-    return subprocess.run([sys.executable, "-m", "simbridge", "--gcs-local-port", "0", "--api-local-port", "0",
-                           *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout, env=env or _env(),
+    return subprocess.run(simbridge_command("--gcs-local-port", "0", "--api-local-port", "0", *args), cwd=ROOT, capture_output=True, text=True, timeout=timeout, env=env or _env(),
                           check=False)
 
 

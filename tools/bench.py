@@ -2,7 +2,7 @@
 """Benchmarks of the foundation: physics step cost, paper-MPC solve time, in-process RTF.
 
 Prints figures (medians over repeats, on this machine); it asserts nothing.
-    python tools/bench.py [--repeats 5]
+    python -m tools.bench [--repeats 5]
 """
 
 from __future__ import annotations
@@ -11,21 +11,17 @@ import argparse
 import statistics
 import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+import numpy as np  # after offboard (tools/__init__.py): one BLAS thread
+from rich.console import Console
+from rich.table import Table
 
-import offboard  # noqa: E402,F401  (first: one BLAS thread, see offboard/__init__.py)
-import numpy as np  # noqa: E402
-from rich.console import Console  # noqa: E402
-from rich.table import Table  # noqa: E402
-
-from offboard.controllers import make_controller  # noqa: E402
-from offboard.missions import load_mission  # noqa: E402
-from offboard.runner import fly_inprocess  # noqa: E402
-from simbridge.disturbances import make_disturbance  # noqa: E402
-from simbridge.physics import Plant  # noqa: E402
-from simbridge.model.vehicle import load_vehicle  # noqa: E402
+from offboard.controllers import make_controller
+from offboard.missions import load_mission
+from offboard.runner import fly_inprocess
+from simbridge.disturbances import make_disturbance
+from simbridge.model.vehicle import load_vehicle
+from simbridge.physics import Plant
 
 
 def physics_us(vehicle: str, n: int = 20000) -> float:
@@ -73,7 +69,7 @@ def main() -> int:
         ts.append(time.perf_counter() - t0)
     a = np.array(ts) * 1e3
     rows.append(("paper MPC step, isolated x2000: median / p99", f"{np.median(a):.3f} / {np.percentile(a, 99):.3f} ms", ""))
-    t = Table(title="tools/bench.py (medians on this machine)")
+    t = Table(title="python -m tools.bench (medians on this machine)")
     t.add_column("figure")
     t.add_column("value", justify="right")
     t.add_column("note")

@@ -3,7 +3,7 @@
 MAVLink (embedded simbridge, ``--realtime``) with and without ``--dashboard`` and compare
 the loop's figures from ``--report-json``.
 
-    python tools/bench_dashboard.py [--mission helix] [--control rates] [--repeat 1] [--json PATH]
+    python -m tools.bench_dashboard [--mission helix] [--control rates] [--repeat 1] [--json PATH]
 
 Every run is ``offboard-mpc --sim embedded --realtime --quiet --report-json ...`` in its own
 pseudo-terminal (160 x 50, python ``pty``), so that with ``--dashboard`` the live view really

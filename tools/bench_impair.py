@@ -3,7 +3,7 @@
 process at a speed factor, clean and with ``--link-loss/--link-latency``, and the ratio of
 the RMSEs (issue 7's target: impaired <= 2x clean). Prints figures, asserts nothing.
 
-    python tools/bench_impair.py [--speed 2] [--mission helix] [--loss 0.1] [--latency-ms 20]
+    python -m tools.bench_impair [--speed 2] [--mission helix] [--loss 0.1] [--latency-ms 20]
                                  [--disturbance none,wind] [--no-uncompensated] [--repeats 1]
 
 Each configuration is flown ``--repeats`` times (medians). "uncompensated" is the impaired
@@ -12,29 +12,14 @@ flight with the client's TIMESYNC delay compensation off, to show what it buys.
 
 from __future__ import annotations
 
-import offboard  # noqa: F401  (first: one BLAS thread per process)
-
 import argparse
-import os
-import signal
-import socket
 import statistics
-import subprocess
 import sys
-from pathlib import Path
 
 from rich.console import Console
 from rich.table import Table
 
-ROOT = Path(__file__).resolve().parent.parent
-
-
-def _free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
+from simbridge.spawn import SpawnError, spawn
 
 
 def fly(mission_name: str, speed: float, disturbance: str, seed: int, link_args: list[str],
@@ -47,22 +32,19 @@ def fly(mission_name: str, speed: float, disturbance: str, seed: int, link_args:
 
     vehicle = load_vehicle("paper_quad")
     transport = UdpTransport("udpin:127.0.0.1:0")
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    cmd = [sys.executable, "-m", "simbridge", "--udp", str(_free_port()), "--api-udp", str(transport.port),
-           "--gcs-local-port", "0", "--api-local-port", "0", "--speed-factor", repr(speed),
-           "--disturbance", disturbance, "--seed", str(seed), *link_args]
-    sim = subprocess.Popen(cmd, cwd=ROOT, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                           stderr=subprocess.PIPE, text=True)
     try:
-        if "ready" not in sim.stderr.readline():
-            raise SystemExit("simbridge did not start")
+        sim = spawn(*link_args, api_port=transport.port, speed_factor=speed, disturbance=disturbance,
+                    seed=seed)
+    except SpawnError as e:
+        transport.close()
+        raise SystemExit(str(e)) from None
+    try:
         ctrl = make_controller("tracking", vehicle, "rates")
         flight, _ = MavlinkFlight(transport, load_mission(mission_name), ctrl, vehicle, lockstep=False,
                                   disturbance_name=disturbance, seed=seed, compensate_delay=compensate).run()
     finally:
         transport.close()
-        sim.send_signal(signal.SIGINT)
-        _, err = sim.communicate(timeout=20)
+        _, err = sim.stop(timeout_s=20)
     summary = [ln for ln in err.splitlines() if "stopped" in ln or "impairments" in ln]
     return flight.report, " | ".join(summary)
 

@@ -2,7 +2,7 @@
 """offboard-mpc over MAVLink against the embedded simbridge: wall time in lockstep, and the
 loop's deadline misses / jitter at real time. Prints figures (medians), asserts nothing.
 
-    python tools/bench_mavlink.py [--repeats 3] [--realtime-speed 1.0] [--no-realtime]
+    python -m tools.bench_mavlink [--repeats 3] [--realtime-speed 1.0] [--no-realtime]
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ QP (same LTV matrices, bounds, weights, initial error) is solved through CVXPY w
 parameters updated in place (DPP, compiled once, OSQP as solver, warm start) and timed; the
 inputs of both are compared. Needs the ``bench`` extra (cvxpy). Prints figures, asserts nothing.
 
-    python tools/bench_mpc.py [--steps 1000] [--cvxpy-steps 100]
+    python -m tools.bench_mpc [--steps 1000] [--cvxpy-steps 100]
 """
 
 from __future__ import annotations
@@ -15,20 +15,16 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+import numpy as np  # after offboard (tools/__init__.py): one BLAS thread
+from rich.console import Console
+from rich.table import Table
 
-import offboard  # noqa: E402,F401  (first: one BLAS thread, see offboard/__init__.py)
-import numpy as np  # noqa: E402
-from rich.console import Console  # noqa: E402
-from rich.table import Table  # noqa: E402
-
-from offboard.controllers import make_controller  # noqa: E402
-from offboard.missions import load_mission  # noqa: E402
-from offboard.runner import fly_inprocess  # noqa: E402
-from simbridge.disturbances import make_disturbance  # noqa: E402
-from simbridge.model.vehicle import load_vehicle  # noqa: E402
+from offboard.controllers import make_controller
+from offboard.missions import load_mission
+from offboard.runner import fly_inprocess
+from simbridge.disturbances import make_disturbance
+from simbridge.model.vehicle import load_vehicle
 
 
 def build_cvxpy(N: int, nx: int, nu: int, qd: np.ndarray, rd: np.ndarray, terminal: float):

@@ -9,7 +9,7 @@ link. Prints
   time after its scheduled instant; simbridge reports the count on exit), and
 * CPU % of one core used by the simbridge process at real time (from /proc).
 
-    python tools/bench_simbridge.py [--seconds 8] [--vehicle iris_x]
+    python -m tools.bench_simbridge [--seconds 8] [--vehicle iris_x]
 """
 
 from __future__ import annotations
@@ -17,14 +17,11 @@ from __future__ import annotations
 import argparse
 import os
 import re
-import subprocess
-import sys
 import time
-from pathlib import Path
 
 from pymavlink import mavutil
 
-ROOT = Path(__file__).resolve().parent.parent
+from simbridge.spawn import spawn
 
 
 def _cpu_ticks(pid: int) -> int:
@@ -36,14 +33,8 @@ def _cpu_ticks(pid: int) -> int:
 def run(speed: float, seconds: float, vehicle: str) -> dict:
     gcs = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255)
     api = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255)
-    cmd = [
-        sys.executable, "-m", "simbridge", "--vehicle", vehicle, "--speed-factor", str(speed),
-        "--udp", str(gcs.port.getsockname()[1]), "--api-udp", str(api.port.getsockname()[1]),
-        "--gcs-local-port", "0", "--api-local-port", "0",
-    ]
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, env=env)
-    proc.stderr.readline()
+    sim = spawn(vehicle=vehicle, speed_factor=speed, gcs_port=gcs.port.getsockname()[1],
+                api_port=api.port.getsockname()[1])
     api.wait_heartbeat(timeout=10)
 
     def setpoint():
@@ -53,7 +44,7 @@ def run(speed: float, seconds: float, vehicle: str) -> dict:
     api.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
     api.mav.command_long_send(1, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0)
     hz = os.sysconf("SC_CLK_TCK")
-    t0, c0 = time.monotonic(), _cpu_ticks(proc.pid)
+    t0, c0 = time.monotonic(), _cpu_ticks(sim.proc.pid)
     next_sp = t0
     n_rx = 0
     while time.monotonic() - t0 < seconds:
@@ -64,10 +55,8 @@ def run(speed: float, seconds: float, vehicle: str) -> dict:
             while conn.recv_match(blocking=False) is not None:
                 n_rx += 1
         time.sleep(0.002)
-    t1, c1 = time.monotonic(), _cpu_ticks(proc.pid)
-    proc.send_signal(2)
-    proc.wait(10)
-    summary = proc.stderr.read()
+    t1, c1 = time.monotonic(), _cpu_ticks(sim.proc.pid)
+    _, summary = sim.stop()
     m = re.search(r"(\d+) real-time steps, ([\d.]+) % late", summary)
     return {
         "speed": speed,

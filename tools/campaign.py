@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Campaigns: missions x controllers x disturbances x seeds, flown in parallel.
 
-    python tools/campaign.py --missions helix,lissajous --controllers paper,tracking \\
+    python -m tools.campaign --missions helix,lissajous --controllers paper,tracking \\
         --disturbances none,wind --seeds 0-4 --workers 2 --csv out/campaign.csv \\
         [--markdown out/campaign.md] [--dask tcp://scheduler:8786 | --dask local]
 
@@ -33,9 +33,6 @@ from concurrent.futures import as_completed as futures_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
-
-if __package__ in (None, ""):  # run as a script: the packages live beside tools/
-    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import numpy as np
 from rich import box
@@ -514,7 +511,7 @@ def _run(args: argparse.Namespace) -> int:
                   markup=False, highlight=False)
     if args.markdown:
         # what the numbers depend on; not where they ran (--workers, --dask) or went (--csv)
-        cmd = (f"python tools/campaign.py --missions {args.missions} --controllers {args.controllers} "
+        cmd = (f"python -m tools.campaign --missions {args.missions} --controllers {args.controllers} "
                f"--disturbances {args.disturbances} --seeds {args.seeds} --vehicle {args.vehicle}")
         caption = (f"RMSE in mm, mean and 95th percentile over the completed runs of each group "
                    f"(seeds {args.seeds}): `{cmd}`")

@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
 """Flood a running simbridge with garbage and valid-but-wrong MAVLink while a mission flies.
 
-    python tools/flood.py [--mission helix] [--count 200000] [--seed 0]   # clean vs flooded figures
-    python tools/flood.py send --port P [--port P2] [--count N] [--seed S] [--wait-stdin]
+    python -m tools.flood [--mission helix] [--count 200000] [--seed 0]   # clean vs flooded figures
+    python -m tools.flood send --port P [--port P2] [--count N] [--seed S] [--wait-stdin]
 
 ``send`` is the flooding process: a seeded pool of datagrams (random bytes, bit-flipped,
 truncated and bad-CRC frames, MAVLink 1 frames, unknown ids, valid frames for other
@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import re
 import select
 import socket
@@ -39,16 +38,15 @@ from collections import Counter
 from pathlib import Path
 
 import numpy as np
+from pymavlink.dialects.v10 import common as M1
+from pymavlink.dialects.v20 import common as M
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+from simbridge.core import API, CoreConfig, VehicleCore
+from simbridge.model.vehicle import load_vehicle
+from simbridge.protocol.codec import LinkCodec
+from simbridge.spawn import child_env, spawn
 
-from pymavlink.dialects.v10 import common as M1  # noqa: E402
-from pymavlink.dialects.v20 import common as M  # noqa: E402
-
-from simbridge.protocol.codec import LinkCodec  # noqa: E402
-from simbridge.core import API, CoreConfig, VehicleCore  # noqa: E402
-from simbridge.model.vehicle import load_vehicle  # noqa: E402
+ROOT = Path(__file__).resolve().parent.parent  # the flooder child runs `python -m tools.flood` here
 
 NAN, INF = float("nan"), float("inf")
 VEHICLE = 1  # the sysid under attack
@@ -303,34 +301,35 @@ def fly(mission_name: str, *, flood_count: int = 0, seed: int = 0, controller_na
 
     vehicle = load_vehicle("paper_quad")
     tr = UdpTransport("udpin:127.0.0.1:0")
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
     gcs_sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     gcs_sink.bind(("127.0.0.1", 0))
-    sim = subprocess.Popen(
-        [sys.executable, "-m", "simbridge", "--udp", str(gcs_sink.getsockname()[1]), "--api-udp", str(tr.port),
-         "--gcs-local-port", "0", "--api-local-port", "0", "--seed", str(seed),
-         *(["--speed-factor", "1"] if realtime else ["--lockstep"])],
-        cwd=ROOT, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        sim = spawn(gcs_port=gcs_sink.getsockname()[1], api_port=tr.port, seed=seed,
+                    lockstep=not realtime, speed_factor=1.0 if realtime else None)
+    except BaseException:
+        tr.close()
+        gcs_sink.close()
+        raise
     flooder = None
     out: dict = {}
     try:
-        ready = sim.stderr.readline()
-        if "ready" not in ready:
-            raise RuntimeError(f"simbridge did not start: {ready}")
-        ports = [int(re.search(rf"{name} \S+:(\d+) ->", ready).group(1)) for name in ("gcs", "api")]
+        # simbridge's own (local) ports, from its ready line: the flood goes there
+        ports = [int(re.search(rf"{name} \S+:(\d+) ->", sim.ready_line).group(1)) for name in ("gcs", "api")]
         out["simbridge_ports"] = ports
         if flood_count:
             flooder = subprocess.Popen(
-                [sys.executable, str(Path(__file__).resolve()), "send", "--count", str(flood_count), "--seed",
-                 str(seed), "--wait-stdin", *(["--until-stop"] if continuous else []), *sum((["--port", str(p)] for p in ports), [])],
-                cwd=ROOT, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                [sys.executable, "-m", "tools.flood", "send", "--count", str(flood_count), "--seed", str(seed),
+                 "--wait-stdin", *(["--until-stop"] if continuous else []),
+                 *sum((["--port", str(p)] for p in ports), [])],
+                cwd=ROOT, env=child_env(), stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                text=True)
             assert flooder.stdout.readline().strip() == "pool ready"
         started = []
 
         def progress(_frac: float) -> None:  # called in the mission phase only
             if not started:
                 started.append(time.monotonic())
-                out["rss_kb_before"] = vm_rss_kb(sim.pid)
+                out["rss_kb_before"] = vm_rss_kb(sim.proc.pid)
                 if flooder is not None:
                     flooder.stdin.write("go\n")
                     flooder.stdin.flush()
@@ -345,7 +344,7 @@ def fly(mission_name: str, *, flood_count: int = 0, seed: int = 0, controller_na
         except FlightError as e:
             out.update(completed=False, exit_code=None, flight_error=str(e))
         out["resends"] = getattr(flight, "resends", 0)
-        out["rss_kb_after"] = vm_rss_kb(sim.pid)
+        out["rss_kb_after"] = vm_rss_kb(sim.proc.pid)
         if flooder is not None:
             if continuous:
                 flooder.stdin.write("stop\n")
@@ -361,15 +360,7 @@ def fly(mission_name: str, *, flood_count: int = 0, seed: int = 0, controller_na
             flooder.wait()
         tr.close()
         gcs_sink.close()
-        if sim.poll() is None:
-            sim.send_signal(2)
-        try:
-            sim.wait(20)
-        except subprocess.TimeoutExpired:
-            sim.kill()
-            sim.wait()
-        out["simbridge_summary"] = sim.stderr.read().strip()
-        sim.stderr.close()
+        out["simbridge_summary"] = sim.stop(timeout_s=20)[1].strip()
     return out
 
 

@@ -1,9 +1,9 @@
 #!/usr/bin/env python3
 """Plot a flight log (CSV or .tlog from ``offboard-mpc --log DIR``) or a campaign CSV as PNGs.
 
-    python tools/plot_flight.py LOG.csv [--out DIR] [--vehicle paper_quad] [--controller NAME]
-    python tools/plot_flight.py LOG.tlog [--out DIR] [--mission NAME|PATH] [--vehicle paper_quad]
-    python tools/plot_flight.py --campaign out/campaign.csv [--out DIR]
+    python -m tools.plot_flight LOG.csv [--out DIR] [--vehicle paper_quad] [--controller NAME]
+    python -m tools.plot_flight LOG.tlog [--out DIR] [--mission NAME|PATH] [--vehicle paper_quad]
+    python -m tools.plot_flight --campaign out/campaign.csv [--out DIR]
 
 A flight writes path3d.png, error.png, effort.png and motors.png into DIR (default: a folder
 named after the log, beside it); a campaign writes DIR/campaign.png (default: beside the CSV).
@@ -26,9 +26,6 @@ import argparse
 import re
 import sys
 from pathlib import Path
-
-if __package__ in (None, ""):  # run as a script: the packages live beside tools/
-    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from simbridge.model.config import ConfigError, open_config
 

@@ -6,7 +6,7 @@ the solve time and the loop's wall time per tick. Prints a table and a summary (
 end, solve-time drift first -> last flight); asserts nothing (tests/test_faults.py runs a
 short one with generous bounds).
 
-    python tools/soak.py [--sim-minutes 60] [--mission helix] [--controller tracking]
+    python -m tools.soak [--sim-minutes 60] [--mission helix] [--controller tracking]
                          [--control rates] [--speed-factor K] [--json PATH|-]
 
 Lockstep by default (deterministic, as fast as the two processes go: a helix flight is
@@ -18,21 +18,15 @@ from __future__ import annotations
 import argparse
 import gc
 import json
-import os
-import socket
-import subprocess
 import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-
-import offboard  # noqa: E402,F401  (one BLAS thread, before numpy)
-from offboard.controllers import make_controller  # noqa: E402
-from offboard.mavclient import MavlinkFlight, UdpTransport  # noqa: E402
-from offboard.missions import load_mission  # noqa: E402
-from simbridge.model.vehicle import load_vehicle  # noqa: E402
+from offboard.controllers import make_controller
+from offboard.mavclient import MavlinkFlight, UdpTransport
+from offboard.missions import load_mission
+from simbridge.model.vehicle import load_vehicle
+from simbridge.spawn import SimProcess, SpawnError, spawn
 
 
 def rss_mb(pid: int | str = "self") -> float:
@@ -43,26 +37,12 @@ def rss_mb(pid: int | str = "self") -> float:
     raise RuntimeError(f"no VmRSS for {pid}")
 
 
-def _free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
-
-
-def start_simbridge(api_port: int, speed_factor: float | None, seed: int) -> subprocess.Popen:
-    timing = ["--lockstep"] if speed_factor is None else ["--speed-factor", repr(speed_factor)]
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    p = subprocess.Popen([sys.executable, "-m", "simbridge", "--udp", str(_free_port()), "--api-udp", str(api_port),
-                          "--gcs-local-port", "0", "--api-local-port", "0", "--seed", str(seed), *timing],
-                         cwd=ROOT, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                         stderr=subprocess.PIPE, text=True)
-    line = p.stderr.readline()
-    if "ready" not in line:
-        p.kill()
-        raise SystemExit(f"simbridge did not start: {line}{p.stderr.read()}")
-    return p
+def start_simbridge(api_port: int, speed_factor: float | None, seed: int) -> SimProcess:
+    try:
+        return spawn(api_port=api_port, seed=seed, lockstep=speed_factor is None,
+                     speed_factor=speed_factor)
+    except SpawnError as e:
+        raise SystemExit(str(e)) from None
 
 
 def to_hold(tr: UdpTransport) -> None:
@@ -98,7 +78,7 @@ def soak(sim_s: float, mission: str, controller: str, control: str, speed_factor
     clock = 0.0
     try:
         gc.collect()
-        rows.append({"flight": 0, "vehicle_clock_s": 0.0, "rss_client_mb": rss_mb(), "rss_sim_mb": rss_mb(sim.pid)})
+        rows.append({"flight": 0, "vehicle_clock_s": 0.0, "rss_client_mb": rss_mb(), "rss_sim_mb": rss_mb(sim.proc.pid)})
         k = 0
         while clock < sim_s:
             if k:
@@ -121,19 +101,17 @@ def soak(sim_s: float, mission: str, controller: str, control: str, speed_factor
                 "tick_wall_median_ms": r["link"]["loop_period_median_ms"],
                 "deadline_misses": r["link"]["deadline_misses"], "fallback_steps": r["fallback_steps"],
                 "stale": r["link"]["stale_samples"], "lost": r["link"]["messages_lost"],
-                "rss_client_mb": rss_mb(), "rss_sim_mb": rss_mb(sim.pid),
+                "rss_client_mb": rss_mb(), "rss_sim_mb": rss_mb(sim.proc.pid),
             }
             rows.append(row)
             if log is not None:
                 log(row)
-            if sim.poll() is not None:
-                raise SystemExit(f"simbridge died: {sim.stderr.read()}")
+            if not sim.alive():
+                raise SystemExit(f"simbridge died: {sim.stop()[1]}")
     finally:
         tr.close()
-        if sim.poll() is None:
-            sim.send_signal(2)
-        rc = sim.wait(10)
-        summary = sim.stderr.read().strip()
+        rc, summary = sim.stop()
+        summary = summary.strip()
     flights = rows[1:]
     out = {"flights": rows, "simbridge_exit": rc, "simbridge_summary": summary,
            "sim_s": clock, "wall_s": sum(f["wall_s"] for f in flights)}

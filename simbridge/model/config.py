@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass, field
+from importlib import resources
 from pathlib import Path
 from typing import Any, Callable
 
@@ -24,12 +25,30 @@ class ConfigError(ValueError):
         super().__init__(where + message)
 
 
+CONFIGS_ENV = "QUATMPC_CONFIGS"
+
+
 def config_root() -> Path:
-    """The configs/ folder: $QUATMPC_CONFIGS, else the one beside the packages."""
-    env = os.environ.get("QUATMPC_CONFIGS")
+    """The configs/ folder, the first of:
+
+    1. ``$QUATMPC_CONFIGS`` (a user's own set, and the tests' pin on the checkout);
+    2. the checkout's top-level ``configs/`` beside ``simbridge/`` (a clone or an editable
+       install: the files a developer edits);
+    3. the copy shipped in the wheel as package data, ``simbridge/configs/`` (setup.py's
+       build hook puts it there), found through ``importlib.resources``.
+    """
+    env = os.environ.get(CONFIGS_ENV)
     if env:
         return Path(env)
-    return Path(__file__).resolve().parent.parent.parent / "configs"
+    checkout = Path(__file__).resolve().parent.parent.parent
+    if (checkout / "configs").is_dir() and (checkout / "pyproject.toml").is_file():
+        return checkout / "configs"
+    shipped = resources.files("simbridge") / "configs"
+    # pip installs wheels unpacked, so the traversable is a real directory; a zipped install
+    # (no Path) falls through to the checkout path, which then reports "unknown ... (none)".
+    if isinstance(shipped, Path) and shipped.is_dir():
+        return shipped
+    return checkout / "configs"
 
 
 def available(kind: str) -> list[str]:
