@@ -1,6 +1,9 @@
 # Two entry points for a fresh machine (see README):
 #   make demo  -> create .venv, install, fly the helix mission
 #   make test  -> create .venv, install with test extras, run the whole suite
+# and for a maintainer:
+#   make lint  -> ruff (pyproject's [tool.ruff]) and the import layers (lint-imports,
+#                 [tool.importlinter]); both run, the target fails if either finds something
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
@@ -12,15 +15,18 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -q -e '.[test,plot,campaign]'
 	touch $(STAMP)
 
-.PHONY: demo test bench clean
+.PHONY: demo test lint bench clean
 demo: $(STAMP)
 	$(BIN)/offboard-mpc --mission helix
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
+lint: $(STAMP)
+	@rc=0; $(BIN)/ruff check . || rc=1; $(BIN)/lint-imports || rc=1; exit $$rc
+
 bench: $(STAMP)
-	$(BIN)/python tools/bench.py
+	$(BIN)/python -m tools.bench
 
 clean:
 	rm -rf $(VENV) .pytest_cache

@@ -57,8 +57,12 @@ def simbridge_command(*args: str) -> list[str]:
     return [sys.executable, "-m", "simbridge", *args]
 
 
-def child_env(base: Mapping[str, str] | None = None, *, signing_key: bytes | None = None,
-              pythonpath: bool = True) -> dict[str, str]:
+def child_env(
+    base: Mapping[str, str] | None = None,
+    *,
+    signing_key: bytes | None = None,
+    pythonpath: bool = True,
+) -> dict[str, str]:
     """The environment of a simbridge child: ``base`` (default ``os.environ``), the signing key
     set or removed, and, with ``pythonpath``, this simbridge's folder first on ``PYTHONPATH`` so
     that the child imports the same code as its parent (a checkout that is not installed)."""
@@ -77,8 +81,15 @@ class SimProcess:
     API and GCS links to; ``ready_line`` is its ready line, ``preamble`` any stderr before it
     (warnings)."""
 
-    def __init__(self, proc: subprocess.Popen, *, api_port: int, gcs_port: int, ready_line: str,
-                 preamble: str = ""):
+    def __init__(
+        self,
+        proc: subprocess.Popen,
+        *,
+        api_port: int,
+        gcs_port: int,
+        ready_line: str,
+        preamble: str = "",
+    ):
         self.proc, self.api_port, self.gcs_port = proc, api_port, gcs_port
         self.ready_line, self.preamble = ready_line, preamble
         self._result: tuple[int, str] | None = None
@@ -116,8 +127,12 @@ class SimProcess:
     def __enter__(self) -> SimProcess:
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
         self.stop()
 
 
@@ -149,9 +164,17 @@ def spawn(
     """
     api_port = free_udp_port() if api_port is None else api_port
     gcs_port = free_udp_port() if gcs_port is None else gcs_port
-    argv = [*(command or simbridge_command()),
-            "--udp", str(gcs_port), "--api-udp", str(api_port),
-            "--gcs-local-port", str(gcs_local_port), "--api-local-port", str(api_local_port)]
+    argv = [
+        *(command or simbridge_command()),
+        "--udp",
+        str(gcs_port),
+        "--api-udp",
+        str(api_port),
+        "--gcs-local-port",
+        str(gcs_local_port),
+        "--api-local-port",
+        str(api_local_port),
+    ]
     if vehicle is not None:
         argv += ["--vehicle", vehicle]
     if disturbance is not None:
@@ -164,12 +187,18 @@ def spawn(
         argv += ["--speed-factor", repr(float(speed_factor))]
     argv += list(args)
     proc = subprocess.Popen(
-        argv, stdin=subprocess.DEVNULL, stdout=stdout, stderr=subprocess.PIPE, text=True,
+        argv,
+        stdin=subprocess.DEVNULL,
+        stdout=stdout,
+        stderr=subprocess.PIPE,
+        text=True,
         env=child_env(env, signing_key=signing_key, pythonpath=command is None),
-        cwd=None if cwd is None else str(cwd))
+        cwd=None if cwd is None else str(cwd),
+    )
     ready, preamble = _wait_ready(proc, ready_timeout_s)
-    return SimProcess(proc, api_port=api_port, gcs_port=gcs_port, ready_line=ready,
-                      preamble=preamble)
+    return SimProcess(
+        proc, api_port=api_port, gcs_port=gcs_port, ready_line=ready, preamble=preamble
+    )
 
 
 def _wait_ready(proc: subprocess.Popen, timeout_s: float) -> tuple[str, str]:

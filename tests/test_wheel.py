@@ -29,25 +29,55 @@ from simbridge.spawn import spawn
 
 ROOT = Path(__file__).resolve().parent.parent
 # not part of a source tree (build output, caches, local venvs)
-IGNORE = shutil.ignore_patterns(".git", ".venv", "venv", "build", "dist", "*.egg-info", "__pycache__",
-                                ".pytest_cache", ".hypothesis", ".ruff_cache", "out", "*.tlog")
+IGNORE = shutil.ignore_patterns(
+    ".git",
+    ".venv",
+    "venv",
+    "build",
+    "dist",
+    "*.egg-info",
+    "__pycache__",
+    ".pytest_cache",
+    ".hypothesis",
+    ".ruff_cache",
+    "out",
+    "*.tlog",
+)
 
 
 class Installed:
     def __init__(self, venv: Path, wheel: Path, sdist: Path, run_dir: Path):
         self.venv, self.wheel, self.sdist, self.run_dir = venv, wheel, sdist, run_dir
         self.bin = venv / "bin"
-        self.env = {k: v for k, v in os.environ.items()
-                    if k not in ("PYTHONPATH", "QUATMPC_CONFIGS", "QUATMPC_SIGNING_KEY", "VIRTUAL_ENV")}
+        self.env = {
+            k: v
+            for k, v in os.environ.items()
+            if k not in ("PYTHONPATH", "QUATMPC_CONFIGS", "QUATMPC_SIGNING_KEY", "VIRTUAL_ENV")
+        }
 
     def run(self, script: str, *args: str, timeout: float = 180) -> subprocess.CompletedProcess:
-        return subprocess.run([str(self.bin / script), *args], cwd=self.run_dir, env=self.env,
-                              capture_output=True, text=True, timeout=timeout, check=False)
+        return subprocess.run(
+            [str(self.bin / script), *args],
+            cwd=self.run_dir,
+            env=self.env,
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+            check=False,
+        )
 
     def fly(self, *args: str, timeout: float = 180) -> dict:
         out = self.run_dir / f"report-{len(list(self.run_dir.glob('report-*')))}.json"
-        p = self.run("offboard-mpc", "--mission", "helix", "--quiet", "--report-json", str(out), *args,
-                     timeout=timeout)
+        p = self.run(
+            "offboard-mpc",
+            "--mission",
+            "helix",
+            "--quiet",
+            "--report-json",
+            str(out),
+            *args,
+            timeout=timeout,
+        )
         assert p.returncode == 0, p.stderr
         return json.loads(out.read_text())
 
@@ -59,19 +89,46 @@ def installed(tmp_path_factory) -> Installed:
     src = tmp / "src"
     shutil.copytree(ROOT, src, ignore=IGNORE)
     dist = tmp / "dist"
-    p = subprocess.run([sys.executable, "-m", "build", "--no-isolation", "--outdir", str(dist), str(src)],
-                       capture_output=True, text=True, timeout=300, check=False)
+    p = subprocess.run(
+        [sys.executable, "-m", "build", "--no-isolation", "--outdir", str(dist), str(src)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     (wheel,), (sdist,) = dist.glob("quatmpc-*.whl"), dist.glob("quatmpc-*.tar.gz")
 
     venv = tmp / "venv"
-    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=60)
+    subprocess.run(
+        [sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=60
+    )
     vpy = venv / "bin" / "python"
-    p = subprocess.run([sys.executable, "-m", "pip", "--python", str(vpy), "install", "-q", "--no-deps",
-                        "--no-index", str(wheel)], capture_output=True, text=True, timeout=120, check=False)
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "--python",
+            str(vpy),
+            "install",
+            "-q",
+            "--no-deps",
+            "--no-index",
+            str(wheel),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
     assert p.returncode == 0, p.stderr
-    purelib = subprocess.run([str(vpy), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
-                             capture_output=True, text=True, check=True).stdout.strip()
+    purelib = subprocess.run(
+        [str(vpy), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.strip()
     deps = [d for d in site.getsitepackages() if Path(d).is_dir()]
     (Path(purelib) / "_quatmpc_test_deps.pth").write_text("".join(f"{d}\n" for d in deps))
     run_dir = tmp / "elsewhere"
@@ -81,9 +138,17 @@ def installed(tmp_path_factory) -> Installed:
 
 def test_wheel_holds_every_subpackage_and_the_shipped_configs(installed):
     names = set(zipfile.ZipFile(installed.wheel).namelist())
-    for pkg in ("offboard", "offboard/controllers", "simbridge", "simbridge/model", "simbridge/protocol"):
+    for pkg in (
+        "offboard",
+        "offboard/controllers",
+        "simbridge",
+        "simbridge/model",
+        "simbridge/protocol",
+    ):
         assert f"{pkg}/__init__.py" in names, pkg
-    configs = sorted(p.relative_to(ROOT / "configs").as_posix() for p in (ROOT / "configs").rglob("*.yaml"))
+    configs = sorted(
+        p.relative_to(ROOT / "configs").as_posix() for p in (ROOT / "configs").rglob("*.yaml")
+    )
     assert configs and {f"simbridge/configs/{c}" for c in configs} <= names
     assert not any(n.startswith(("tests/", "tools/")) for n in names)
     sdist = set(tarfile.open(installed.sdist).getnames())
@@ -93,11 +158,20 @@ def test_wheel_holds_every_subpackage_and_the_shipped_configs(installed):
 
 
 def test_installed_package_imports_itself_and_finds_its_configs(installed):
-    p = subprocess.run([str(installed.bin / "python"), "-c",
-                        "import offboard.controllers, simbridge; from simbridge.model.config import "
-                        "config_root, available; print(simbridge.__file__); print(config_root()); "
-                        "print(','.join(available('missions')))"],
-                       cwd=installed.run_dir, env=installed.env, capture_output=True, text=True, check=False)
+    p = subprocess.run(
+        [
+            str(installed.bin / "python"),
+            "-c",
+            "import offboard.controllers, simbridge; from simbridge.model.config import "
+            "config_root, available; print(simbridge.__file__); print(config_root()); "
+            "print(','.join(available('missions')))",
+        ],
+        cwd=installed.run_dir,
+        env=installed.env,
+        capture_output=True,
+        text=True,
+        check=False,
+    )
     assert p.returncode == 0, p.stderr
     module, root, missions = p.stdout.split()
     assert Path(module).is_relative_to(installed.venv) and Path(root).is_relative_to(installed.venv)
@@ -112,8 +186,12 @@ def test_installed_offboard_mpc_flies_the_helix_in_process(installed):
 def test_installed_console_scripts_fly_the_helix_over_mavlink(installed):
     """The installed ``simbridge`` script in lockstep (as fast as the two go, and not at the
     mercy of a busy machine's scheduling), flown by the installed ``offboard-mpc --connect``."""
-    with spawn(lockstep=True, command=[str(installed.bin / "simbridge")], env=installed.env,
-               cwd=installed.run_dir) as sim:
+    with spawn(
+        lockstep=True,
+        command=[str(installed.bin / "simbridge")],
+        env=installed.env,
+        cwd=installed.run_dir,
+    ) as sim:
         r = installed.fly("--connect", sim.connect_url, "--controller", "paper", timeout=240)
         rc, summary = sim.stop()
     assert rc == 0 and "stopped at" in summary, summary

@@ -1,0 +1,213 @@
+"""The ``offboard-mpc`` command line and the settings it gives: argparse -> a frozen RunConfig.
+
+``offboard/cli.py`` builds the RunConfig once in ``main`` and passes it, never the argparse
+Namespace, to the functions that fly and report.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass
+from pathlib import Path
+
+from simbridge.model.config import available
+
+DEFAULT_CONNECT = "udpin:127.0.0.1:14540"
+PROBE_S = 3.0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="offboard-mpc",
+        description="Quaternion MPC for quadrotors: fly a mission and report the tracking.",
+    )
+    ap.add_argument(
+        "--mission",
+        default="helix",
+        help=f"mission name or YAML path ({', '.join(available('missions'))})",
+    )
+    ap.add_argument(
+        "--controller",
+        default="tracking",
+        help=f"controller name or YAML path ({', '.join(available('controllers'))})",
+    )
+    ap.add_argument(
+        "--control",
+        choices=("rates", "motors"),
+        default="rates",
+        help="rates (default, what a real PX4 accepts): collective thrust + body rates "
+        "(SET_ATTITUDE_TARGET) to the autopilot's rate loop; motors: per-motor commands "
+        "(SET_ACTUATOR_CONTROL_TARGET, simbridge's extension)",
+    )
+    ap.add_argument(
+        "--vehicle",
+        default="paper_quad",
+        help=f"vehicle the controller is built for ({', '.join(available('vehicles'))})",
+    )
+    ap.add_argument(
+        "--plant-vehicle",
+        default=None,
+        help="vehicle config of the simulated plant (default: --vehicle); for model-mismatch runs",
+    )
+    ap.add_argument(
+        "--disturbance",
+        default="none",
+        help=f"disturbance name or YAML path ({', '.join(available('disturbances'))})",
+    )
+    ap.add_argument(
+        "--plant-mass-scale", type=float, default=1.0, help="model mismatch: plant mass x this"
+    )
+    ap.add_argument(
+        "--plant-inertia-scale",
+        type=float,
+        default=1.0,
+        help="model mismatch: plant inertia x this",
+    )
+    ap.add_argument(
+        "--plant-motor-lag-ms",
+        type=float,
+        default=None,
+        help="model mismatch: plant motor time constant (ms)",
+    )
+    ap.add_argument(
+        "--latency-ms",
+        type=float,
+        default=0.0,
+        help="telemetry latency: the controller sees the state this late",
+    )
+    ap.add_argument("--seed", type=int, default=0, help="seed for every random draw (disturbances)")
+    ap.add_argument(
+        "--connect",
+        metavar="URL",
+        default=None,
+        help="vehicle to fly, pymavlink-style udpin:HOST:PORT (listen) or udpout:HOST:PORT; "
+        f"default: listen on {DEFAULT_CONNECT} and, if no heartbeat comes within "
+        f"{PROBE_S:g} s, start an embedded simbridge",
+    )
+    ap.add_argument(
+        "--sim",
+        choices=("auto", "embedded", "inprocess"),
+        default="auto",
+        help="auto: --connect, else the default port, else embedded; embedded: always start a "
+        "simbridge child process; inprocess: no sockets, the physics in this process",
+    )
+    ap.add_argument(
+        "--realtime",
+        action="store_true",
+        help="embedded simbridge in real time instead of lockstep",
+    )
+    ap.add_argument(
+        "--speed-factor",
+        type=float,
+        default=1.0,
+        help="embedded simbridge speed factor with --realtime",
+    )
+    ap.add_argument(
+        "--signing-key-file",
+        metavar="PATH",
+        default=None,
+        help="MAVLink 2 signing key (32 raw bytes or 64 hex digits) from this file; default "
+        "$QUATMPC_SIGNING_KEY if set. The embedded simbridge gets the same key",
+    )
+    ap.add_argument(
+        "--signing-key-env",
+        metavar="NAME",
+        default=None,
+        help="read the signing key (hex) from this environment variable instead",
+    )
+    ap.add_argument("--signing-key", metavar="KEY", default=None, help=argparse.SUPPRESS)
+    ap.add_argument(
+        "--dt-ms", type=float, default=1.0, help="physics step in ms (RK4, default 1 = 1 kHz)"
+    )
+    ap.add_argument(
+        "--log",
+        metavar="DIR",
+        default=None,
+        help="write a CSV flight log (one row per control step) into DIR, and over MAVLink a .tlog",
+    )
+    ap.add_argument(
+        "--plot",
+        metavar="DIR",
+        default=None,
+        help="write PNG plots like the paper's figures into DIR (needs the plot extra)",
+    )
+    ap.add_argument(
+        "--dashboard",
+        action="store_true",
+        help="live terminal dashboard (drawn by its own process, <= 10 Hz; plain lines if not a "
+        "TTY)",
+    )
+    ap.add_argument(
+        "--report-json",
+        metavar="PATH",
+        default=None,
+        help="write the report as JSON ('-' for stdout)",
+    )
+    ap.add_argument("--quiet", action="store_true", help="no table, no progress bar")
+    return ap
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """The settings of one ``offboard-mpc`` run, built once from the command line (names and
+    paths as given; loading and range checks happen in ``_run``, in the order they always
+    have, so that the first error a user sees stays the same)."""
+
+    mission: str
+    controller: str
+    control: str  # "rates" | "motors"
+    vehicle: str
+    plant_vehicle: str | None
+    disturbance: str
+    plant_mass_scale: float
+    plant_inertia_scale: float
+    plant_motor_lag_ms: float | None
+    latency_ms: float
+    seed: int
+    connect: str | None
+    sim: str  # "auto" | "embedded" | "inprocess"
+    realtime: bool
+    speed_factor: float
+    signing_key_file: str | None
+    signing_key_env: str | None
+    signing_key_on_command_line: bool  # refused: see _run
+    dt_ms: float
+    log_dir: Path | None
+    plot_dir: Path | None
+    dashboard: bool
+    report_json: str | None  # a path, or "-" for stdout
+    quiet: bool
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> RunConfig:
+        return cls(
+            mission=args.mission,
+            controller=args.controller,
+            control=args.control,
+            vehicle=args.vehicle,
+            plant_vehicle=args.plant_vehicle,
+            disturbance=args.disturbance,
+            plant_mass_scale=args.plant_mass_scale,
+            plant_inertia_scale=args.plant_inertia_scale,
+            plant_motor_lag_ms=args.plant_motor_lag_ms,
+            latency_ms=args.latency_ms,
+            seed=args.seed,
+            connect=args.connect,
+            sim=args.sim,
+            realtime=args.realtime,
+            speed_factor=args.speed_factor,
+            signing_key_file=args.signing_key_file,
+            signing_key_env=args.signing_key_env,
+            signing_key_on_command_line=args.signing_key is not None,
+            dt_ms=args.dt_ms,
+            log_dir=Path(args.log) if args.log else None,
+            plot_dir=Path(args.plot) if args.plot else None,
+            dashboard=args.dashboard,
+            report_json=args.report_json,
+            quiet=args.quiet,
+        )
+
+    @property
+    def disturbance_name(self) -> str:
+        """The report's name for the disturbance: a YAML path's stem, or the name itself."""
+        return Path(self.disturbance).stem
