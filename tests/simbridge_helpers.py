@@ -10,9 +10,9 @@ from pathlib import Path
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as M
 
-from simbridge.protocol.codec import LinkCodec
 from simbridge.core import API, GCS, CoreConfig, VehicleCore
 from simbridge.model.vehicle import load_vehicle
+from simbridge.protocol.codec import LinkCodec
 from simbridge.spawn import SimProcess, free_udp_port, spawn
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -61,7 +61,7 @@ def make_core(vehicle: str = "paper_quad", **kw) -> VehicleCore:
 
 
 def of_type(out: list, mtype: str, link: int | None = None) -> list:
-    return [m for (l, m) in out if m.get_type() == mtype and (link is None or l == link)]
+    return [m for (on, m) in out if m.get_type() == mtype and (link is None or on == link)]
 
 
 def acks(out: list) -> list:
@@ -85,7 +85,9 @@ def fly_offboard(core: VehicleCore, cl: Client, seconds: float, setpoint, hz: fl
 
 def arm_offboard_hover(core: VehicleCore, cl: Client, z: float = -2.0, settle_s: float = 6.0) -> None:
     """Arm, enter OFFBOARD with a position setpoint at (0, 0, z) and let it settle."""
-    sp = lambda: cl.position(0.0, 0.0, z)
+    def sp() -> list:
+        return cl.position(0.0, 0.0, z)
+
     sp()
     assert acks(cl.command(400, 1))[0].result == M.MAV_RESULT_ACCEPTED
     assert acks(cl.command(176, 1, 6, 0))[0].result == M.MAV_RESULT_ACCEPTED
@@ -103,7 +105,7 @@ def udp_client(source_system: int = 255):
     return conn, conn.port.getsockname()[1]
 
 
-def Simbridge(*args: str, gcs_port: int, api_port: int) -> SimProcess:  # noqa: N802 (was a class)
+def Simbridge(*args: str, gcs_port: int, api_port: int) -> SimProcess:  # was a class: its name stays
     """A real ``simbridge`` subprocess on ephemeral loopback ports (simbridge/spawn.py)."""
     return spawn(*args, gcs_port=gcs_port, api_port=api_port, cwd=ROOT)
 

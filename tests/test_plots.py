@@ -18,7 +18,6 @@ import pytest
 pytest.importorskip("matplotlib")
 
 from offboard import logs, plots
-
 from tools import plot_flight
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -16,8 +16,8 @@ import pytest
 from pymavlink.dialects.v20 import common as M
 
 from offboard.link import ClientLink
-from simbridge.protocol.codec import LinkCodec
 from simbridge.core import API, GCS
+from simbridge.protocol.codec import LinkCodec
 from simbridge.protocol.signing import (
     EPOCH_2015_UNIX_S,
     NEW_STREAM_MAX_AGE,
@@ -29,8 +29,8 @@ from simbridge.protocol.signing import (
     timestamp_of_unix,
 )
 from simbridge.spawn import simbridge_command, spawn
-from tests.simbridge_helpers import acks, make_core, of_type
 from simbridge_helpers import free_port
+from tests.simbridge_helpers import acks, make_core, of_type
 
 ROOT = Path(__file__).resolve().parent.parent
 KEY = bytes(range(32))

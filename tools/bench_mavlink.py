@@ -48,7 +48,9 @@ def main() -> int:
         for k in range(args.repeats):
             con.print(f"  lockstep {ctrl}/{control} {k + 1}/{args.repeats}", style="dim")
             rs.append(fly("--mission", args.mission, "--controller", ctrl, "--control", control))
-        med = lambda f: statistics.median(f(r) for r in rs)  # noqa: E731
+        def med(f, rs=rs):  # rs bound now: this loop's runs
+            return statistics.median(f(r) for r in rs)
+
         t.add_row(ctrl, control, "lockstep", f"{med(lambda r: r['sim_time_s']):.1f}",
                   f"{med(lambda r: r['wall_time_s']):.2f}", f"{med(lambda r: r['realtime_factor']):.1f}",
                   f"{med(lambda r: r['rmse_m']['norm']) * 1e3:.2f}", "-", "-",

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import re
 import select
 import socket
@@ -252,7 +251,16 @@ def resending_flight_class():
     within ``RESEND_S`` of wall time (the shipped client sends it once and waits 5 s: one
     datagram dropped by a full socket buffer stalls the flight; see the README section).
     A re-sent setpoint that had in fact arrived advances one more quantum; under a flood
-    the one re-sent was dropped, so the flight stays bit-identical to the clean one."""
+    the one re-sent was dropped, so the flight stays bit-identical to the clean one.
+
+    TODO(flight sequence): this overrides the private ``MavlinkFlight._tick`` with a copy that
+    has drifted from it (no reboot check, no TIMESYNC, ticks counted outside the loop). It goes
+    once the flight has a public retry policy for the lockstep tick, e.g.
+    ``MavlinkFlight(..., tick_retry=Retry(count=20, spacing_s=RESEND_S))``: re-send the same
+    setpoint datagram when the state of t + quantum has not come within ``spacing_s``, up to
+    ``count`` times (``count * spacing_s`` = today's ``wait_timeout_s``), and a public count of
+    the re-sends in the report (``link.setpoint_resends``), which ``fly`` reports as
+    ``resends``."""
     from offboard.mavclient import FlightError, MavlinkFlight
 
     class ResendingFlight(MavlinkFlight):
