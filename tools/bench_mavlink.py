@@ -2,7 +2,7 @@
 """offboard-mpc over MAVLink against the embedded simbridge: wall time in lockstep, and the
 loop's deadline misses / jitter at real time. Prints figures (medians), asserts nothing.
 
-    python tools/bench_mavlink.py [--repeats 3] [--realtime-speed 1.0] [--no-realtime]
+    python -m tools.bench_mavlink [--repeats 3] [--realtime-speed 1.0] [--no-realtime]
 """
 
 from __future__ import annotations
@@ -48,7 +48,9 @@ def main() -> int:
         for k in range(args.repeats):
             con.print(f"  lockstep {ctrl}/{control} {k + 1}/{args.repeats}", style="dim")
             rs.append(fly("--mission", args.mission, "--controller", ctrl, "--control", control))
-        med = lambda f: statistics.median(f(r) for r in rs)  # noqa: E731
+        def med(f, rs=rs):  # rs bound now: this loop's runs
+            return statistics.median(f(r) for r in rs)
+
         t.add_row(ctrl, control, "lockstep", f"{med(lambda r: r['sim_time_s']):.1f}",
                   f"{med(lambda r: r['wall_time_s']):.2f}", f"{med(lambda r: r['realtime_factor']):.1f}",
                   f"{med(lambda r: r['rmse_m']['norm']) * 1e3:.2f}", "-", "-",
