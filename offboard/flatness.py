@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from offboard.missions import Reference
+from simbridge.model import quat
 from simbridge.model.vehicle import VehicleParams
 
 H_FD = 1e-3
@@ -74,38 +75,6 @@ def choose_construction(b3: np.ndarray, yaw: np.ndarray) -> str:
     return "x" if kx >= ky else "y"
 
 
-def dcm_to_quat(R: np.ndarray) -> np.ndarray:
-    """Vectorized Shepperd: (n, 3, 3) -> (n, 4), w >= 0 before sign continuity."""
-    n = R.shape[0]
-    q = np.empty((n, 4))
-    tr = R[:, 0, 0] + R[:, 1, 1] + R[:, 2, 2]
-    d = np.stack([tr, R[:, 0, 0], R[:, 1, 1], R[:, 2, 2]], axis=1)
-    k = np.argmax(d, axis=1)
-    for case in range(4):
-        m = k == case
-        if not m.any():
-            continue
-        Rm = R[m]
-        if case == 0:
-            s = np.sqrt(1.0 + tr[m]) * 2
-            q[m] = np.stack([0.25 * s, (Rm[:, 2, 1] - Rm[:, 1, 2]) / s, (Rm[:, 0, 2] - Rm[:, 2, 0]) / s,
-                             (Rm[:, 1, 0] - Rm[:, 0, 1]) / s], axis=1)
-        elif case == 1:
-            s = np.sqrt(1.0 + Rm[:, 0, 0] - Rm[:, 1, 1] - Rm[:, 2, 2]) * 2
-            q[m] = np.stack([(Rm[:, 2, 1] - Rm[:, 1, 2]) / s, 0.25 * s, (Rm[:, 0, 1] + Rm[:, 1, 0]) / s,
-                             (Rm[:, 0, 2] + Rm[:, 2, 0]) / s], axis=1)
-        elif case == 2:
-            s = np.sqrt(1.0 + Rm[:, 1, 1] - Rm[:, 0, 0] - Rm[:, 2, 2]) * 2
-            q[m] = np.stack([(Rm[:, 0, 2] - Rm[:, 2, 0]) / s, (Rm[:, 0, 1] + Rm[:, 1, 0]) / s, 0.25 * s,
-                             (Rm[:, 1, 2] + Rm[:, 2, 1]) / s], axis=1)
-        else:
-            s = np.sqrt(1.0 + Rm[:, 2, 2] - Rm[:, 0, 0] - Rm[:, 1, 1]) * 2
-            q[m] = np.stack([(Rm[:, 1, 0] - Rm[:, 0, 1]) / s, (Rm[:, 0, 2] + Rm[:, 2, 0]) / s,
-                             (Rm[:, 1, 2] + Rm[:, 2, 1]) / s, 0.25 * s], axis=1)
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    return q
-
-
 def _vee_rate(Ra: np.ndarray, Rm: np.ndarray, Rp: np.ndarray, h: float) -> np.ndarray:
     """Body rate at the middle sample from R at -h, 0, +h: vee(R^T R')."""
     W = np.einsum("nji,njk->nik", Ra, (Rp - Rm) / (2 * h))
@@ -133,7 +102,7 @@ def flat_reference(ref: Reference, ts: np.ndarray, p: VehicleParams,
     kr = np.asarray(p.drag_rotational_N_m_s)
     torque = I * alpha + np.cross(w_0, I * w_0) + kr * w_0
     R = R5[2]
-    q = dcm_to_quat(R)
+    q = quat.from_dcm_many(R)
     # sign continuity along the sequence (q and -q are the same attitude)
     flips = np.einsum("ni,ni->n", q[1:], q[:-1]) < 0
     sign = np.concatenate([[1.0], np.where(np.cumsum(flips) % 2 == 1, -1.0, 1.0)])

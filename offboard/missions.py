@@ -43,6 +43,10 @@ def hold(pos, yaw_rad: float = 0.0) -> RefPoint:
 class Reference:
     """A reference trajectory: ``sample(t)`` one point; ``pos_vel(ts)`` many at once.
 
+    References are values: ``a == b`` must mean the same trajectory (frozen dataclasses such
+    as ``Mission`` and ``Shifted`` compare by content, other classes by identity), because
+    controllers keep what they computed for a reference while they are handed an equal one.
+
     Controllers preview the reference over their horizon every step, so ``pos_vel`` is
     vectorized where the trajectory allows it (the hot path of the paper MPC).
     """
@@ -64,11 +68,13 @@ class Reference:
         return Shifted(self, t0_s)
 
 
+@dataclass(frozen=True)
 class Shifted(Reference):
-    """``base`` with its time origin at ``t0_s`` (mission time = t - t0)."""
+    """``base`` with its time origin at ``t0`` (mission time = t - t0). A value: two shifts of
+    equal references by the same time are equal (controllers key their caches by ``==``)."""
 
-    def __init__(self, base: Reference, t0_s: float):
-        self.base, self.t0 = base, t0_s
+    base: Reference
+    t0: float
 
     def sample(self, t_s: float) -> RefPoint:
         return self.base.sample(t_s - self.t0)

@@ -1,41 +1,61 @@
-"""Controllers by name: configs/controllers/<name>.yaml says which type and its settings."""
+"""Controllers by name: configs/controllers/<name>.yaml says which type and its settings.
+
+``make_controller(name, vehicle, control)`` loads the config into its record
+(``config.py``), resolves solver-failure injection (``faults.py``: the config's
+``inject_failure`` or ``$QUATMPC_INJECT_SOLVER_FAILURE``) and builds the controller. The
+contract every controller implements is ``base.Controller``.
+"""
 
 from __future__ import annotations
 
-from simbridge.model.config import ConfigError, available, open_config
+from dataclasses import replace
+
+from simbridge.model.config import ConfigError, available
 from simbridge.model.vehicle import VehicleParams
 
-from .base import Command, Controller
+from .base import Command, Control, Controller
+from .config import PaperConfig, TrackingConfig, load_controller_config
+from .faults import with_environment
 
-TYPES = ("paper", "tracking", "euler")
+CONTROLS = tuple(c.value for c in Control)
 
 
-CONTROLS = ("motors", "rates")
-
-
-def make_controller(name_or_path: str, vehicle: VehicleParams, control: str = "motors") -> Controller:
-    """``control``: ``motors`` (per-motor commands) or ``rates`` (thrust + body rates)."""
-    r = open_config("controllers", name_or_path)
-    kind = r.string("type", choices=TYPES)
-    if control not in CONTROLS:
-        raise ConfigError("--control", "", f"must be one of {', '.join(CONTROLS)}, got {control!r}")
-    if kind == "paper":
+def build_controller(cfg: PaperConfig | TrackingConfig, vehicle: VehicleParams,
+                     control: Control | str = Control.MOTORS) -> Controller:
+    """The controller for a loaded config record (no environment read: injection only as
+    the record says)."""
+    control = Control.parse(control)
+    if isinstance(cfg, PaperConfig):
         from .paper import PaperMPC
 
-        return PaperMPC(vehicle, r, control)
-    if kind == "tracking":
-        from .tracking import TrackingMPC
-
-        return TrackingMPC(vehicle, r, control)
-    if kind == "euler":
+        return PaperMPC(vehicle, cfg, control)
+    if cfg.type == "euler":
         from .tracking import EulerMPC
 
-        return EulerMPC(vehicle, r, control)
-    raise AssertionError(kind)
+        return EulerMPC(vehicle, cfg, control, faults=cfg.inject_failure)
+    from .tracking import TrackingMPC
+
+    return TrackingMPC(vehicle, cfg, control, faults=cfg.inject_failure)
+
+
+def make_controller(name_or_path: str, vehicle: VehicleParams,
+                    control: Control | str = Control.MOTORS) -> Controller:
+    """``control``: ``Control.MOTORS`` / ``"motors"`` (per-motor commands) or
+    ``Control.RATES`` / ``"rates"`` (thrust + body rates). Raises ConfigError (file and key
+    path) for a bad config, or for a bad ``control`` (named ``--control``)."""
+    cfg = load_controller_config(name_or_path)
+    try:
+        control = Control.parse(control)
+    except ValueError as e:
+        raise ConfigError("--control", "", str(e)) from None
+    if isinstance(cfg, TrackingConfig):
+        cfg = replace(cfg, inject_failure=with_environment(cfg.inject_failure))
+    return build_controller(cfg, vehicle, control)
 
 
 def controller_names() -> list[str]:
     return available("controllers")
 
 
-__all__ = ["Command", "Controller", "make_controller", "controller_names"]
+__all__ = ["CONTROLS", "Command", "Control", "Controller", "build_controller", "controller_names",
+           "make_controller"]

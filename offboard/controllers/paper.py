@@ -21,46 +21,38 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from offboard.controllers.base import Command, allocate_motors
+from offboard.controllers.base import Command, Control, allocate_motors
+from offboard.controllers.config import PaperConfig
 from offboard.missions import Reference
 from offboard.model import NU, NX, hover_model, paper_to_wrench, wrench_to_paper
 from simbridge.model import quat
-from simbridge.model.config import Reader
 from simbridge.model.vehicle import VehicleParams
 
 
 class PaperMPC:
     name = "paper"  # replaced by the config's name
+    kind = "paper"
 
-    def __init__(self, vehicle: VehicleParams, cfg: Reader, control: str = "motors"):
-        if control not in ("motors", "rates"):
-            raise ValueError(f"control must be motors or rates, got {control!r}")
-        self.control = control
+    def __init__(self, vehicle: VehicleParams, cfg: PaperConfig,
+                 control: Control | str = Control.MOTORS):
+        self.control = Control.parse(control)
+        self.cfg = cfg
         self.T_max = vehicle.max_thrust_N
         self.vehicle = vehicle
-        self.name = cfg.string("name", "paper")
-        self.period_s = cfg.number("sample_time_s", 0.25, gt=0.0)
-        self.N = cfg.integer("prediction_horizon", 20, ge=1)
-        self.Nc = cfg.integer("control_horizon", 2, ge=1)
-        if self.Nc > self.N:
-            raise cfg.fail("control_horizon", "must be <= prediction_horizon")
-        self.preview = bool(cfg.raw("preview", False))
-        w = cfg.sub("weights")
-        wy = np.concatenate(
-            [
-                w.vector("position", 3, check=lambda v: v >= 0, what="must be >= 0"),
-                w.vector("velocity", 3, check=lambda v: v >= 0, what="must be >= 0"),
-                w.vector("attitude", 3, check=lambda v: v >= 0, what="must be >= 0"),
-                w.vector("rates", 3, check=lambda v: v >= 0, what="must be >= 0"),
-            ]
-        )
-        wu = np.array(w.vector("input", 4, check=lambda v: v > 0, what="must be > 0"))
-        o = cfg.sub("osqp", {})
+        self.name = cfg.name
+        self.period_s = cfg.sample_time_s
+        self.N = cfg.prediction_horizon
+        self.Nc = cfg.control_horizon
+        self.preview = cfg.preview
+        w = cfg.weights
+        wy = np.concatenate([w.position, w.velocity, w.attitude, w.rates])
+        wu = np.array(w.input)
+        o = cfg.osqp
         self._osqp_settings = dict(
-            eps_abs=o.number("eps_abs", 1e-6, gt=0.0),
-            eps_rel=o.number("eps_rel", 1e-6, gt=0.0),
-            max_iter=o.integer("max_iter", 4000, ge=1),
-            polishing=bool(o.raw("polish", False)),
+            eps_abs=o.eps_abs,
+            eps_rel=o.eps_rel,
+            max_iter=o.max_iter,
+            polishing=o.polish,
             warm_starting=True,
             verbose=False,
         )
@@ -127,6 +119,17 @@ class PaperMPC:
         own figure, from its hover thrust (``MPC_THR_HOVER``), once it is known."""
         self.T_max = float(T_max_N)
 
+    def describe(self) -> dict:
+        """No body-rate bound of its own (None) and no thrust floor: as cli.py assumed."""
+        return {"name": self.name, "type": self.kind, "control": self.control.value,
+                "period_s": self.period_s, "horizon": self.N,
+                "limits": {"rate_limit_rad_s": None, "thrust_min": 0.0,
+                           "max_thrust_N": self.T_max}}
+
+    def estimates(self) -> dict:
+        """The paper's MPC has no observer."""
+        return {}
+
     # -- the step --------------------------------------------------------------------
     def error_state(self, x: np.ndarray, ref_q: np.ndarray) -> np.ndarray:
         """12-state of the linear model from the measured state (see offboard.model)."""
@@ -177,7 +180,7 @@ class PaperMPC:
             self._last_U = U
         du = np.clip(U[:NU], self._lb[:NU], self._ub[:NU])
         u = self.model.u_trim + du
-        if self.control == "rates":
+        if self.control == Control.RATES:
             # For a rate-controlled autopilot: the body rates the model predicts at the end of
             # this period under u, and u1 as normalized collective thrust.
             z1 = self.model.Ad @ z0 + self.model.Bd @ du if np.all(np.isfinite(z0)) else np.zeros(NX)

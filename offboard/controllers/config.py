@@ -1,0 +1,211 @@
+"""Controller configs (configs/controllers/*.yaml) loaded into frozen dataclasses.
+
+The controllers take these records and never read YAML themselves. Every error names the
+file and the key path (``tracking.yaml: weights.input: must be > 0``), as
+``simbridge.model.config.Reader`` reports it. Field names are the YAML keys; the defaults
+here are the defaults of a key left out.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from simbridge.model.config import Reader, open_config
+
+from .faults import Injection
+
+TYPES = ("paper", "tracking", "euler")
+
+Vec3 = tuple[float, float, float]
+
+
+def _nonneg(v: float) -> bool:
+    return v >= 0
+
+
+def _pos(v: float) -> bool:
+    return v > 0
+
+
+# -------------------------------------------------------------------------------- paper
+@dataclass(frozen=True)
+class PaperWeights:
+    """W_y (per output) and W_u (per input) of the paper's cost (21), diagonal."""
+
+    position: Vec3
+    velocity: Vec3
+    attitude: Vec3
+    rates: Vec3
+    input: tuple[float, float, float, float]  # u1 (N), u2, u3 (N), u4 (N m)
+
+
+@dataclass(frozen=True)
+class OsqpSettings:
+    eps_abs: float = 1e-6
+    eps_rel: float = 1e-6
+    max_iter: int = 4000
+    polish: bool = False
+
+
+@dataclass(frozen=True)
+class PaperConfig:
+    name: str
+    weights: PaperWeights
+    sample_time_s: float = 0.25
+    prediction_horizon: int = 20
+    control_horizon: int = 2
+    preview: bool = False  # MATLAB's MPC "look ahead": the future reference over the horizon
+    osqp: OsqpSettings = field(default_factory=OsqpSettings)
+    source: str = ""
+
+
+def parse_paper(r: Reader) -> PaperConfig:
+    name = r.string("name", "paper")
+    Ts = r.number("sample_time_s", 0.25, gt=0.0)
+    N = r.integer("prediction_horizon", 20, ge=1)
+    Nc = r.integer("control_horizon", 2, ge=1)
+    if Nc > N:
+        raise r.fail("control_horizon", "must be <= prediction_horizon")
+    preview = bool(r.raw("preview", False))
+    w = r.sub("weights")
+    weights = PaperWeights(
+        position=w.vector("position", 3, check=_nonneg, what="must be >= 0"),
+        velocity=w.vector("velocity", 3, check=_nonneg, what="must be >= 0"),
+        attitude=w.vector("attitude", 3, check=_nonneg, what="must be >= 0"),
+        rates=w.vector("rates", 3, check=_nonneg, what="must be >= 0"),
+        input=w.vector("input", 4, check=_pos, what="must be > 0"),
+    )
+    o = r.sub("osqp", {})
+    osqp = OsqpSettings(
+        eps_abs=o.number("eps_abs", 1e-6, gt=0.0),
+        eps_rel=o.number("eps_rel", 1e-6, gt=0.0),
+        max_iter=o.integer("max_iter", 4000, ge=1),
+        polish=bool(o.raw("polish", False)),
+    )
+    return PaperConfig(name, weights, Ts, N, Nc, preview, osqp, r.source)
+
+
+# ----------------------------------------------------------------------------- tracking
+@dataclass(frozen=True)
+class TrackingWeights:
+    position: Vec3
+    velocity: Vec3
+    attitude: Vec3
+    rates: Vec3
+    input: float  # on dW^2 / W_max^2 per motor (motors) or the normalized inputs (rates)
+    terminal_factor: float = 10.0
+
+
+@dataclass(frozen=True)
+class ObserverConfig:
+    enabled: bool = True
+    time_constant_s: float = 0.1  # force (wind) estimate
+    torque_time_constant_s: float = 0.1  # default: time_constant_s
+    thrust_gain_time_constant_s: float = 0.0  # 0 = no thrust-gain estimate
+    thrust_gain_excitation: float = 0.2  # x weight: the thrust-vector change that gates it
+
+
+# The simulated autopilot's body-rate P gain per axis (1/s, angular acceleration per rate
+# error): the values of simbridge.onboard.Gains.rate_p, which the tracking MPC models in
+# rates mode when the config does not say (tests/test_tracking.py checks they agree).
+AUTOPILOT_RATE_P_PER_S: Vec3 = (18.0, 18.0, 8.0)
+
+
+@dataclass(frozen=True)
+class RatesInterfaceConfig:
+    """The ``rates`` interface: bounds, input scaling and the modelled autopilot rate loop
+    ``dw/dt = (k_p + k_ff) u - (k_p + k_r / I) w`` (or a plain first-order loop)."""
+
+    rate_limit_rad_s: float = 6.0
+    rate_input_scale_rad_s: float = 6.0  # normalizes the rate inputs in the cost
+    thrust_min: float = 0.02
+    thrust_input_weight_factor: float = 4.0
+    rate_loop_time_constant_s: float | None = None  # set: a first-order loop, the gains unused
+    rate_p_per_s: Vec3 = AUTOPILOT_RATE_P_PER_S
+    rate_ff_per_s: Vec3 | None = None  # None ("drag" in YAML): the vehicle's k_r / I
+
+
+@dataclass(frozen=True)
+class TrackingConfig:
+    """``type: tracking`` or ``type: euler`` (the same settings; see EulerMPC)."""
+
+    name: str
+    weights: TrackingWeights
+    type: str = "tracking"
+    period_s: float = 0.01
+    horizon: int = 20
+    observer: ObserverConfig = field(default_factory=ObserverConfig)
+    state_delay_s: float = 0.0
+    qp_form: str = "condensed"  # or "sparse": the same QP, states kept as variables
+    rates_interface: RatesInterfaceConfig = field(default_factory=RatesInterfaceConfig)
+    inject_failure: Injection = field(default_factory=Injection)  # off unless configured
+    source: str = ""
+
+
+def _rates_interface(rl: Reader) -> RatesInterfaceConfig:
+    tau = None
+    kp = AUTOPILOT_RATE_P_PER_S
+    kff = None
+    if rl.has("rate_loop_time_constant_s"):
+        tau = rl.number("rate_loop_time_constant_s", gt=0.0)
+    else:
+        kp = rl.vector("rate_p_per_s", 3, AUTOPILOT_RATE_P_PER_S, check=_pos, what="must be > 0")
+        if rl.raw("rate_ff_per_s", "drag") != "drag":
+            kff = rl.vector("rate_ff_per_s", 3, check=_nonneg, what="must be >= 0")
+    return RatesInterfaceConfig(
+        rate_limit_rad_s=rl.number("rate_limit_rad_s", 6.0, gt=0.0),
+        rate_input_scale_rad_s=rl.number("rate_input_scale_rad_s", 6.0, gt=0.0),
+        thrust_min=rl.number("thrust_min", 0.02, ge=0.0, le=1.0),
+        thrust_input_weight_factor=rl.number("thrust_input_weight_factor", 4.0, gt=0.0),
+        rate_loop_time_constant_s=tau,
+        rate_p_per_s=kp,
+        rate_ff_per_s=kff,
+    )
+
+
+def parse_tracking(r: Reader) -> TrackingConfig:
+    kind = r.string("type", "tracking", choices=("tracking", "euler"))
+    name = r.string("name", "tracking")
+    period = r.number("period_s", 0.01, gt=0.0)
+    horizon = r.integer("horizon", 20, ge=2)
+    w = r.sub("weights")
+    weights = TrackingWeights(
+        position=w.vector("position", 3, check=_nonneg),
+        velocity=w.vector("velocity", 3, check=_nonneg),
+        attitude=w.vector("attitude", 3, check=_nonneg),
+        rates=w.vector("rates", 3, check=_nonneg),
+        input=w.number("input", gt=0.0),
+        terminal_factor=w.number("terminal_factor", 10.0, ge=1.0),
+    )
+    dob = r.sub("observer", {})
+    tau = dob.number("time_constant_s", 0.1, gt=0.0)
+    observer = ObserverConfig(
+        enabled=bool(dob.raw("enabled", True)),
+        time_constant_s=tau,
+        torque_time_constant_s=dob.number("torque_time_constant_s", tau, gt=0.0),
+        thrust_gain_time_constant_s=dob.number("thrust_gain_time_constant_s", 0.0, ge=0.0),
+        thrust_gain_excitation=dob.number("thrust_gain_excitation", 0.2, ge=0.0),
+    )
+    delay = r.number("state_delay_s", 0.0, ge=0.0)
+    qp_form = r.string("qp_form", "condensed", choices=("condensed", "sparse"))
+    rates = _rates_interface(r.sub("rates_interface", {}))
+    inj = r.sub("inject_failure", {})
+    injection = Injection(
+        fraction=inj.number("fraction", 0.0, ge=0.0, le=1.0),
+        seed=inj.integer("seed", 0, ge=0),
+        burst_start_step=inj.integer("burst_start_step", -1),
+        burst_steps=inj.integer("burst_steps", 0, ge=0),
+    )
+    return TrackingConfig(name, weights, kind, period, horizon, observer, delay, qp_form, rates,
+                          injection, r.source)
+
+
+def parse_controller(r: Reader) -> PaperConfig | TrackingConfig:
+    """The record for a config's ``type`` (paper, tracking or euler)."""
+    kind = r.string("type", choices=TYPES)
+    return parse_paper(r) if kind == "paper" else parse_tracking(r)
+
+
+def load_controller_config(name_or_path: str) -> PaperConfig | TrackingConfig:
+    """configs/controllers/<name>.yaml, or a path to a YAML file."""
+    return parse_controller(open_config("controllers", name_or_path))

@@ -1,0 +1,326 @@
+"""Tracking MPC beyond the paper (controller type ``tracking``; motors or rates interface).
+
+- Reference from differential flatness (``offboard.flatness``): attitude, rates, thrust and
+  torques along the mission, so the MPC only corrects errors.
+- Error state (12): dp, dv (world), d_theta (body, multiplicative: q = q_ref (x) Exp(d_theta/2),
+  d_theta = 2 vec(q_ref^-1 (x) q)), dw (body). Linearized along the reference at every stage
+  (LTV), discretized with a second-order series at the controller's period.
+- Inputs: per-motor deviation of W^2 from the feedforward, normalized by W_max^2; the motor
+  limits 0 <= W_i <= W_max become exact bounds on those inputs (the polytope on the wrench).
+- Offset-free: a disturbance observer (``observer.py``) estimates the external force, a
+  thrust-gain error and the external torque; they enter the prediction as known terms.
+- Telemetry latency: the state seen is predicted forward through the commands sent since
+  (``predict.py``: the controller's own models, never the vehicle's physics).
+- ``rates`` interface: the autopilot's rate loop is modelled from its gains
+  (``_rate_loop_model``), the inputs are collective thrust and rate setpoints.
+- OSQP (``qp.py``) built once, values updated each step. Reference and linearization are
+  computed in vectorized chunks on the controller's time grid and cached (``refcache.py``).
+- Solver-failure injection for fault tests: ``offboard.controllers.faults`` wraps the QP.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+
+import numpy as np
+
+from offboard.controllers.base import Command, Control
+from offboard.controllers.config import RatesInterfaceConfig, TrackingConfig
+from offboard.controllers.faults import FailingSolver, Injection
+from offboard.flatness import flat_reference
+from offboard.missions import Reference
+from simbridge.model import quat
+from simbridge.model.vehicle import VehicleParams
+
+from .observer import DisturbanceObserver
+from .predict import MotorsPredictor, RatesPredictor
+from .qp import NU, NX, make_qp
+from .refcache import Chunk, ReferenceCache
+
+CHUNK = 400
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    """(n, 3) -> (n, 3, 3)."""
+    z = np.zeros(len(v))
+    return np.stack([
+        np.stack([z, -v[:, 2], v[:, 1]], axis=1),
+        np.stack([v[:, 2], z, -v[:, 0]], axis=1),
+        np.stack([-v[:, 1], v[:, 0], z], axis=1),
+    ], axis=1)
+
+
+class TrackingMPC:
+    """``control="motors"``: inputs are per-motor W^2 / W_max^2. ``control="rates"``: inputs
+    are normalized collective thrust (1.0 = all motors at max) and body-rate setpoints / the
+    rate limit, for an autopilot whose rate loop is modelled per axis as first order from its
+    gains (``_rate_loop_model``; the rest of its error is left to the observer).
+
+    ``faults``: solver-failure injection (``offboard.controllers.faults``); None = off."""
+
+    kind = "tracking"
+
+    def __init__(self, vehicle: VehicleParams, cfg: TrackingConfig,
+                 control: Control | str = Control.MOTORS, faults: Injection | None = None):
+        self.control = Control.parse(control)
+        self.cfg = cfg
+        self.vehicle = p = vehicle
+        self.name = cfg.name
+        self.period_s = cfg.period_s
+        self.N = cfg.horizon
+        w = cfg.weights
+        self.q_diag = np.array([*w.position, *w.velocity, *w.attitude, *w.rates])
+        self.r_diag = np.full(NU, w.input)
+        self.terminal = w.terminal_factor
+        self.state_delay_s = cfg.state_delay_s
+        self.qp_form = cfg.qp_form
+        self.keep_qp = False
+        self.last_qp: dict | None = None
+        self.G = p.mixer
+        self.G_inv = np.linalg.inv(self.G)
+        self.w2max = p.omega_max_rad_s**2
+        self.w2min = p.omega_min_rad_s**2
+        self.m = p.mass_kg
+        self.I = np.asarray(p.inertia_kg_m2)
+        self.kt = np.asarray(p.drag_translational_N_s_m)
+        self.kr = np.asarray(p.drag_rotational_N_m_s)
+        rl = cfg.rates_interface
+        self._rate_loop_model(rl)
+        self.rate_lim = rl.rate_limit_rad_s
+        # the rate inputs are normalized by this in the cost (independent of the limit)
+        self.rate_scale = rl.rate_input_scale_rad_s
+        self.thr_min = rl.thrust_min
+        self.T_max = p.max_thrust_N
+        motors = self.control == Control.MOTORS
+        if not motors:
+            # a collective-thrust change dT / T_max is the same dW^2 / W_max^2 on all four
+            # motors: the same weight as in motors mode is 4 x input
+            self.r_diag[0] *= rl.thrust_input_weight_factor
+        if motors:
+            self.u_scale = np.full(NU, self.w2max)
+            self.u_lo = np.full(NU, self.w2min)
+            self.u_hi = np.full(NU, self.w2max)
+        else:
+            self.u_scale = np.array([1.0, self.rate_scale, self.rate_scale, self.rate_scale])
+            self.u_lo = np.array([self.thr_min, -self.rate_lim, -self.rate_lim, -self.rate_lim])
+            self.u_hi = np.array([1.0, self.rate_lim, self.rate_lim, self.rate_lim])
+        self.qp = make_qp(self.qp_form, self.q_diag, self.r_diag, self.terminal, self.N)
+        if faults is not None and faults.active:
+            self.qp = FailingSolver(self.qp, faults)
+        self.observer = DisturbanceObserver(p, self.period_s, cfg.observer)
+        self._predictor = (MotorsPredictor(p, self.period_s) if motors
+                           else RatesPredictor(p, self.period_s, self.rl_ku, self.rl_kw))
+        self._refs = ReferenceCache()
+        self.set_state_delay(self.state_delay_s)
+        self.reset()
+
+    def _rate_loop_model(self, rl: RatesInterfaceConfig) -> None:
+        """The autopilot's body-rate loop as the MPC sees it (``rates`` mode), per axis:
+        ``dw/dt = k_u u - k_w w`` (+ the observer's torque estimate / I).
+
+        simbridge's (PX4-like) loop is ``I dw/dt = I (k_p (u - w) + k_ff u + int) - k_r w``
+        with the gyroscopic term cancelled, so ``k_u = k_p + k_ff``, ``k_w = k_p + k_r / I``
+        and the integrator state, slow, is left to the observer. ``rate_p_per_s`` and
+        ``rate_ff_per_s`` are the autopilot's gains in angular acceleration units (default:
+        simbridge's defaults; ``rate_ff_per_s: drag`` = k_r / I, simbridge's default FF).
+        ``rate_loop_time_constant_s`` instead models a plain first-order loop."""
+        drag = (np.asarray(self.vehicle.drag_rotational_N_m_s)
+                / np.asarray(self.vehicle.inertia_kg_m2))
+        if rl.rate_loop_time_constant_s is not None:
+            self.rl_ku = self.rl_kw = np.full(3, 1.0 / rl.rate_loop_time_constant_s)
+            return
+        kp = np.array(rl.rate_p_per_s)
+        kff = drag if rl.rate_ff_per_s is None else np.array(rl.rate_ff_per_s)
+        self.rl_ku = kp + kff
+        self.rl_kw = kp + drag
+
+    # -- the contract ----------------------------------------------------------------
+    def reset(self) -> None:
+        self._refs.clear()
+        self.chunks_inline = 0
+        self.observer.reset()
+        self._x_seen_prev = None
+        self._cmds = deque(maxlen=self.delay_steps + 1)
+        self.fallbacks = 0
+        self.qp.reset()
+
+    def prepare(self, ref: Reference, t0_s: float, t1_s: float) -> None:
+        """Compute the reference and its linearization for [t0, t1] ahead of time, so that
+        no control step pays for it (a runner calls this before a phase starts)."""
+        i0 = int(round(t0_s / self.period_s))
+        n = int(round((t1_s - t0_s) / self.period_s)) + 1
+        self._chunk(ref, i0, max(n, 1))
+
+    def set_max_thrust(self, T_max_N: float) -> None:
+        """Collective thrust at full command: the vehicle's own figure, from its hover thrust
+        (``MPC_THR_HOVER``); call before ``prepare`` (the feedforward is built from it)."""
+        self.T_max = float(T_max_N)
+
+    def set_state_delay(self, delay_s: float) -> None:
+        """Telemetry latency to compensate: the state seen is this old. The controller
+        predicts it forward through its own commands of that interval (nominal model plus
+        the disturbance estimate) before solving; the observer pairs each measured interval
+        with the command that acted in it."""
+        self.state_delay_s = float(delay_s)
+        self.delay_steps = max(0, int(round(delay_s / self.period_s)))
+        self._cmds = deque(maxlen=self.delay_steps + 1)
+
+    def describe(self) -> dict:
+        return {"name": self.name, "type": self.kind, "control": self.control.value,
+                "period_s": self.period_s, "horizon": self.N,
+                "limits": {"rate_limit_rad_s": self.rate_lim, "thrust_min": self.thr_min,
+                           "max_thrust_N": self.T_max}}
+
+    def estimates(self) -> dict:
+        return {"force_ned_N": self.d_force.tolist(), "torque_frd_Nm": self.d_torque.tolist(),
+                "thrust_gain": self.thrust_gain}
+
+    @property
+    def d_force(self) -> np.ndarray:
+        return self.observer.d_force
+
+    @property
+    def d_torque(self) -> np.ndarray:
+        return self.observer.d_torque
+
+    @property
+    def thrust_gain(self) -> float:
+        return self.observer.thrust_gain
+
+    # -- reference chunks --------------------------------------------------------------
+    def _chunk(self, ref: Reference, i0: int, n: int = CHUNK) -> Chunk:
+        self.chunks_inline += 1
+        ts = (i0 + np.arange(n + self.N + 1)) * self.period_s
+        fr, cons = flat_reference(ref, ts, self.vehicle, self._refs.construction(ref))
+        self._refs.remember_construction(ref, cons)
+        if self.control == Control.MOTORS:
+            ff_w2 = np.einsum("ij,nj->ni", self.G_inv, np.column_stack([fr.thrust_N, fr.torque_Nm]))
+        else:  # thrust fraction and rate setpoints that make the modelled rate loop follow w_ref
+            ff_w2 = np.column_stack([fr.thrust_N / self.T_max,
+                                     (fr.alpha + self.rl_kw * fr.omega) / self.rl_ku])
+        Ad, Bd = self._linearize(fr)
+        chunk = Chunk(i0, n, fr, ff_w2, Ad, Bd)
+        self._refs.store(ref, chunk)
+        return chunk
+
+    def _linearize(self, fr):
+        n, dt = len(fr.t), self.period_s
+        A = np.zeros((n, NX, NX))
+        A[:, 0:3, 3:6] = np.eye(3)
+        A[:, 3:6, 3:6] = -np.diag(self.kt / self.m)
+        e3x = _skew(np.tile([0.0, 0.0, 1.0], (n, 1)))
+        A[:, 3:6, 6:9] = (fr.thrust_N / self.m)[:, None, None] * np.einsum("nij,njk->nik", fr.R, e3x)
+        A[:, 6:9, 6:9] = -_skew(fr.omega)
+        A[:, 6:9, 9:12] = np.eye(3)
+        if self.control == Control.MOTORS:
+            Iw = fr.omega * self.I
+            A[:, 9:12, 9:12] = (
+                -np.einsum("nij,j->nij", _skew(fr.omega), self.I) + _skew(Iw) - np.diag(self.kr)
+            ) / self.I[None, :, None]
+            Bw = np.zeros((n, NX, 4))  # wrench (T, tau) -> error rates
+            Bw[:, 3:6, 0] = -fr.R[:, :, 2] / self.m
+            Bw[:, 9:12, 1:4] = np.diag(1.0 / self.I)
+            B = Bw @ (self.G * self.w2max)  # normalized dW^2 inputs
+        else:
+            A[:, 9:12, 9:12] = -np.diag(self.rl_kw)
+            B = np.zeros((n, NX, 4))
+            B[:, 3:6, 0] = -fr.R[:, :, 2] * (self.T_max / self.m)
+            B[:, 9:12, 1:4] = np.diag(self.rl_ku * self.rate_scale)
+        Ad = np.eye(NX) + A * dt + np.einsum("nij,njk->nik", A, A) * (dt * dt / 2)
+        Bd = np.einsum("nij,njk->nik", np.eye(NX) * dt + A * (dt * dt / 2), B)
+        return Ad, Bd
+
+    def error_state(self, x: np.ndarray, fr, j: int) -> np.ndarray:
+        """dp, dv, d_theta = 2 vec(q_ref^-1 (x) q) (multiplicative, body frame), dw."""
+        dq = quat.canonical(quat.multiply(quat.conj(fr.q[j]), x[6:10]))
+        return np.concatenate([x[0:3] - fr.pos[j], x[3:6] - fr.vel[j], 2.0 * dq[1:4],
+                               x[10:13] - fr.omega[j]])
+
+    # -- observer and latency --------------------------------------------------------
+    def _observe(self, x: np.ndarray) -> None:
+        x0 = self._x_seen_prev
+        self._x_seen_prev = x.copy()
+        if x0 is None or not self.observer.enabled or len(self._cmds) < self._cmds.maxlen:
+            return
+        u = self._cmds[0]  # the command that acted between the two seen states
+        w_mid = 0.5 * (x0[10:13] + x[10:13])
+        if self.control == Control.MOTORS:
+            T, tx, ty, tz = self.G @ u
+            p_, q_, r_ = w_mid
+            Ix, Iy, Iz = self.I
+            gyro = np.array([(Iz - Iy) * q_ * r_, (Ix - Iz) * p_ * r_, (Iy - Ix) * p_ * q_])  # w x I w
+            al_model = (np.array([tx, ty, tz]) - gyro - self.kr * w_mid) / self.I
+        else:
+            T = u[0] * self.T_max
+            al_model = self.rl_ku * u[1:4] - self.rl_kw * w_mid
+        self.observer.update(x0, x, T, al_model)
+
+    def _predict(self, x13: np.ndarray, cmds: list) -> np.ndarray:
+        """Nominal model forward through the commands issued while the telemetry travelled,
+        with the observer's force, thrust-gain and torque estimates."""
+        o = self.observer
+        if self.control == Control.MOTORS:
+            return self._predictor.predict(x13, cmds, o.d_force, o.d_torque, o.thrust_gain)
+        return self._predictor.predict(x13, cmds, o.d_force, o.d_torque, o.thrust_gain, self.T_max)
+
+    # -- the step ------------------------------------------------------------------
+    def update(self, t_s: float, x: np.ndarray, ref: Reference) -> Command:
+        t0 = time.perf_counter()
+        i = int(round(t_s / self.period_s))
+        c = self._refs.lookup(ref, i)
+        if c is None:
+            c = self._chunk(ref, i)
+        fr, ff_w2, Ad, Bd = c.fr, c.ff, c.Ad, c.Bd
+        j = i - c.i0
+        N = self.N
+        self._observe(x)
+        if (self.delay_steps and len(self._cmds) == self._cmds.maxlen
+                and np.all(np.isfinite(x))):
+            x = self._predict(x, list(self._cmds)[1:])
+        dx0 = self.error_state(x, fr, j)
+        status = "ok"
+        if not np.all(np.isfinite(dx0)):
+            return self._fallback(t0, "non-finite state", ff_w2[j])
+        # affine disturbance term per stage (force in world, torque in body of the reference)
+        dt = self.period_s
+        cdist = np.zeros((N, NX))
+        cdist[:, 3:6] = dt * self.d_force / self.m
+        cdist[:, 9:12] = dt * self.d_torque / self.I
+        ff = ff_w2[j:j + N]
+        if self.thrust_gain != 1.0:
+            # the thrust that makes the reference force with the estimated gain
+            dT = fr.thrust_N[j:j + N] * (1.0 / self.thrust_gain - 1.0)
+            ff = ff + (np.outer(dT, self.G_inv[:, 0]) if self.control == Control.MOTORS
+                       else np.outer(dT / self.T_max, [1.0, 0.0, 0.0, 0.0]))
+        lb = ((self.u_lo - ff) / self.u_scale).ravel()
+        ub = ((self.u_hi - ff) / self.u_scale).ravel()
+        if self.keep_qp:  # for tools/bench_mpc.py: the same QP handed to another modelling tool
+            self.last_qp = dict(Ad=Ad[j:j + N], Bd=Bd[j:j + N], dx0=dx0, c=cdist,
+                                lb=lb.reshape(N, NU).copy(), ub=ub.reshape(N, NU).copy())
+        res = self.qp.solve(Ad[j:j + N], Bd[j:j + N], dx0, cdist, lb, ub)
+        self.last_solution = res.x
+        self.last_inputs = res.inputs
+        if not res.ok:
+            return self._fallback(t0, f"osqp: {res.status}", ff[0])
+        du = res.inputs[:NU]
+        ua = ff[0] + du * self.u_scale
+        uc = np.clip(ua, self.u_lo, self.u_hi)
+        saturated = bool(np.any(np.abs(uc - ua) > 1e-6 * self.u_scale))
+        self._cmds.append(uc)
+        return self._command(uc, saturated, status, t0)
+
+    def _command(self, uc: np.ndarray, saturated: bool, status: str, t0: float) -> Command:
+        if self.control == Control.MOTORS:
+            return Command(omega_cmd_rad_s=np.sqrt(uc), u=self.G @ uc, saturated=saturated,
+                           status=status, solve_time_s=time.perf_counter() - t0)
+        return Command(thrust_norm=float(uc[0]), rates_frd_rad_s=uc[1:4].copy(),
+                       u=np.array([uc[0] * self.T_max, *uc[1:4]]), saturated=saturated,
+                       status=status, solve_time_s=time.perf_counter() - t0)
+
+    def _fallback(self, t0: float, why: str, ff: np.ndarray) -> Command:
+        """Explicit fallback: the reference's feedforward (open loop for one period)."""
+        self.fallbacks += 1
+        uc = np.clip(ff, self.u_lo, self.u_hi)
+        self._cmds.append(uc)
+        return self._command(uc, False, why, t0)

@@ -1,0 +1,104 @@
+"""The tracking MPC's disturbance observer: external force (world), thrust-gain error and
+external torque (body) from the equation error of the translational and rotational dynamics.
+
+The estimates enter the prediction as known terms (the thrust gain through the thrust
+feedforward), so a constant wind leaves no steady-state error (offset-free MPC).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from simbridge.model.vehicle import VehicleParams
+
+from ..config import ObserverConfig
+
+
+class DisturbanceObserver:
+    """Kalman filter on s = (d_force (3, N), beta): the force residual of the translational
+    dynamics is r = m (a_meas - a_model) = d + beta (-T b3), i.e. an external force plus an
+    error beta of the thrust gain (a mass error is exactly such a gain error: gravity is an
+    acceleration, the thrust a force). Both random walks. With beta held the filter is the
+    first-order low-pass of ``time_constant_s`` (steady-state gain k = dt / (tau + dt),
+    q / r = k^2 / (1 - k)); beta gets the same relation for ``thrust_gain_time_constant_s`` at
+    hover thrust. In hover the split between d_z and beta is not observable (only their sum
+    is, and the sum is what the MPC uses); a changing thrust vector separates them, so beta's
+    random walk only runs (its variance only grows) while the thrust vector differs from its
+    1 s average by ``thrust_gain_excitation`` x the weight (full rate at and above):
+    otherwise a vertical gust in a gentle flight moves beta (helix with turbulence: 1.9 mm
+    RMSE without the estimate, 3.4 with it ungated, 2.0 gated). The torque is the residual
+    of the rotational dynamics, low-pass filtered with ``torque_time_constant_s``."""
+
+    def __init__(self, vehicle: VehicleParams, period_s: float, cfg: ObserverConfig):
+        self.cfg = cfg
+        self.enabled = cfg.enabled
+        self.dt = period_s
+        self.m = vehicle.mass_kg
+        self.g = vehicle.gravity_m_s2
+        self.I = np.asarray(vehicle.inertia_kg_m2)
+        self.kt = np.asarray(vehicle.drag_translational_N_s_m)
+        self.weight_N = vehicle.weight_N
+        self.reset()
+
+    def reset(self) -> None:
+        cfg, dt, W = self.cfg, self.dt, self.weight_N
+        self.d_force = np.zeros(3)
+        self.d_torque = np.zeros(3)
+        self.thrust_gain = 1.0
+        k = dt / (cfg.time_constant_s + dt)
+        q_d = k * k / (1.0 - k)
+        if cfg.thrust_gain_time_constant_s > 0:
+            kb = dt / (cfg.thrust_gain_time_constant_s + dt)
+            q_b = kb * kb / (1.0 - kb) / W**2
+            p_b = kb / W**2
+        else:
+            q_b = p_b = 0.0
+        self._kf_pb_max = 100.0 * p_b  # a bound on beta's variance, for long excitation
+        self._kf_q = np.array([q_d, q_d, q_d, q_b])
+        self._kf_s = np.zeros(4)
+        self._kf_P = np.diag([k, k, k, 0.0])  # steady-state force variance (r = 1); beta known
+        self._phi_lp = None
+        self._exc_k = dt / (1.0 + dt)
+        self._exc_ref = cfg.thrust_gain_excitation * W
+
+    def update(self, x0: np.ndarray, x: np.ndarray, T: float, al_model: np.ndarray) -> None:
+        """One interval between two seen states ``x0 -> x`` (13-states, ``dt`` apart) in which
+        the collective thrust ``T`` (N) acted and the model expected the angular acceleration
+        ``al_model`` (without disturbance)."""
+        dt = self.dt
+        qw, qx, qy, qz = x0[6:10]
+        b3 = np.array([2 * (qx * qz + qw * qy), 2 * (qy * qz - qw * qx),
+                       1 - 2 * (qx * qx + qy * qy)])
+        v_mid = 0.5 * (x0[3:6] + x[3:6])
+        a_model = -(T / self.m) * b3 - self.kt * v_mid / self.m
+        a_model[2] += self.g
+        a_meas = (x[3:6] - x0[3:6]) / dt
+        al_meas = (x[10:13] - x0[10:13]) / dt
+        k = dt / (self.cfg.torque_time_constant_s + dt)
+        self._update_force(self.m * (a_meas - a_model), -T * b3)
+        self.d_torque += k * (self.I * (al_meas - al_model) - self.d_torque)
+
+    def _update_force(self, r: np.ndarray, phi: np.ndarray) -> None:
+        s, P = self._kf_s, self._kf_P
+        if self._phi_lp is None:
+            self._phi_lp = phi.copy()
+        self._phi_lp += self._exc_k * (phi - self._phi_lp)
+        exc = 1.0
+        if self._exc_ref > 0:  # excitation gate for beta's random walk
+            exc = min(1.0, (float(np.linalg.norm(phi - self._phi_lp)) / self._exc_ref) ** 2)
+        P[np.diag_indices(4)] += self._kf_q * np.array([1.0, 1.0, 1.0, exc])
+        if P[3, 3] > self._kf_pb_max:
+            f = np.sqrt(self._kf_pb_max / P[3, 3])
+            P[3, :] *= f
+            P[:, 3] *= f
+        H = np.zeros((3, 4))
+        H[:, 0:3] = np.eye(3)
+        H[:, 3] = phi
+        PHt = P @ H.T
+        S = H @ PHt + np.eye(3)
+        K = np.linalg.solve(S, PHt.T).T
+        s += K @ (r - H @ s)
+        P -= K @ H @ P
+        s[3] = min(max(s[3], -0.5), 1.0)  # thrust gain within [0.5, 2]
+        self.d_force = s[0:3].copy()
+        self.thrust_gain = 1.0 + s[3]

@@ -1,0 +1,168 @@
+"""The tracking MPC's QP, built once and updated in place each step (OSQP's MPC pattern).
+
+Both forms solve the same problem over N stages of the LTV error model
+
+    min  sum_k |x_{k+1}|^2_Q (Q x terminal_factor at the last stage) + |u_k|^2_R
+    s.t. x_{k+1} = Ad_k x_k + Bd_k u_k + c_k,   lb <= u <= ub   (x_0 given)
+
+- ``CondensedQP``: the states are eliminated, the 4 N inputs are the only variables; the
+  Hessian is dense (80 x 80 for N = 20) and its values change every step (``Px``).
+- ``SparseQP``: states and inputs are variables; the constraint matrix keeps a fixed
+  sparsity pattern and only its values change (``Ax``).
+
+Both set OSQP ``scaling=0``: no matrix re-scaling on every value update (measured 35 %
+faster here).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+NX, NU = 12, 4
+
+# what the MPC accepts: an inexact or iteration-capped solution is still a usable plan
+_USABLE = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE,
+           osqp.SolverStatus.OSQP_MAX_ITER_REACHED)
+
+
+@dataclass(frozen=True)
+class QPResult:
+    x: np.ndarray  # the solver's primal solution (states first in the sparse form)
+    status: str  # OSQP's status text ("solved", "maximum iterations reached", ...)
+    ok: bool  # usable: solved (or inexact / capped) and finite
+    n_states: int  # index of the first input in x
+
+    @property
+    def inputs(self) -> np.ndarray:
+        return self.x[self.n_states:]
+
+    def failed(self, status: str) -> QPResult:
+        """The same numbers reported as a failure (see offboard.controllers.faults)."""
+        return QPResult(self.x, status, False, self.n_states)
+
+
+def _result(res, n_states: int) -> QPResult:
+    ok = res.info.status_val in _USABLE and bool(np.all(np.isfinite(res.x)))
+    return QPResult(res.x, res.info.status, ok, n_states)
+
+
+def _weights(q_diag: np.ndarray, r_diag: np.ndarray, terminal: float, N: int):
+    Q = np.tile(q_diag, N)
+    Q[-NX:] *= terminal
+    return Q, np.tile(r_diag, N)
+
+
+class CondensedQP:
+    def __init__(self, q_diag: np.ndarray, r_diag: np.ndarray, terminal: float, N: int):
+        self.N = N
+        nU = N * NU
+        self.nv = nU
+        self._Qbar, self._Rbar = _weights(q_diag, r_diag, terminal, N)
+        iu = np.triu_indices(nU)
+        order = np.lexsort((iu[0], iu[1]))  # CSC order of the upper triangle: by column, then row
+        self._tri_r, self._tri_c = iu[0][order], iu[1][order]
+        P = sp.csc_matrix((np.ones(len(order)), (self._tri_r, self._tri_c)), shape=(nU, nU))
+        P.sort_indices()
+        self._Gam = np.zeros((N, NX, nU))
+        self._xf = np.empty((N, NX))
+        self._solver = osqp.OSQP()
+        self._solver.setup(P=P, q=np.zeros(nU), A=sp.identity(nU, format="csc"), l=-np.ones(nU),
+                           u=np.ones(nU), eps_abs=1e-3, eps_rel=1e-3, scaling=0, max_iter=200,
+                           warm_starting=True, polishing=False, verbose=False, check_termination=5)
+
+    def reset(self) -> None:
+        """Nothing to forget: the warm start carries over, as it always did."""
+
+    def solve(self, Ad: np.ndarray, Bd: np.ndarray, dx0: np.ndarray, cdist: np.ndarray,
+              lb: np.ndarray, ub: np.ndarray) -> QPResult:
+        """``Ad`` (N, 12, 12), ``Bd`` (N, 12, 4), ``cdist`` (N, 12) of the stages from now."""
+        N = self.N
+        G = self._Gam
+        xf = self._xf
+        x = dx0
+        mm = np.matmul
+        for k in range(N):  # x_{k+1} = Ad_k x_k + Bd_k u_k + c_k
+            x = mm(Ad[k], x)
+            x += cdist[k]
+            xf[k] = x
+            if k:
+                mm(Ad[k], G[k - 1], out=G[k])  # columns of later inputs are still zero
+            G[k, :, NU * k: NU * (k + 1)] = Bd[k]
+        Gs = G.reshape(N * NX, -1)
+        QG = self._Qbar[:, None] * Gs
+        H = Gs.T @ QG
+        H[np.diag_indices_from(H)] += self._Rbar
+        f = QG.T @ xf.ravel()
+        self._solver.update(Px=H[self._tri_r, self._tri_c], q=f, l=lb, u=ub)
+        return _result(self._solver.solve(raise_error=False), 0)
+
+
+class SparseQP:
+    def __init__(self, q_diag: np.ndarray, r_diag: np.ndarray, terminal: float, N: int):
+        self.N = N
+        nxv, nuv = N * NX, N * NU
+        self.nv = nxv + nuv
+        Q, R = _weights(q_diag, r_diag, terminal, N)
+        P = sp.diags(np.concatenate([Q, R]), format="csc")
+        # Equality rows k = 0..N-1: x_{k+1} - Ad_k x_k - Bd_k u_k = c_k (x_0 known -> rhs).
+        # Values are encoded as 1-based positions into the per-step value vector so the
+        # CSC order of the data can be recovered once (fixed sparsity, values change).
+        rows, cols, keys = [], [], []
+        nAd = (N - 1) * NX * NX
+        for k in range(N):
+            for i in range(NX):
+                rows.append(k * NX + i), cols.append(k * NX + i), keys.append(-1)  # identity
+            if k >= 1:
+                for i in range(NX):
+                    for j in range(NX):
+                        rows.append(k * NX + i), cols.append((k - 1) * NX + j)
+                        keys.append((k - 1) * NX * NX + i * NX + j)
+            for i in range(NX):
+                for j in range(NU):
+                    rows.append(k * NX + i), cols.append(nxv + k * NU + j)
+                    keys.append(nAd + k * NX * NU + i * NU + j)
+        for k in range(nuv):  # input bounds
+            rows.append(nxv + k), cols.append(nxv + k), keys.append(-1)
+        keys = np.array(keys)
+        data = np.where(keys < 0, 1.0, keys + 2.0)  # all nonzero placeholders
+        M = sp.csc_matrix((data, (rows, cols)), shape=(nxv + nuv, self.nv))
+        M.sort_indices()
+        d = M.data
+        self._const_mask = d == 1.0
+        self._perm = (d[~self._const_mask] - 2.0).astype(int)
+        self._Adata = d.copy()
+        lo = np.zeros(nxv + nuv)
+        hi = np.zeros(nxv + nuv)
+        lo[nxv:], hi[nxv:] = -1.0, 1.0
+        self._solver = osqp.OSQP()
+        self._solver.setup(P=P, q=np.zeros(self.nv), A=M, l=lo, u=hi, eps_abs=1e-3, eps_rel=1e-3,
+                           scaling=0, max_iter=200, warm_starting=True, polishing=False,
+                           verbose=False, check_termination=10)
+        self._l, self._u = lo, hi
+
+    def reset(self) -> None:
+        """Nothing to forget: the warm start carries over, as it always did."""
+
+    def solve(self, Ad: np.ndarray, Bd: np.ndarray, dx0: np.ndarray, cdist: np.ndarray,
+              lb: np.ndarray, ub: np.ndarray) -> QPResult:
+        N = self.N
+        vals = np.concatenate([-Ad[1:N].ravel(), -Bd[0:N].ravel()])
+        self._Adata[~self._const_mask] = vals[self._perm]
+        lo, hi = self._l, self._u
+        nxv = N * NX
+        rhs = cdist.copy()
+        rhs[0] += Ad[0] @ dx0
+        lo[:nxv] = hi[:nxv] = rhs.ravel()
+        lo[nxv:], hi[nxv:] = lb, ub
+        self._solver.update(Ax=self._Adata, l=lo, u=hi)
+        return _result(self._solver.solve(raise_error=False), nxv)
+
+
+def make_qp(form: str, q_diag: np.ndarray, r_diag: np.ndarray, terminal: float,
+            N: int) -> CondensedQP | SparseQP:
+    """``form``: ``condensed`` or ``sparse`` (the config's ``qp_form``)."""
+    return (SparseQP if form == "sparse" else CondensedQP)(q_diag, r_diag, terminal, N)
