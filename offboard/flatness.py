@@ -78,7 +78,8 @@ def choose_construction(b3: np.ndarray, yaw: np.ndarray) -> str:
 def _vee_rate(Ra: np.ndarray, Rm: np.ndarray, Rp: np.ndarray, h: float) -> np.ndarray:
     """Body rate at the middle sample from R at -h, 0, +h: vee(R^T R')."""
     W = np.einsum("nji,njk->nik", Ra, (Rp - Rm) / (2 * h))
-    return 0.5 * np.stack([W[:, 2, 1] - W[:, 1, 2], W[:, 0, 2] - W[:, 2, 0], W[:, 1, 0] - W[:, 0, 1]], axis=1)
+    return 0.5 * np.stack([W[:, 2, 1] - W[:, 1, 2], W[:, 0, 2] - W[:, 2, 0],
+                           W[:, 1, 0] - W[:, 0, 1]], axis=1)
 
 
 def flat_reference(ref: Reference, ts: np.ndarray, p: VehicleParams,
@@ -108,4 +109,5 @@ def flat_reference(ref: Reference, ts: np.ndarray, p: VehicleParams,
     sign = np.concatenate([[1.0], np.where(np.cumsum(flips) % 2 == 1, -1.0, 1.0)])
     q = q * sign[:, None]
     mid = slice(2 * n, 3 * n)
-    return FlatRef(ts, D[0][mid], D[1][mid], D[2][mid], R, q, w_0, alpha, T[mid], torque), construction
+    fr = FlatRef(ts, D[0][mid], D[1][mid], D[2][mid], R, q, w_0, alpha, T[mid], torque)
+    return fr, construction

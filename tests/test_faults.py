@@ -21,7 +21,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as M
 
 from offboard.controllers import make_controller
-from offboard.controllers.tracking import INJECT_ENV
+from offboard.controllers.faults import INJECT_ENV
 from offboard.missions import load_mission
 from offboard.runner import fly_inprocess
 from simbridge.disturbances import make_disturbance
@@ -260,7 +260,7 @@ def test_solver_failures_fall_back_and_say_so(tmp_path, monkeypatch):
     # 5 % of the steps at random
     r, st, ctrl = _fly_tracking(mission, monkeypatch, "fraction=0.05,seed=1")
     bad = [i for i, s in enumerate(st) if s != "ok"]
-    assert r["completed"] and r["fallback_steps"] == len(bad) == ctrl.injected
+    assert r["completed"] and r["fallback_steps"] == len(bad) == ctrl.qp.injected
     assert 0.035 * n < len(bad) < 0.065 * n, (len(bad), n)
     assert {st[i] for i in bad} == {"osqp: injected failure"}
     assert r["rmse_m"]["norm"] <= 1.05 * clean["rmse_m"]["norm"], (r["rmse_m"], clean["rmse_m"])  # measured +0.7 %
@@ -280,17 +280,46 @@ def test_solver_failures_fall_back_and_say_so(tmp_path, monkeypatch):
 
 
 def test_injection_is_off_by_default_and_bad_values_are_refused(monkeypatch):
-    from offboard.controllers.tracking import _parse_injection
+    from offboard.controllers.faults import (FailingSolver, FailureSchedule, Injection,
+                                             parse_injection, with_environment)
     from simbridge.model.vehicle import load_vehicle
 
     monkeypatch.delenv(INJECT_ENV, raising=False)
     ctrl = make_controller("tracking", load_vehicle("paper_quad"), "rates")
-    assert ctrl.inject == {"fraction": 0.0, "seed": 0, "burst_start_step": -1, "burst_steps": 0}
-    assert not any(ctrl._injected_failure() for _ in range(1000))
-    assert _parse_injection("fraction=0.1,burst=5+3") == {"fraction": 0.1, "burst_start_step": 5, "burst_steps": 3}
+    assert ctrl.cfg.inject_failure == Injection(fraction=0.0, seed=0, burst_start_step=-1, burst_steps=0)
+    assert not isinstance(ctrl.qp, FailingSolver)  # off: the solver is not even wrapped
+    off = FailureSchedule(Injection())
+    assert not any(off.hit() for _ in range(1000))
+    assert parse_injection("fraction=0.1,burst=5+3") == {"fraction": 0.1, "burst_start_step": 5, "burst_steps": 3}
     for bad in ("fraction=2", "burst=5", "nope=1"):
         with pytest.raises(ValueError, match=INJECT_ENV):
-            _parse_injection(bad)
+            parse_injection(bad)
+    # the environment wins over the config, key by key
+    base = Injection(fraction=0.2, seed=4)
+    assert with_environment(base, {INJECT_ENV: "burst=7+2"}) == Injection(0.2, 4, 7, 2)
+    assert with_environment(base, {}) is base
+
+
+def test_injection_from_the_config_and_the_schedule(tmp_path, monkeypatch):
+    """``inject_failure`` in the YAML switches it on as the variable does; a burst hits
+    exactly its solves, counted from reset()."""
+    from offboard.controllers.faults import FailingSolver, FailureSchedule, Injection
+    from simbridge.model.vehicle import load_vehicle
+
+    monkeypatch.delenv(INJECT_ENV, raising=False)
+    cfg = tmp_path / "faulty.yaml"
+    cfg.write_text((ROOT / "configs/controllers/tracking.yaml").read_text()
+                   + "inject_failure: {burst_start_step: 3, burst_steps: 2}\n")
+    ctrl = make_controller(str(cfg), load_vehicle("paper_quad"), "rates")
+    assert isinstance(ctrl.qp, FailingSolver)
+    s = FailureSchedule(Injection(burst_start_step=3, burst_steps=2))
+    assert [s.hit() for _ in range(7)] == [False, False, False, True, True, False, False]
+    s.reset()
+    assert [s.hit() for _ in range(5)] == [False, False, False, True, True] and s.injected == 2
+    r = FailureSchedule(Injection(fraction=0.5, seed=9))
+    first = [r.hit() for _ in range(50)]
+    r.reset()
+    assert [r.hit() for _ in range(50)] == first and 10 < sum(first) < 40  # seeded, repeatable
 
 
 # ------------------------------------------------------------------ soak (short)

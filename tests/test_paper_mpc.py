@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from offboard.controllers import make_controller
+from offboard.controllers.config import parse_paper
 from offboard.controllers.paper import PaperMPC
 from offboard.model import hover_model, paper_to_wrench, zoh
 from offboard.runner import MinJerk
@@ -108,7 +109,7 @@ def test_solver_failure_falls_back_explicitly(paper_quad):
         {"name": "paper", "weights": {"position": [1] * 3, "velocity": [0.3] * 3, "attitude": [0, 0, 1],
                                       "rates": [0] * 3, "input": [0.1, 0.3, 0.3, 1]},
          "osqp": {"max_iter": 1}}, "test.yaml")
-    c = PaperMPC(paper_quad, cfg)
+    c = PaperMPC(paper_quad, parse_paper(cfg))
     target = np.array([3.0, 0.0, -1.0])
     cmd = c.update(0.0, _hover_x(paper_quad), MinJerk(target, target, 1.0, 0.0))
     assert cmd.status.startswith("osqp:")

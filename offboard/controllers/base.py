@@ -106,7 +106,8 @@ class Controller(Protocol):
         ...
 
 
-def allocate_motors(p: VehicleParams, G_inv: np.ndarray, wrench: np.ndarray) -> tuple[np.ndarray, bool]:
+def allocate_motors(p: VehicleParams, G_inv: np.ndarray,
+                    wrench: np.ndarray) -> tuple[np.ndarray, bool]:
     """Wrench (T, tau) -> rotor speeds, clipped to the motor limits; returns (omega, clipped)."""
     w2 = G_inv @ wrench
     lo2, hi2 = p.omega_min_rad_s**2, p.omega_max_rad_s**2

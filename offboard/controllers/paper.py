@@ -28,6 +28,8 @@ from offboard.model import NU, NX, hover_model, paper_to_wrench, wrench_to_paper
 from simbridge.model import quat
 from simbridge.model.vehicle import VehicleParams
 
+_SOLVED = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
+
 
 class PaperMPC:
     name = "paper"  # replaced by the config's name
@@ -162,7 +164,7 @@ class PaperMPC:
         if np.all(np.isfinite(f)):
             self._solver.update(q=f)
             res = self._solver.solve(raise_error=False)
-            if res.info.status_val in (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE):
+            if res.info.status_val in _SOLVED:
                 U = res.x
             else:
                 status = f"osqp: {res.info.status}"
@@ -183,11 +185,13 @@ class PaperMPC:
         if self.control == Control.RATES:
             # For a rate-controlled autopilot: the body rates the model predicts at the end of
             # this period under u, and u1 as normalized collective thrust.
-            z1 = self.model.Ad @ z0 + self.model.Bd @ du if np.all(np.isfinite(z0)) else np.zeros(NX)
+            z1 = (self.model.Ad @ z0 + self.model.Bd @ du if np.all(np.isfinite(z0))
+                  else np.zeros(NX))
             thr = float(np.clip(u[0] / self.T_max, 0.0, 1.0))
             dt = time.perf_counter() - t0
             return Command(thrust_norm=thr, rates_frd_rad_s=z1[9:12].copy(), u=u,
                            saturated=bool(thr != u[0] / self.T_max), status=status, solve_time_s=dt)
         omega, clipped = allocate_motors(self.vehicle, self.G_inv, paper_to_wrench(self.vehicle, u))
         dt = time.perf_counter() - t0
-        return Command(omega_cmd_rad_s=omega, u=u, saturated=clipped, status=status, solve_time_s=dt)
+        return Command(omega_cmd_rad_s=omega, u=u, saturated=clipped, status=status,
+                       solve_time_s=dt)

@@ -210,7 +210,8 @@ class TrackingMPC:
         A[:, 0:3, 3:6] = np.eye(3)
         A[:, 3:6, 3:6] = -np.diag(self.kt / self.m)
         e3x = _skew(np.tile([0.0, 0.0, 1.0], (n, 1)))
-        A[:, 3:6, 6:9] = (fr.thrust_N / self.m)[:, None, None] * np.einsum("nij,njk->nik", fr.R, e3x)
+        A[:, 3:6, 6:9] = ((fr.thrust_N / self.m)[:, None, None]
+                          * np.einsum("nij,njk->nik", fr.R, e3x))
         A[:, 6:9, 6:9] = -_skew(fr.omega)
         A[:, 6:9, 9:12] = np.eye(3)
         if self.control == Control.MOTORS:
@@ -249,7 +250,8 @@ class TrackingMPC:
             T, tx, ty, tz = self.G @ u
             p_, q_, r_ = w_mid
             Ix, Iy, Iz = self.I
-            gyro = np.array([(Iz - Iy) * q_ * r_, (Ix - Iz) * p_ * r_, (Iy - Ix) * p_ * q_])  # w x I w
+            # w x I w
+            gyro = np.array([(Iz - Iy) * q_ * r_, (Ix - Iz) * p_ * r_, (Iy - Ix) * p_ * q_])
             al_model = (np.array([tx, ty, tz]) - gyro - self.kr * w_mid) / self.I
         else:
             T = u[0] * self.T_max
