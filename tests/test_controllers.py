@@ -155,3 +155,18 @@ def test_switching_references_never_keeps_the_old_target(paper_quad):
     far = c2.update(0.0, x, MinJerk(p1, p1, 1.0, 0.0)).omega_cmd_rad_s
     near = make_controller("tracking", paper_quad).update(0.0, x, held[0]).omega_cmd_rad_s
     assert np.max(np.abs(far - near)) > 1.0
+
+
+def test_a_new_max_thrust_never_keeps_the_old_feedforward(paper_quad):
+    """rates mode: the thrust feedforward is T / T_max; a late set_max_thrust must not fly
+    with the figure the cached reference was computed with."""
+    m = load_mission("helix")
+    ref = m.shifted(0.0)
+    x = Plant(paper_quad).hover_state(tuple(m.start_ned_m))[:13]
+    late, fresh = (make_controller("tracking", paper_quad, "rates") for _ in range(2))
+    late.prepare(ref, 0.0, 5.0)
+    late.set_max_thrust(0.8 * paper_quad.max_thrust_N)
+    fresh.set_max_thrust(0.8 * paper_quad.max_thrust_N)
+    fresh.prepare(ref, 0.0, 5.0)
+    a, b = late.update(0.0, x, ref), fresh.update(0.0, x, ref)
+    assert a.thrust_norm == b.thrust_norm and np.array_equal(a.rates_frd_rad_s, b.rates_frd_rad_s)

@@ -154,7 +154,10 @@ class TrackingMPC:
 
     def set_max_thrust(self, T_max_N: float) -> None:
         """Collective thrust at full command: the vehicle's own figure, from its hover thrust
-        (``MPC_THR_HOVER``); call before ``prepare`` (the feedforward is built from it)."""
+        (``MPC_THR_HOVER``). The rates-mode feedforward is built from it, so a change drops
+        the references computed with the old figure (call it before ``prepare``)."""
+        if float(T_max_N) != self.T_max:
+            self._refs.clear()
         self.T_max = float(T_max_N)
 
     def set_state_delay(self, delay_s: float) -> None:
