@@ -286,11 +286,13 @@ def test_injection_is_off_by_default_and_bad_values_are_refused(monkeypatch):
 
     monkeypatch.delenv(INJECT_ENV, raising=False)
     ctrl = make_controller("tracking", load_vehicle("paper_quad"), "rates")
-    assert ctrl.cfg.inject_failure == Injection(fraction=0.0, seed=0, burst_start_step=-1, burst_steps=0)
+    off_cfg = Injection(fraction=0.0, seed=0, burst_start_step=-1, burst_steps=0)
+    assert ctrl.cfg.inject_failure == off_cfg
     assert not isinstance(ctrl.qp, FailingSolver)  # off: the solver is not even wrapped
     off = FailureSchedule(Injection())
     assert not any(off.hit() for _ in range(1000))
-    assert parse_injection("fraction=0.1,burst=5+3") == {"fraction": 0.1, "burst_start_step": 5, "burst_steps": 3}
+    assert parse_injection("fraction=0.1,burst=5+3") == {"fraction": 0.1, "burst_start_step": 5,
+                                                          "burst_steps": 3}
     for bad in ("fraction=2", "burst=5", "nope=1"):
         with pytest.raises(ValueError, match=INJECT_ENV):
             parse_injection(bad)
