@@ -25,7 +25,6 @@ so a controller may keep what it computed for one when handed the other.
 from __future__ import annotations
 
 import enum
-import math
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
@@ -115,8 +114,3 @@ def allocate_motors(p: VehicleParams, G_inv: np.ndarray,
     w2 = np.clip(w2, lo2, hi2)
     return np.sqrt(w2), clipped
 
-
-def finite(*arrays) -> bool:
-    return all(bool(np.all(np.isfinite(a))) for a in arrays) and not any(
-        isinstance(a, float) and math.isnan(a) for a in arrays
-    )
