@@ -240,18 +240,18 @@ def _plots(cfg: RunConfig, report, flight, controller, vehicle, base) -> None:
     if cfg.plot_dir is None:
         return
     try:
-        from offboard.controllers.paper import PaperMPC
         from offboard.plots import columns_from_records, plot_flight
     except ImportError:
         raise ConfigError("--plot", "", "needs matplotlib: pip install 'quatmpc[plot]'") from None
+    desc = controller.describe()
     paths = plot_flight(
         columns_from_records(flight.records),
         cfg.plot_dir,
         vehicle,
         base,
-        convention="paper" if isinstance(controller, PaperMPC) else None,
-        rate_limit_rad_s=getattr(controller, "rate_lim", None),
-        thrust_min=getattr(controller, "thr_min", 0.0),
+        convention="paper" if desc["type"] == "paper" else None,
+        rate_limit_rad_s=desc["limits"]["rate_limit_rad_s"],
+        thrust_min=desc["limits"]["thrust_min"],
     )
     report["plots"] = [str(p) for p in paths]
 

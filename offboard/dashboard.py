@@ -400,18 +400,18 @@ def from_control(t_s: float, x: np.ndarray, ref_pos_ned_m: Sequence[float], cmd:
 
     ``x``: the plant state (13 or 17: pos, vel, quat, rates[, rotor speeds rad/s]); ``cmd``:
     an ``offboard.controllers.Command``; ``vehicle``: ``VehicleParams`` for the motor limits;
-    ``controller``: the controller (name, control, period_s and, if it has them, the
-    disturbance observer's ``d_force``/``d_torque``).
+    ``controller``: the controller (its name, control, period_s and ``estimates()``: the
+    disturbance observer's force and torque, where it has one), or None.
     """
     x = np.asarray(x, dtype=float)
     now, med, p99 = solve_stats(solve_history_ms)
     motors = tuple(float(w) for w in x[13:17]) if len(x) >= 17 else None
     limits = ((vehicle.omega_min_rad_s, vehicle.omega_max_rad_s) if vehicle is not None
               else (0.0, max(motors) if motors else 1.0))
-    u = getattr(cmd, "u", None)
-    d_f = getattr(controller, "d_force", None)
-    d_t = getattr(controller, "d_torque", None)
-    period = getattr(controller, "period_s", None)
+    u = cmd.u if cmd is not None else None
+    est = controller.estimates() if controller is not None else {}
+    d_f, d_t = est.get("force_ned_N"), est.get("torque_frd_Nm")
+    period = controller.period_s if controller is not None else None
 
     def v3(a: Any) -> Vec3 | None:
         return None if a is None else tuple(float(c) for c in a)  # type: ignore[return-value]
@@ -421,18 +421,18 @@ def from_control(t_s: float, x: np.ndarray, ref_pos_ned_m: Sequence[float], cmd:
         t_s=float(t_s), pos_ned_m=v3(x[0:3]), ref_ned_m=v3(ref_pos_ned_m),
         quat_wxyz=tuple(float(c) for c in x[6:10]),  # type: ignore[arg-type]
         thrust_cmd_N=float(u[0]) if u is not None else None,
-        thrust_cmd_norm=getattr(cmd, "thrust_norm", None),
-        rates_cmd_frd_rad_s=v3(getattr(cmd, "rates_frd_rad_s", None)),
+        thrust_cmd_norm=cmd.thrust_norm if cmd is not None else None,
+        rates_cmd_frd_rad_s=v3(cmd.rates_frd_rad_s if cmd is not None else None),
         motor_cmd_rad_s=(tuple(float(w) for w in cmd.omega_cmd_rad_s)
-                         if getattr(cmd, "omega_cmd_rad_s", None) is not None else None),
+                         if cmd is not None and cmd.omega_cmd_rad_s is not None else None),
         motor_speeds=motors, motor_limits=(float(limits[0]), float(limits[1])),
         solve_ms=now, solve_ms_median=med, solve_ms_p99=p99,
         solve_ms_history=tuple(float(v) for v in solve_history_ms[-200:]),
         solve_budget_ms=period * 1e3 if period else None, deadline_misses=deadline_misses,
         dist_force_N=v3(d_f), dist_torque_N_m=v3(d_t),
         mission=mission, progress=float(progress),
-        controller=getattr(controller, "name", "") or "",
-        control_mode=getattr(controller, "control", "") or "",
+        controller=controller.name if controller is not None else "",
+        control_mode=str(controller.control.value) if controller is not None else "",
     )
 
 

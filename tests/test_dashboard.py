@@ -11,7 +11,7 @@ import pytest
 from rich.console import Console
 
 from offboard import dashboard as db
-from offboard.controllers.base import Command
+from offboard.controllers.base import Command, Control
 from simbridge.model import quat
 
 Q = tuple(float(c) for c in quat.from_euler(math.radians(10), math.radians(-5), math.radians(30)))
@@ -183,10 +183,11 @@ def test_solve_stats():
 
 
 def test_from_control(paper_quad):
-    class Ctrl:
-        name, control, period_s = "tracking", "motors", 0.01
-        d_force = np.array([0.1, 0.2, 0.0])
-        d_torque = np.zeros(3)
+    class Ctrl:  # the parts of the controller contract the dashboard reads
+        name, control, period_s = "tracking", Control.MOTORS, 0.01
+
+        def estimates(self):
+            return {"force_ned_N": [0.1, 0.2, 0.0], "torque_frd_Nm": [0.0, 0.0, 0.0]}
 
     x = np.zeros(17)
     x[0:3], x[6:10], x[13:17] = (1.0, 2.0, -3.0), Q, (220.0, 221.0, 222.0, 600.0)
