@@ -212,6 +212,8 @@ def _dashboard_hook(args, mission, controller, vehicle, link_based: bool = False
             import dataclasses
             import time as _t
 
+            from offboard.flight.state import thr_mdl_fac
+
             now = _t.monotonic()
             ls = link_snapshot(link, rates_hz=meter.update(link.stats.rx_by_type, now), now=now,
                                pos_ned_m=snap.pos_ned_m)
@@ -219,7 +221,7 @@ def _dashboard_hook(args, mission, controller, vehicle, link_based: bool = False
                                        failsafe=ls.failsafe, stream_rates_hz=ls.stream_rates_hz,
                                        packets_lost=ls.packets_lost, heartbeat_age_s=ls.heartbeat_age_s)
             if snap.motor_speeds is None:  # over MAVLink: the vehicle's own outputs
-                fac = min(1.0, max(0.0, link.params.get("THR_MDL_FAC", 0.0)))
+                fac = thr_mdl_fac(link.params)
                 speeds = link.motor_speeds(curve if fac == 0.0 else ThrustCurve.for_vehicle(vehicle, fac))
                 if speeds is not None:
                     snap = dataclasses.replace(snap, motor_speeds=speeds)

@@ -41,6 +41,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pymavlink.dialects.v20 import common as M
 
+from offboard.flight.state import Freshness, freshness, unit_quat
 from simbridge.protocol.codec import LinkCodec
 from simbridge.protocol.px4 import Mode, int_from_float_bits, mode_name
 from simbridge.protocol.signing import Signing
@@ -212,14 +213,13 @@ class ClientLink:
             w = (m.rollspeed, m.pitchspeed, m.yawspeed)
             if not _finite(*q, *w):
                 return self._reject("non_finite")
-            n = math.sqrt(sum(c * c for c in q))
-            if abs(n - 1.0) >= QUAT_NORM_TOL:
+            if abs(math.sqrt(sum(c * c for c in q)) - 1.0) >= QUAT_NORM_TOL:
                 return self._reject("non_unit_quaternion")
             if max(abs(r) for r in w) > MAX_RATE_RAD_S:
                 return self._reject("out_of_range")
-            if not self._fresh("att_ms", m.time_boot_ms):
+            if not self._fresh(self.att_ms, m.time_boot_ms):
                 return False
-            self.q = np.array(q) / n
+            self.q = unit_quat(q)
             self.rates = np.array(w, dtype=float)
             self.att_ms = m.time_boot_ms
         elif t == "LOCAL_POSITION_NED":
@@ -228,7 +228,7 @@ class ClientLink:
                 return self._reject("non_finite")
             if max(abs(c) for c in p) > MAX_POS_M or max(abs(c) for c in vel) > MAX_VEL_M_S:
                 return self._reject("out_of_range")
-            if not self._fresh("pos_ms", m.time_boot_ms):
+            if not self._fresh(self.pos_ms, m.time_boot_ms):
                 return False
             self.pos = np.array(p, dtype=float)
             self.vel = np.array(vel, dtype=float)
@@ -265,14 +265,15 @@ class ClientLink:
         return tuple(curve.rotor_speed(min(1.0, max(0.0, (pwm - 1000) / 1000.0))) if pwm >= 1000 else 0.0
                      for pwm in self.motor_pwm)
 
-    def _fresh(self, attr: str, t_ms: int) -> bool:
-        """Reject stale samples; detect a vehicle reboot (its clock restarts)."""
-        last = getattr(self, attr)
-        if last is not None and t_ms < last - 1000:
+    def _fresh(self, last_ms: int | None, t_ms: int) -> bool:
+        """Reject stale samples; detect a vehicle reboot (its clock restarts): the client-state
+        rule of ``offboard.flight.state``."""
+        f = freshness(last_ms, t_ms)
+        if f is Freshness.REBOOT:
             self.stats.reboots += 1
             self.att_ms = self.pos_ms = None
             return True
-        if last is not None and t_ms <= last:
+        if f is Freshness.STALE:
             self.stats.stale += 1
             return False
         return True
@@ -280,7 +281,8 @@ class ClientLink:
     # -- state -----------------------------------------------------------------------
     def state(self) -> tuple[float, np.ndarray] | None:
         """(vehicle time s, 13-state) once both attitude and position have arrived; the
-        time is that of the older of the two samples."""
+        time is that of the older of the two samples, nothing carried forward (the flight's
+        state is ``offboard.flight.state.client_state``)."""
         if self.att_ms is None or self.pos_ms is None:
             return None
         x = np.concatenate([self.pos, self.vel, self.q, self.rates])

@@ -14,7 +14,7 @@ client received from the vehicle and every frame it sent, each prefixed with the
   had received when it sent the setpoint (the log is in the client's order of receiving and
   sending; stale samples skipped as ``ClientLink`` skips them); when the two stamps differ
   (real time: a lost or late datagram) the older sample is carried forward to the newer
-  stamp as the client does (``_client_state``), and that time is the one the setpoint
+  stamp by the client's own rule (``offboard.flight.state``), and that time is the one the setpoint
   carries too (``SET_ACTUATOR_CONTROL_TARGET.time_usec``, ``SET_ATTITUDE_TARGET.time_boot_ms``);
 - motors interface: ``SET_ACTUATOR_CONTROL_TARGET.controls[0:4]`` are the normalized motor
   commands; through PX4's ``THR_MDL_FAC`` curve (the PARAM_VALUE in the log, else 0, as the
@@ -48,10 +48,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from simbridge.protocol.px4 import mode_name
+from offboard.flight.state import Freshness, client_state, freshness, max_thrust_N, thrust_curve, unit_quat
 from offboard.logs import COLUMNS
-from simbridge.model import quat
-from simbridge.model.thrust_curve import ThrustCurve
+from simbridge.protocol.px4 import mode_name
 
 if TYPE_CHECKING:
     from offboard.missions import Mission
@@ -77,7 +76,10 @@ class TlogFlight:
 
 
 class _NoPrepare:
-    """FlightPlan asks its controller only for an optional ``prepare``; a replay has none."""
+    """FlightPlan asks its controller to ``prepare`` its references; a replay has none."""
+
+    def prepare(self, ref, t0_s: float, t1_s: float) -> None:
+        pass
 
 
 def _param(m) -> tuple[str, float]:
@@ -111,35 +113,16 @@ def _read_messages(path: Path) -> list:
     return msgs
 
 
-def _newer(cur: tuple | None, t_ms: int) -> bool:
-    """ClientLink's freshness rule: a sample not newer than the last is stale, unless the
-    clock went back by more than 1 s (a vehicle reboot)."""
-    return cur is None or t_ms > cur[0] or t_ms < cur[0] - 1000
-
-
 def _latest(times: np.ndarray, at: np.ndarray) -> np.ndarray:
     """Index of the last sample with time <= each ``at`` (-1: none yet)."""
     return np.searchsorted(times, at, side="right") - 1
 
 
-MAX_CARRY_S = 0.05  # as offboard.mavclient.MAX_EXTRAPOLATE_S
-
-
-def _client_state(pos: tuple, att: tuple) -> tuple:
-    """The 13-state the client computed from (``MavlinkFlight._state``): when the last
-    position and attitude samples differ in time (real time, a lost or late datagram), the
-    older one is carried forward to the newer one's time, position by its velocity, attitude
-    by its body rates, over at most 50 ms. Equal stamps (lockstep) pass unchanged."""
-    x = np.array([*pos[1:], *att[1:]], dtype=float)
-    dt = abs(att[0] - pos[0]) / 1e3
-    if dt == 0.0 or dt > MAX_CARRY_S:
-        return tuple(x)
-    if pos[0] < att[0]:
-        x[0:3] += x[3:6] * dt
-    else:
-        qn = quat.multiply(x[6:10], np.concatenate([[1.0], 0.5 * dt * x[10:13]]))
-        x[6:10] = qn / np.linalg.norm(qn)
-    return tuple(x)
+def _client_state(pos: tuple, att: tuple) -> tuple[float, np.ndarray]:
+    """(t s, 13-state) the client computed from (``offboard.flight.state.client_state``, the
+    one rule) for the last position (time_boot_ms, x, y, z, vx, vy, vz) and attitude
+    (time_boot_ms, qw, qx, qy, qz, p, q, r) samples."""
+    return client_state(pos[0], np.array(pos[1:], dtype=float), att[0], np.array(att[1:], dtype=float))
 
 
 def read_tlog(path: Path, vehicle: VehicleParams | None = None, mission: Mission | None = None) -> TlogFlight:
@@ -174,12 +157,13 @@ def read_tlog(path: Path, vehicle: VehicleParams | None = None, mission: Mission
                 if started and not ended and mode != "OFFBOARD":
                     ended, end_reason = True, f"vehicle left OFFBOARD (now {mode})"
             elif t == "LOCAL_POSITION_NED":
-                if _newer(cur_pos, m.time_boot_ms):
+                if cur_pos is None or freshness(cur_pos[0], m.time_boot_ms) is not Freshness.STALE:
                     cur_pos = (m.time_boot_ms, m.x, m.y, m.z, m.vx, m.vy, m.vz)
             elif t == "ATTITUDE_QUATERNION":
-                q = np.array([m.q1, m.q2, m.q3, m.q4])
-                if _newer(cur_att, m.time_boot_ms) and abs(np.linalg.norm(q) - 1.0) < 0.01:
-                    q = q / np.linalg.norm(q)  # as ClientLink: the float32 quaternion renormalized
+                q = (m.q1, m.q2, m.q3, m.q4)
+                fresh = cur_att is None or freshness(cur_att[0], m.time_boot_ms) is not Freshness.STALE
+                if fresh and abs(np.linalg.norm(q) - 1.0) < 0.01:
+                    q = unit_quat(q)  # as ClientLink: the float32 quaternion renormalized
                     cur_att = (m.time_boot_ms, *q, m.rollspeed, m.pitchspeed, m.yawspeed)
             elif t == "SERVO_OUTPUT_RAW":
                 out_t.append(m.time_usec / 1e3)
@@ -194,7 +178,7 @@ def read_tlog(path: Path, vehicle: VehicleParams | None = None, mission: Mission
             if mode == "OFFBOARD":
                 started = True
             if started and cur_pos is not None and cur_att is not None:
-                state = _client_state(cur_pos, cur_att)
+                state = tuple(_client_state(cur_pos, cur_att)[1])
                 if t == "SET_ACTUATOR_CONTROL_TARGET":
                     rows.append((m.time_usec / 1e3, "motors", tuple(m.controls[0:4]), state))
                 else:
@@ -206,8 +190,7 @@ def read_tlog(path: Path, vehicle: VehicleParams | None = None, mission: Mission
               and cur_pos is not None and cur_att is not None):
             # the client builds its take-off plan from the state it has just before asking for
             # OFFBOARD (PX4 main mode 6): the plan's start time and position
-            plan_start = (max(cur_pos[0], cur_att[0]) / 1e3 if abs(cur_pos[0] - cur_att[0]) <= 1e3 * MAX_CARRY_S
-                          else min(cur_pos[0], cur_att[0]) / 1e3, np.array(_client_state(cur_pos, cur_att)))
+            plan_start = _client_state(cur_pos, cur_att)
     if not rows:
         if started:  # setpoints in OFFBOARD, but no state before them
             raise TlogError(f"{path.name}: no LOCAL_POSITION_NED / ATTITUDE_QUATERNION before the "
@@ -228,8 +211,7 @@ def read_tlog(path: Path, vehicle: VehicleParams | None = None, mission: Mission
     for i, name in enumerate(COLUMNS[2:15]):
         cols[name] = X[:, i]
 
-    fac = min(1.0, max(0.0, params.get("THR_MDL_FAC", 0.0)))
-    curve = ThrustCurve.for_vehicle(vehicle, fac) if vehicle is not None else None
+    curve = thrust_curve(vehicle, params) if vehicle is not None else None
     for name in ("u1", "u2", "u3", "u4", "motor1_rad_s", "motor2_rad_s", "motor3_rad_s", "motor4_rad_s",
                  "thrust_norm", "rate_sp_p", "rate_sp_q", "rate_sp_r", "solve_ms", "saturated"):
         cols[name] = nan.copy()
@@ -249,9 +231,8 @@ def read_tlog(path: Path, vehicle: VehicleParams | None = None, mission: Mission
             cols[f"rate_sp_{a}"] = sp[:, 1 + i]
             cols[f"u{i + 2}"] = sp[:, 1 + i]
         if vehicle is not None:
-            hov = params.get("MPC_THR_HOVER")
-            t_max = vehicle.weight_N / hov if hov is not None and 0.02 < hov < 0.98 else vehicle.max_thrust_N
-            cols["u1"] = sp[:, 0] * t_max
+            t_max = max_thrust_N(vehicle.weight_N, params.get("MPC_THR_HOVER"))
+            cols["u1"] = sp[:, 0] * (vehicle.max_thrust_N if t_max is None else t_max)
     for c in OUT_COLUMNS:
         cols[c] = nan.copy()
     if out_t and curve is not None:
@@ -291,7 +272,7 @@ def read_tlog(path: Path, vehicle: VehicleParams | None = None, mission: Mission
 def _replay(mission: Mission, t_s: np.ndarray, X: np.ndarray, start=None):
     """The client's FlightPlan on the logged states: (mission time, phase, ref, rows kept, why).
     ``start``: (t s, state) the plan was built from (default: the first row)."""
-    from offboard.runner import FlightPlan
+    from offboard.flight.plan import FlightPlan
 
     n = len(t_s)
     t0, x0 = start if start is not None else (float(t_s[0]), X[0])

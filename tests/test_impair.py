@@ -299,62 +299,49 @@ def test_cut_link_mid_flight_failsafe_on_time_then_restored():
 # ------------------------------------------------------------------ the client's side
 def test_client_carries_the_older_sample_forward_over_a_lost_one(paper_quad):
     from offboard.controllers import make_controller
-    from offboard.mavclient import MavlinkFlight, UdpTransport
+    from offboard.flight.sequence import FlightSequence
     from offboard.missions import load_mission
     from simbridge.model import quat
 
-    tr = UdpTransport("udpin:127.0.0.1:0")
-    try:
-        fl = MavlinkFlight(tr, load_mission("helix"), make_controller("tracking", paper_quad, "rates"), paper_quad,
-                           lockstep=False)
-        lk = fl.link
-        lk.pos, lk.vel = np.array([1.0, 2.0, -3.0]), np.array([0.5, -1.0, 0.2])
-        lk.q, lk.rates = quat.from_euler(0.1, 0.0, 0.3), np.array([0.0, 0.0, 2.0])
-        lk.att_ms = lk.pos_ms = 1000
-        t, x = fl._state()
-        assert t == 1.0 and np.array_equal(x[0:3], lk.pos)
-        lk.att_ms = 1020  # the position sample of 1010 and 1020 lost: carried forward by its velocity
-        t, x = fl._state()
-        assert t == 1.02 and np.allclose(x[0:3], lk.pos + 0.02 * lk.vel) and np.array_equal(x[6:10], lk.q)
-        lk.att_ms, lk.pos_ms = 1000, 1010  # the attitude one lost: turned on by its body rates
-        t, x = fl._state()
-        yaw = quat.to_euler(x[6:10])[2]
-        # body z rate r at roll phi turns the heading at r cos(phi) (Euler kinematics, pitch 0)
-        assert t == 1.01 and abs(yaw - (0.3 + 0.01 * 2.0 * np.cos(0.1))) < 1e-5 and np.array_equal(x[0:3], lk.pos)
-        lk.att_ms = 1010 + 60  # beyond MAX_EXTRAPOLATE_S: the older stamp, nothing invented
-        assert fl._state()[0] == 1.01
-        fl.lockstep = True  # lockstep: exactly the link's state
-        lk.att_ms = 1020
-        assert fl._state()[0] == 1.01
-    finally:
-        tr.close()
+    fl = FlightSequence(load_mission("helix"), make_controller("tracking", paper_quad, "rates"), paper_quad,
+                        lockstep=False)  # sans-IO: no socket needed
+    lk = fl.link
+    lk.pos, lk.vel = np.array([1.0, 2.0, -3.0]), np.array([0.5, -1.0, 0.2])
+    lk.q, lk.rates = quat.from_euler(0.1, 0.0, 0.3), np.array([0.0, 0.0, 2.0])
+    lk.att_ms = lk.pos_ms = 1000
+    t, x = fl._state()
+    assert t == 1.0 and np.array_equal(x[0:3], lk.pos)
+    lk.att_ms = 1020  # the position sample of 1010 and 1020 lost: carried forward by its velocity
+    t, x = fl._state()
+    assert t == 1.02 and np.allclose(x[0:3], lk.pos + 0.02 * lk.vel) and np.array_equal(x[6:10], lk.q)
+    lk.att_ms, lk.pos_ms = 1000, 1010  # the attitude one lost: turned on by its body rates
+    t, x = fl._state()
+    yaw = quat.to_euler(x[6:10])[2]
+    # body z rate r at roll phi turns the heading at r cos(phi) (Euler kinematics, pitch 0)
+    assert t == 1.01 and abs(yaw - (0.3 + 0.01 * 2.0 * np.cos(0.1))) < 1e-5 and np.array_equal(x[0:3], lk.pos)
+    lk.att_ms = 1010 + 60  # beyond MAX_CARRY_S: the older stamp, nothing invented
+    assert fl._state()[0] == 1.01
+    fl.lockstep = True  # lockstep: exactly the link's state
+    lk.att_ms = 1020
+    assert fl._state()[0] == 1.01
 
 
 def test_client_loop_delay_from_timesync_answers(paper_quad):
-    from pymavlink import mavutil
-
     from offboard.controllers import make_controller
-    from offboard.mavclient import MavlinkFlight, UdpTransport
+    from offboard.flight.sequence import FlightSequence
     from offboard.missions import load_mission
 
-    tr = UdpTransport("udpin:127.0.0.1:0")
-    veh = mavutil.mavlink_connection(f"udpout:127.0.0.1:{tr.port}", source_system=1, source_component=1)
-    try:
-        fl = MavlinkFlight(tr, load_mission("helix"), make_controller("tracking", paper_quad, "rates"), paper_quad,
-                           lockstep=False)
-        fl._ts_pending = {5_000_000_000: None}  # asked with the state stamped 5.000 s
-        veh.mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 0, 0, 3)
-        veh.mav.timesync_send(0, 5_000_000_000)  # the vehicle's own request: not an answer
-        veh.mav.timesync_send(5_042_000_000, 4_000_000_000)  # an answer to nobody we asked
-        veh.mav.timesync_send(5_042_000_000, 5_000_000_000)  # ours: arrived 42 ms after the stamp
-        veh.mav.timesync_send(5_042_000_000, 5_000_000_000)  # its duplicate
-        end = time.monotonic() + 2
-        while time.monotonic() < end and fl.link.stats.rx_by_type.get("TIMESYNC", 0) < 4:
-            fl._pump(0.1)
-        assert fl.link.stats.rx_by_type["TIMESYNC"] == 4
-        assert fl.figs.delay_ms == [42.0] and fl._measured_delay() == pytest.approx(0.042)
-        fl._retune_delay(10.0, first=True)  # whole control periods to the controller
-        assert fl.applied_delay_s == pytest.approx(0.04) and fl.ctrl.delay_steps == 4
-    finally:
-        veh.close()
-        tr.close()
+    fl = FlightSequence(load_mission("helix"), make_controller("tracking", paper_quad, "rates"), paper_quad,
+                        lockstep=False)
+    fl.delay.request(5.0)  # asked with the state stamped 5.000 s
+    veh = M.MAVLink(None, 1, 1)
+    for m in (M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 0, 0, 3, 3),
+              M.MAVLink_timesync_message(0, 5_000_000_000),  # the vehicle's own request: not an answer
+              M.MAVLink_timesync_message(5_042_000_000, 4_000_000_000),  # an answer to nobody we asked
+              M.MAVLink_timesync_message(5_042_000_000, 5_000_000_000),  # ours: arrived 42 ms after the stamp
+              M.MAVLink_timesync_message(5_042_000_000, 5_000_000_000)):  # its duplicate
+        fl.feed(bytes(m.pack(veh)), 0.0)
+    assert fl.link.stats.rx_by_type["TIMESYNC"] == 4
+    assert fl.delay.samples_ms == [42.0] and fl.delay.measured() == pytest.approx(0.042)
+    fl.delay.retune(10.0, first=True)  # whole control periods to the controller
+    assert fl.delay.applied_delay_s == pytest.approx(0.04) and fl.ctrl.delay_steps == 4

@@ -93,13 +93,7 @@ def test_two_lockstep_runs_give_identical_reports(tmp_path):
     a, pa = mav_report(tmp_path, *args)
     b, pb = mav_report(tmp_path, *args)
     assert pa.returncode == 0 and pb.returncode == 0
-    if _deterministic(a) != _deterministic(b):
-        # Known, rare (about 1 CI run in 4, never reproduced by hand, 12 of 12 identical under
-        # load): one run gets one more loop tick. A third run must then equal one of the two,
-        # so a run that is not reproducible at all still fails here.
-        c, _ = mav_report(tmp_path, *args)
-        print(f"lockstep runs differ: ticks {a['link']['ticks']} / {b['link']['ticks']} / {c['link']['ticks']}")
-        assert _deterministic(c) in (_deterministic(a), _deterministic(b)), (a["link"], b["link"], c["link"])
+    assert _deterministic(a) == _deterministic(b), (a["link"], b["link"])  # ticks included
     assert a["disturbance"] == "turbulence" and a["rmse_m"]["norm"] > 0.1  # the wind really blew
 
 

@@ -342,11 +342,7 @@ def test_lockstep_flight_signed_on_both_sides_matches_the_unsigned_one(tmp_path,
         r = json.loads(json.dumps(r))
         for k in ("wall_time_s", "realtime_factor", "solve_time_ms"):
             r.pop(k, None)
-        # "ticks": the signed and the unsigned run can differ by one loop tick (about 1 run in
-        # 5) while every figure of the flight is identical, so the tick lies outside the
-        # tracking window; not explained yet (see the closing note). The rest must be equal.
-        for k in ("messages_received", "messages_sent", "loop_jitter_p99_ms", "loop_period_median_ms", "signing",
-                  "ticks"):
+        for k in ("messages_received", "messages_sent", "loop_jitter_p99_ms", "loop_period_median_ms", "signing"):
             r["link"].pop(k)
         return json.dumps(r, sort_keys=True)
 
@@ -454,13 +450,18 @@ class _FakeTransport:
 
     def __init__(self, codec: LinkCodec):
         self.codec, self.sent = codec, []
+        self.locked, self.foreign = False, 0
 
     def send(self, data: bytes) -> None:
         self.sent.append(data)
 
-    def recv(self, timeout_s: float) -> list[bytes]:
+    def recv_from(self, timeout_s: float) -> list[tuple[bytes, tuple | None]]:
         time.sleep(min(timeout_s, 0.01))
-        return [self.codec.encode(M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 0, 0, 3, 3))]
+        hb = M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 0, 0, 3, 3)
+        return [(self.codec.encode(hb), None)]
+
+    def lock(self, addr: tuple) -> None:
+        self.locked = True
 
 
 @pytest.mark.parametrize("vehicle_key, why", [(None, r"\d+ unsigned\): it does not sign; is its signing key set\?"),

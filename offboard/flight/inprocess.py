@@ -1,0 +1,106 @@
+"""In-process flight: the controller against simbridge's truth physics, no sockets.
+
+The vehicle rests on the ground under the mission's start point and flies the shared
+``FlightPlan``. Deterministic for a given seed: the physics is fixed-step and every random
+draw comes from seeded generators. (The one module of ``offboard`` that imports the
+vehicle's physics.)
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from typing import Callable
+
+import numpy as np
+
+from offboard.controllers.base import Command, Controller
+from offboard.flight.plan import ControlRecord, Flight, FlightPlan
+from offboard.flight.report import build_report
+from offboard.missions import Mission
+from simbridge.disturbances import Disturbance
+from simbridge.model import quat
+from simbridge.model.vehicle import VehicleParams
+from simbridge.physics import Plant, State
+
+
+def fly_inprocess(
+    mission: Mission,
+    controller: Controller,
+    plant_params: VehicleParams,
+    disturbance: Disturbance,
+    *,
+    seed: int = 0,
+    dt_s: float = 1e-3,
+    log_rate_hz: float = 100.0,
+    disturbance_name: str = "none",
+    progress: Callable[[float], None] | None = None,
+    keep_records: bool = False,
+    latency_s: float = 0.0,
+    on_step: Callable | None = None,
+) -> Flight:
+    """Fly ``mission``; ``latency_s`` delays the state the controller sees (telemetry latency).
+    ``on_step(t_mission_s, x17, ref_point, cmd)`` is called after every controller step."""
+    plant = Plant(plant_params, dt_s)
+    rate_loop = None
+    if controller.control == "rates":
+        # the autopilot's side of a rates interface: PX4-like body-rate PID + allocation,
+        # run at the physics rate like an onboard rate loop
+        from simbridge.onboard import RateController
+
+        rate_loop = RateController(plant_params)
+    delay = int(round(latency_s / dt_s))
+    history: deque = deque(maxlen=delay + 1)
+    start = mission.start_ned_m
+    spawn = np.array([start[0], start[1], 0.0])
+    x = State.make(pos_ned_m=spawn, quat_wxyz=quat.from_euler(0, 0, mission.yaw_rad))
+    for _ in range(delay):
+        history.append(x)
+    ctrl_steps = max(1, int(round(controller.period_s / dt_s)))
+    log_steps = max(1, int(round(1.0 / (log_rate_hz * dt_s))))
+    controller.reset()
+    if latency_s:  # over MAVLink the client measures this from the message timestamps
+        controller.set_state_delay(latency_s)
+    plan = FlightPlan(mission, controller, spawn)
+    records: list[ControlRecord] = []
+    solve_times: list[float] = []
+    saturated = 0
+    fallbacks = 0
+    cmd: Command | None = None
+    k = 0
+    wall0 = time.perf_counter()
+    t = 0.0
+    while True:
+        t = k * dt_s
+        if k % ctrl_steps == 0:
+            if not plan.control_tick(t, x):
+                break
+            seen = history[0] if delay else x  # the oldest kept = delay steps ago
+            cmd = controller.update(t, seen[:13].copy(), plan.ref)
+            solve_times.append(cmd.solve_time_s)
+            saturated += int(cmd.saturated)
+            fallbacks += int(cmd.status != "ok")
+            if keep_records:
+                records.append(ControlRecord(plan.mission_time(t), x.copy(), plan.ref.sample(t), cmd))
+            if on_step is not None:
+                on_step(plan.mission_time(t), x, plan.ref.sample(t), cmd)
+            if progress is not None and plan.phase == "mission":
+                progress(plan.mission_time(t) / mission.duration_s)
+        if k % log_steps == 0 and not plan.log_tick(t, x):
+            break
+        if delay:
+            history.append(x)
+        f, tau = disturbance.update(t, x)
+        if rate_loop is not None:
+            omega_cmd = rate_loop.update_fast(dt_s, cmd.rates_frd_rad_s, cmd.thrust_norm,
+                                              (x[10], x[11], x[12]))
+        else:
+            omega_cmd = cmd.omega_cmd_rad_s
+        x = plant.step(x, omega_cmd, f, tau)
+        k += 1
+    wall = time.perf_counter() - wall0
+    report = build_report(plan, controller, transport="inprocess", disturbance_name=disturbance_name,
+                          seed=seed, sim_time_s=t, wall_time_s=wall, solve_times=solve_times,
+                          saturated=saturated, fallbacks=fallbacks, vehicle_name=plant_params.name,
+                          latency_s=latency_s)
+    return Flight(report, plan.log, records)

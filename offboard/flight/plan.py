@@ -1,0 +1,135 @@
+"""The flight plan both runners fly (in-process and over MAVLink), in vehicle time.
+
+Take off from where the vehicle rests to the mission's start point along a minimum-jerk
+climb, hold there until within ``START_TOL_M`` and ``START_TOL_M_S`` (or settled within
+``SETTLED_TOL_M`` after ``HOLD_SETTLED_S``: a controller without integral action keeps a
+steady offset under wind), then fly the mission: mission time 0 is that control tick and the
+tracking window runs to the mission's end.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from offboard.controllers.base import Command, Controller
+from offboard.missions import Mission, RefPoint, Reference, hold
+from offboard.report import FlightLog
+from simbridge.model import quat
+
+START_TOL_M = 0.10
+START_TOL_M_S = 0.10
+HOLD_SETTLED_S = 10.0
+SETTLED_TOL_M = 1.5
+HOLD_MAX_S = 30.0
+
+
+class MinJerk(Reference):
+    """Quintic rest-to-rest segment p0 -> p1 over T seconds, then hold p1."""
+
+    def __init__(self, p0: np.ndarray, p1: np.ndarray, T: float, yaw: float):
+        self.p0, self.p1, self.d, self.T, self.yaw = p0, p1, p1 - p0, T, yaw
+
+    def sample(self, t: float) -> RefPoint:
+        p0, p1, d, T, yaw = self.p0, self.p1, self.d, self.T, self.yaw
+        if t >= T:
+            return hold(p1, yaw)
+        if t <= 0:
+            return hold(p0, yaw)
+        s = t / T
+        pos = p0 + d * (10 * s**3 - 15 * s**4 + 6 * s**5)
+        vel = d * (30 * s**2 - 60 * s**3 + 30 * s**4) / T
+        acc = d * (60 * s - 180 * s**2 + 120 * s**3) / T**2
+        jerk = d * (60 - 360 * s + 360 * s**2) / T**3
+        snap = d * (-360 + 720 * s) / T**4
+        return RefPoint(pos, vel, acc, jerk, snap, yaw)
+
+    def pos_vel(self, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        s = np.clip(np.asarray(ts, dtype=float) / self.T, 0.0, 1.0)[:, None]
+        P = self.p0 + self.d * (10 * s**3 - 15 * s**4 + 6 * s**5)
+        V = self.d * (30 * s**2 - 60 * s**3 + 30 * s**4) / self.T
+        return P, V
+
+
+@dataclass
+class ControlRecord:
+    t_s: float  # mission time (negative during take-off)
+    x: np.ndarray
+    ref: RefPoint
+    cmd: Command
+
+
+@dataclass
+class Flight:
+    report: dict
+    log: FlightLog
+    records: list = field(default_factory=list)
+
+
+class FlightPlan:
+    """Take off to the mission's start point, settle there, fly the mission: the phase logic
+    shared by the in-process and the MAVLink runners (times are the vehicle's clock).
+
+    ``control_tick(t, x)`` at every control step switches phases and returns False when the
+    flight is over (mission done or aborted); ``log_tick(t, x)`` records the tracking window
+    and returns False on an abort (divergence, ground contact).
+    """
+
+    def __init__(self, mission: Mission, controller: Controller, takeoff_from: np.ndarray, t0_s: float = 0.0):
+        self.mission = mission
+        self.start = mission.start_ned_m
+        self.t0 = t0_s
+        self.climb_T = max(3.0, 2.5 * float(np.linalg.norm(self.start - takeoff_from)))
+        approach: Reference = MinJerk(np.asarray(takeoff_from, dtype=float), self.start, self.climb_T, mission.yaw_rad)
+        self.ref: Reference = approach if t0_s == 0.0 else approach.shifted(t0_s)
+        self.phase = "approach"
+        self.t_mission0 = math.inf
+        self.abort = ""
+        self.log = FlightLog()
+        self._ctrl = controller
+        # precompute references outside the timed control steps
+        controller.prepare(self.ref, t0_s, t0_s + self.climb_T + HOLD_MAX_S + 1.0)
+
+    def mission_time(self, t: float) -> float:
+        """Mission time (negative during take-off: time relative to the end of the climb)."""
+        return t - self.t_mission0 if self.phase == "mission" else t - self.t0 - self.climb_T
+
+    def control_tick(self, t: float, x: np.ndarray) -> bool:
+        if self.phase == "approach":
+            tr = t - self.t0
+            e = np.linalg.norm(x[0:3] - self.start)
+            v = np.linalg.norm(x[3:6])
+            # Start at the start point; a controller with a steady offset (no integral
+            # action, e.g. the paper's under wind) starts once it has settled.
+            at_start = e < START_TOL_M and v < START_TOL_M_S
+            settled = tr > self.climb_T + HOLD_SETTLED_S and v < START_TOL_M_S and e < SETTLED_TOL_M
+            if tr >= self.climb_T and (at_start or settled):
+                self.phase, self.t_mission0 = "mission", t
+                self.ref = self.mission.shifted(t)
+                self._ctrl.prepare(self.ref, t, t + self.mission.duration_s + 1.0)
+            elif tr > self.climb_T + HOLD_MAX_S:
+                self.abort = f"did not settle near the start point within {HOLD_MAX_S:g} s (error {e:.2f} m)"
+                return False
+        if self.phase == "mission" and t - self.t_mission0 >= self.mission.duration_s - 1e-9:
+            return False
+        return True
+
+    def log_tick(self, t: float, x: np.ndarray) -> bool:
+        if self.phase != "mission":
+            return True
+        r = self.mission.sample(t - self.t_mission0)
+        self.log.add(t - self.t_mission0, x, r.pos, quat.tilt_deg(x[6:10]))
+        err = float(np.linalg.norm(x[0:3] - r.pos))
+        if not math.isfinite(err) or err > self.mission.abort_error_m:
+            self.abort = f"tracking error {err:.2f} m exceeded abort_error_m {self.mission.abort_error_m:g}"
+            return False
+        if x[2] >= 0.0 and r.pos[2] < -0.2:
+            self.abort = "hit the ground"
+            return False
+        return True
+
+    @property
+    def completed(self) -> bool:
+        return not self.abort and self.phase == "mission"

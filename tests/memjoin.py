@@ -1,0 +1,66 @@
+"""The client's flight sequence joined to the vehicle core in memory: no socket, no wall
+clock. What makes lockstep exact is testable here: same seed, same report, to the tick.
+
+The vehicle side is built as ``python -m simbridge --lockstep`` builds it
+(``simbridge.cli.make_bridge``) and started as ``simbridge.udp._run_lockstep`` starts it
+(``advance(0)``, then one keepalive at the frozen time). The API link's datagrams go to the
+client, the GCS link's nowhere (nobody listens there in an embedded flight). The wall-clock
+idle keepalives of the UDP adapter are left out: in lockstep they only repeat what was sent
+at the frozen time. A "wall clock" exists only for the client's timeouts: it stands still
+while anything is in flight and jumps to the client's deadline when nothing is.
+"""
+
+from __future__ import annotations
+
+from offboard.controllers import make_controller
+from offboard.flight.plan import Flight
+from offboard.flight.sequence import FlightSequence
+from offboard.missions import Mission, load_mission
+from simbridge.core import API, CoreConfig, VehicleCore
+from simbridge.disturbances import make_disturbance
+from simbridge.endpoint import VehicleEndpoint
+from simbridge.model.vehicle import load_vehicle
+from simbridge.simconfig import SimConfig
+
+
+def vehicle_endpoint(vehicle, *, seed: int, disturbance: str, lockstep_step_ms: int = 10) -> VehicleEndpoint:
+    sim = SimConfig()
+    cfg = CoreConfig(vehicle=vehicle, sysid=1, home_lat_deg=sim.home_lat_deg, home_lon_deg=sim.home_lon_deg,
+                     home_alt_m=sim.home_alt_m, lockstep_step_us=lockstep_step_ms * 1000, seed=seed,
+                     telemetry=sim.telemetry, disturbance=make_disturbance(disturbance, vehicle, seed))
+    return VehicleEndpoint(VehicleCore(cfg), lockstep=True)
+
+
+def join(seq: FlightSequence, ep: VehicleEndpoint) -> tuple[Flight, int]:
+    """Fly ``seq`` against ``ep`` until the flight is over."""
+    core = ep.core
+    inbox = [ep.encode(link, m) for link, m in core.advance(0) + core.keepalive() if link == API]
+    clock = 0.0
+    seq.start(clock)
+    while not seq.done:
+        for d in seq.outgoing():
+            inbox += [ep.encode(link, m) for link, m in ep.on_datagram(API, d).out if link == API]
+        if inbox:
+            batch, inbox = inbox, []
+            seq.receive(batch, clock)
+        else:  # nothing in flight: the client's wait times out
+            clock = max(clock, seq.deadline_s)
+            seq.poll(clock)
+    return seq.result()
+
+
+def fly(mission: str | Mission, controller: str, control: str, *, seed: int = 0, disturbance: str = "none",
+        vehicle: str = "paper_quad") -> tuple[Flight, int]:
+    """As ``offboard-mpc --sim embedded`` (lockstep) flies it, in memory."""
+    v = load_vehicle(vehicle)
+    m = load_mission(mission) if isinstance(mission, str) else mission
+    seq = FlightSequence(m, make_controller(controller, v, control), v, lockstep=True, disturbance_name=disturbance,
+                         seed=seed)
+    return join(seq, vehicle_endpoint(v, seed=seed, disturbance=disturbance))
+
+
+def report(mission, controller: str, control: str, **kw) -> dict:
+    """The report as the CLI writes it for an embedded flight (with its exit code)."""
+    flight, code = fly(mission, controller, control, **kw)
+    r = dict(flight.report, embedded_sim=True, exit_code=code)
+    return r
