@@ -37,8 +37,16 @@ from simbridge.protocol.signing import ENV_VAR
 ROOT = Path(__file__).resolve().parent.parent
 POLL_S = 0.05  # longest socket wait before the sequence looks at the clock again
 
-__all__ = ["EmbeddedSim", "FlightError", "MavlinkFlight", "Tlog", "UdpTransport", "VehicleRebooted",
-           "parse_url", "probe_heartbeat"]
+__all__ = [
+    "EmbeddedSim",
+    "FlightError",
+    "MavlinkFlight",
+    "Tlog",
+    "UdpTransport",
+    "VehicleRebooted",
+    "parse_url",
+    "probe_heartbeat",
+]
 
 
 # ---------------------------------------------------------------------------------------
@@ -51,7 +59,9 @@ def parse_url(url: str) -> tuple[str, str, int]:
         host, port_s = rest.rsplit(":", 1)
         port = int(port_s)
     except ValueError:
-        raise FlightError(f"--connect {url!r}: expected udpin:HOST:PORT or udpout:HOST:PORT") from None
+        raise FlightError(
+            f"--connect {url!r}: expected udpin:HOST:PORT or udpout:HOST:PORT"
+        ) from None
     host = host.strip("[]")
     if kind == "udp":
         kind = "udpin"
@@ -159,19 +169,53 @@ def _free_udp_port() -> int:
 class EmbeddedSim:
     """A simbridge child process sending its API link to ``api_port`` on loopback."""
 
-    def __init__(self, api_port: int, *, vehicle: str, disturbance: str, seed: int, lockstep: bool,
-                 speed_factor: float = 1.0, extra: tuple[str, ...] = (), signing_key: bytes | None = None):
-        cmd = [sys.executable, "-m", "simbridge", "--udp", str(_free_udp_port()), "--api-udp", str(api_port),
-               "--gcs-local-port", "0", "--api-local-port", "0", "--vehicle", vehicle,
-               "--disturbance", disturbance, "--seed", str(seed), *extra]
+    def __init__(
+        self,
+        api_port: int,
+        *,
+        vehicle: str,
+        disturbance: str,
+        seed: int,
+        lockstep: bool,
+        speed_factor: float = 1.0,
+        extra: tuple[str, ...] = (),
+        signing_key: bytes | None = None,
+    ):
+        cmd = [
+            sys.executable,
+            "-m",
+            "simbridge",
+            "--udp",
+            str(_free_udp_port()),
+            "--api-udp",
+            str(api_port),
+            "--gcs-local-port",
+            "0",
+            "--api-local-port",
+            "0",
+            "--vehicle",
+            vehicle,
+            "--disturbance",
+            disturbance,
+            "--seed",
+            str(seed),
+            *extra,
+        ]
         cmd += ["--lockstep"] if lockstep else ["--speed-factor", repr(speed_factor)]
         env = dict(os.environ)
         env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
         env.pop(ENV_VAR, None)
         if signing_key is not None:  # the environment, not argv: ps shows argv to every user
             env[ENV_VAR] = signing_key.hex()
-        self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                     stderr=subprocess.PIPE, text=True, env=env, cwd=str(ROOT))
+        self.proc = subprocess.Popen(
+            cmd,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+            cwd=str(ROOT),
+        )
         line = self.proc.stderr.readline()
         if "ready" not in line:
             rest = self.proc.stderr.read() if self.proc.poll() is not None else ""
@@ -197,20 +241,48 @@ class EmbeddedSim:
 class MavlinkFlight:
     """One flight over ``transport`` (see ``FlightSequence`` for the arguments)."""
 
-    def __init__(self, transport: UdpTransport, mission: Mission, controller: Controller,
-                 vehicle: VehicleParams, *, lockstep: bool, quantum_s: float = 0.01,
-                 disturbance_name: str = "none", seed: int = 0, heartbeat_timeout_s: float = 10.0,
-                 progress: Callable[[float], None] | None = None, tlog: Tlog | None = None,
-                 csv_path: Path | None = None, wait_timeout_s: float = 5.0, keep_records: bool = False,
-                 on_step: Callable | None = None, compensate_delay: bool = True,
-                 signing_key: bytes | None = None, tick_retry: Retry | None = None):
+    def __init__(
+        self,
+        transport: UdpTransport,
+        mission: Mission,
+        controller: Controller,
+        vehicle: VehicleParams,
+        *,
+        lockstep: bool,
+        quantum_s: float = 0.01,
+        disturbance_name: str = "none",
+        seed: int = 0,
+        heartbeat_timeout_s: float = 10.0,
+        progress: Callable[[float], None] | None = None,
+        tlog: Tlog | None = None,
+        csv_path: Path | None = None,
+        wait_timeout_s: float = 5.0,
+        keep_records: bool = False,
+        on_step: Callable | None = None,
+        compensate_delay: bool = True,
+        signing_key: bytes | None = None,
+        tick_retry: Retry | None = None,
+    ):
         self.tr, self.csv_path = transport, csv_path
         self.seq = FlightSequence(
-            mission, controller, vehicle, lockstep=lockstep, quantum_s=quantum_s,
-            disturbance_name=disturbance_name, seed=seed, heartbeat_timeout_s=heartbeat_timeout_s,
-            wait_timeout_s=wait_timeout_s, progress=progress, keep_records=keep_records,
-            keep_rows=csv_path is not None, on_step=on_step, compensate_delay=compensate_delay,
-            signing_key=signing_key, tick_retry=tick_retry, journal=tlog.write if tlog else None)
+            mission,
+            controller,
+            vehicle,
+            lockstep=lockstep,
+            quantum_s=quantum_s,
+            disturbance_name=disturbance_name,
+            seed=seed,
+            heartbeat_timeout_s=heartbeat_timeout_s,
+            wait_timeout_s=wait_timeout_s,
+            progress=progress,
+            keep_records=keep_records,
+            keep_rows=csv_path is not None,
+            on_step=on_step,
+            compensate_delay=compensate_delay,
+            signing_key=signing_key,
+            tick_retry=tick_retry,
+            journal=tlog.write if tlog else None,
+        )
 
     @property
     def link(self) -> ClientLink:
@@ -230,8 +302,14 @@ class MavlinkFlight:
                 now = time.monotonic()
                 for d, src in pairs:
                     seq.feed(d, now)
-                    if src is not None and not tr.locked and seq.link.vehicle.heartbeat_wall_s is not None:
-                        tr.lock(src)  # the autopilot the link bound to sent this: only it from now on
+                    if (
+                        src is not None
+                        and not tr.locked
+                        and seq.link.vehicle.heartbeat_wall_s is not None
+                    ):
+                        tr.lock(
+                            src
+                        )  # the autopilot the link bound to sent this: only it from now on
                 seq.poll(now)
             except KeyboardInterrupt:
                 if seq.done:  # raised by the sequence itself: not in flight, nothing to land

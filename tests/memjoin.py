@@ -12,10 +12,13 @@ while anything is in flight and jumps to the client's deadline when nothing is.
 
 from __future__ import annotations
 
+import json
+
 from offboard.controllers import make_controller
 from offboard.flight.plan import Flight
 from offboard.flight.sequence import FlightSequence
 from offboard.missions import Mission, load_mission
+from offboard.report import to_json
 from simbridge.core import API, CoreConfig, VehicleCore
 from simbridge.disturbances import make_disturbance
 from simbridge.endpoint import VehicleEndpoint
@@ -23,23 +26,47 @@ from simbridge.model.vehicle import load_vehicle
 from simbridge.simconfig import SimConfig
 
 
-def vehicle_endpoint(vehicle, *, seed: int, disturbance: str, lockstep_step_ms: int = 10) -> VehicleEndpoint:
+def vehicle_endpoint(
+    vehicle, *, seed: int, disturbance: str, lockstep_step_ms: int = 10
+) -> VehicleEndpoint:
     sim = SimConfig()
-    cfg = CoreConfig(vehicle=vehicle, sysid=1, home_lat_deg=sim.home_lat_deg, home_lon_deg=sim.home_lon_deg,
-                     home_alt_m=sim.home_alt_m, lockstep_step_us=lockstep_step_ms * 1000, seed=seed,
-                     telemetry=sim.telemetry, disturbance=make_disturbance(disturbance, vehicle, seed))
+    cfg = CoreConfig(
+        vehicle=vehicle,
+        sysid=1,
+        home_lat_deg=sim.home_lat_deg,
+        home_lon_deg=sim.home_lon_deg,
+        home_alt_m=sim.home_alt_m,
+        lockstep_step_us=lockstep_step_ms * 1000,
+        seed=seed,
+        telemetry=sim.telemetry,
+        disturbance=make_disturbance(disturbance, vehicle, seed),
+    )
     return VehicleEndpoint(VehicleCore(cfg), lockstep=True)
 
 
-def join(seq: FlightSequence, ep: VehicleEndpoint) -> tuple[Flight, int]:
-    """Fly ``seq`` against ``ep`` until the flight is over."""
+def join(
+    seq: FlightSequence,
+    ep: VehicleEndpoint,
+    *,
+    startup_keepalive: bool = True,
+    keepalive_before_each: bool = False,
+) -> tuple[Flight, int]:
+    """Fly ``seq`` against ``ep`` until the flight is over. ``startup_keepalive=False``: the
+    client missed the vehicle's start-up messages (it started late); ``keepalive_before_each``:
+    the worst timing of the UDP adapter's wall-clock keepalives, one at the frozen time before
+    the vehicle takes in each of the client's datagrams."""
     core = ep.core
-    inbox = [ep.encode(link, m) for link, m in core.advance(0) + core.keepalive() if link == API]
+    start = core.advance(0) + core.keepalive()
+    if not startup_keepalive:  # what came next: the UDP adapter's wall-clock HEARTBEAT
+        start = core.heartbeat()
+    inbox = [ep.encode(link, m) for link, m in start if link == API]
     clock = 0.0
     seq.start(clock)
     while not seq.done:
         for d in seq.outgoing():
-            inbox += [ep.encode(link, m) for link, m in ep.on_datagram(API, d).out if link == API]
+            out = core.keepalive() if keepalive_before_each else []
+            out += ep.on_datagram(API, d).out
+            inbox += [ep.encode(link, m) for link, m in out if link == API]
         if inbox:
             batch, inbox = inbox, []
             seq.receive(batch, clock)
@@ -49,18 +76,31 @@ def join(seq: FlightSequence, ep: VehicleEndpoint) -> tuple[Flight, int]:
     return seq.result()
 
 
-def fly(mission: str | Mission, controller: str, control: str, *, seed: int = 0, disturbance: str = "none",
-        vehicle: str = "paper_quad") -> tuple[Flight, int]:
+def fly(
+    mission: str | Mission,
+    controller: str,
+    control: str,
+    *,
+    seed: int = 0,
+    disturbance: str = "none",
+    vehicle: str = "paper_quad",
+    **join_kw,
+) -> tuple[Flight, int]:
     """As ``offboard-mpc --sim embedded`` (lockstep) flies it, in memory."""
     v = load_vehicle(vehicle)
     m = load_mission(mission) if isinstance(mission, str) else mission
-    seq = FlightSequence(m, make_controller(controller, v, control), v, lockstep=True, disturbance_name=disturbance,
-                         seed=seed)
-    return join(seq, vehicle_endpoint(v, seed=seed, disturbance=disturbance))
+    seq = FlightSequence(
+        m,
+        make_controller(controller, v, control),
+        v,
+        lockstep=True,
+        disturbance_name=disturbance,
+        seed=seed,
+    )
+    return join(seq, vehicle_endpoint(v, seed=seed, disturbance=disturbance), **join_kw)
 
 
 def report(mission, controller: str, control: str, **kw) -> dict:
-    """The report as the CLI writes it for an embedded flight (with its exit code)."""
+    """The report as the CLI writes it (JSON) for an embedded flight, with its exit code."""
     flight, code = fly(mission, controller, control, **kw)
-    r = dict(flight.report, embedded_sim=True, exit_code=code)
-    return r
+    return dict(json.loads(to_json(dict(flight.report, embedded_sim=True))), exit_code=code)

@@ -97,6 +97,19 @@ def test_two_lockstep_runs_give_identical_reports(tmp_path):
     assert a["disturbance"] == "turbulence" and a["rmse_m"]["norm"] > 0.1  # the wind really blew
 
 
+def test_lockstep_over_udp_20_of_20_runs_are_identical(tmp_path, hover_mission):
+    """The race once cost a tick in about 1 run in 4 (see offboard.flight.sequence, SYNC):
+    20 short flights, 2 at a time, all equal to the tick."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    args = ("--mission", hover_mission, "--controller", "paper", "--control", "rates", "--seed", "1")
+    with ThreadPoolExecutor(2) as ex:
+        runs = list(ex.map(lambda _: mav_report(tmp_path, *args), range(20)))
+    assert all(p.returncode == 0 for _, p in runs), [p.stderr for _, p in runs if p.returncode]
+    reports = [_deterministic(r) for r, _ in runs]
+    assert reports.count(reports[0]) == 20, sorted({json.loads(r)["link"]["ticks"] for r in reports})
+
+
 def _processes_with(marker: str) -> list[int]:
     pids = []
     for d in Path("/proc").iterdir():

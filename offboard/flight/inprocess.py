@@ -81,7 +81,9 @@ def fly_inprocess(
             saturated += int(cmd.saturated)
             fallbacks += int(cmd.status != "ok")
             if keep_records:
-                records.append(ControlRecord(plan.mission_time(t), x.copy(), plan.ref.sample(t), cmd))
+                records.append(
+                    ControlRecord(plan.mission_time(t), x.copy(), plan.ref.sample(t), cmd)
+                )
             if on_step is not None:
                 on_step(plan.mission_time(t), x, plan.ref.sample(t), cmd)
             if progress is not None and plan.phase == "mission":
@@ -92,15 +94,26 @@ def fly_inprocess(
             history.append(x)
         f, tau = disturbance.update(t, x)
         if rate_loop is not None:
-            omega_cmd = rate_loop.update_fast(dt_s, cmd.rates_frd_rad_s, cmd.thrust_norm,
-                                              (x[10], x[11], x[12]))
+            omega_cmd = rate_loop.update_fast(
+                dt_s, cmd.rates_frd_rad_s, cmd.thrust_norm, (x[10], x[11], x[12])
+            )
         else:
             omega_cmd = cmd.omega_cmd_rad_s
         x = plant.step(x, omega_cmd, f, tau)
         k += 1
     wall = time.perf_counter() - wall0
-    report = build_report(plan, controller, transport="inprocess", disturbance_name=disturbance_name,
-                          seed=seed, sim_time_s=t, wall_time_s=wall, solve_times=solve_times,
-                          saturated=saturated, fallbacks=fallbacks, vehicle_name=plant_params.name,
-                          latency_s=latency_s)
+    report = build_report(
+        plan,
+        controller,
+        transport="inprocess",
+        disturbance_name=disturbance_name,
+        seed=seed,
+        sim_time_s=t,
+        wall_time_s=wall,
+        solve_times=solve_times,
+        saturated=saturated,
+        fallbacks=fallbacks,
+        vehicle_name=plant_params.name,
+        latency_s=latency_s,
+    )
     return Flight(report, plan.log, records)

@@ -21,8 +21,14 @@ class LinkFigures:
     tick_resends: int = 0  # lockstep setpoints sent again (a ``tick_retry`` with count > 1)
 
 
-def link_section(link: ClientLink, figs: LinkFigures, delay: DelayEstimator, *, lockstep: bool,
-                 foreign_datagrams: int = 0) -> dict:
+def link_section(
+    link: ClientLink,
+    figs: LinkFigures,
+    delay: DelayEstimator,
+    *,
+    lockstep: bool,
+    foreign_datagrams: int = 0,
+) -> dict:
     s = link.stats
     # loop jitter: how far the wall-clock interval between control steps strays from its
     # median (the period / speed factor at real time); p99 over the flight
@@ -38,7 +44,9 @@ def link_section(link: ClientLink, figs: LinkFigures, delay: DelayEstimator, *, 
         "messages_lost": s.lost,
         "bad_frames": s.bad_frames,
         "bad_frames_by_kind": dict(s.bad_by_kind),  # what the codec refused (garbage, bad_crc, ...)
-        "rejected_by_kind": dict(s.rejected),  # decoded but refused (foreign_source, non_finite, ...)
+        "rejected_by_kind": dict(
+            s.rejected
+        ),  # decoded but refused (foreign_source, non_finite, ...)
         "stale_samples": s.stale,
         "vehicle_reboots": s.reboots,
         "loop_jitter_p99_ms": float(np.percentile(jit, 99)),
@@ -48,8 +56,15 @@ def link_section(link: ClientLink, figs: LinkFigures, delay: DelayEstimator, *, 
         "deadline_miss_pct": 100.0 * figs.deadline_misses / max(1, figs.ticks),
         "foreign_datagrams": foreign_datagrams,
         "ticks": figs.ticks,
-        "loop_delay_ms": (None if not d else
-                          {"median": float(np.median(d)), "p95": float(np.percentile(d, 95)), "samples": len(d)}),
+        "loop_delay_ms": (
+            None
+            if not d
+            else {
+                "median": float(np.median(d)),
+                "p95": float(np.percentile(d, 95)),
+                "samples": len(d),
+            }
+        ),
         "delay_compensated_ms": 1e3 * delay.applied_delay_s,
         "stream_retries": figs.stream_retries,
     }

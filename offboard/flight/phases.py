@@ -109,7 +109,9 @@ class IllegalTransition(RuntimeError):
     """A move the table does not list: a bug in the sequence, never a vehicle's doing."""
 
     def __init__(self, phase: Phase, event: Event):
-        super().__init__(f"flight sequence: event {event.value!r} is not allowed in phase {phase.value!r}")
+        super().__init__(
+            f"flight sequence: event {event.value!r} is not allowed in phase {phase.value!r}"
+        )
         self.phase, self.event = phase, event
 
 

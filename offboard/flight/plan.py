@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from offboard.controllers.base import Command, Controller
-from offboard.missions import Mission, RefPoint, Reference, hold
+from offboard.missions import Mission, Reference, RefPoint, hold
 from offboard.report import FlightLog
 from simbridge.model import quat
 
@@ -77,12 +77,16 @@ class FlightPlan:
     and returns False on an abort (divergence, ground contact).
     """
 
-    def __init__(self, mission: Mission, controller: Controller, takeoff_from: np.ndarray, t0_s: float = 0.0):
+    def __init__(
+        self, mission: Mission, controller: Controller, takeoff_from: np.ndarray, t0_s: float = 0.0
+    ):
         self.mission = mission
         self.start = mission.start_ned_m
         self.t0 = t0_s
         self.climb_T = max(3.0, 2.5 * float(np.linalg.norm(self.start - takeoff_from)))
-        approach: Reference = MinJerk(np.asarray(takeoff_from, dtype=float), self.start, self.climb_T, mission.yaw_rad)
+        approach: Reference = MinJerk(
+            np.asarray(takeoff_from, dtype=float), self.start, self.climb_T, mission.yaw_rad
+        )
         self.ref: Reference = approach if t0_s == 0.0 else approach.shifted(t0_s)
         self.phase = "approach"
         self.t_mission0 = math.inf
@@ -110,7 +114,9 @@ class FlightPlan:
                 self.ref = self.mission.shifted(t)
                 self._ctrl.prepare(self.ref, t, t + self.mission.duration_s + 1.0)
             elif tr > self.climb_T + HOLD_MAX_S:
-                self.abort = f"did not settle near the start point within {HOLD_MAX_S:g} s (error {e:.2f} m)"
+                self.abort = (
+                    f"did not settle near the start point within {HOLD_MAX_S:g} s (error {e:.2f} m)"
+                )
                 return False
         if self.phase == "mission" and t - self.t_mission0 >= self.mission.duration_s - 1e-9:
             return False
@@ -123,7 +129,9 @@ class FlightPlan:
         self.log.add(t - self.t_mission0, x, r.pos, quat.tilt_deg(x[6:10]))
         err = float(np.linalg.norm(x[0:3] - r.pos))
         if not math.isfinite(err) or err > self.mission.abort_error_m:
-            self.abort = f"tracking error {err:.2f} m exceeded abort_error_m {self.mission.abort_error_m:g}"
+            self.abort = (
+                f"tracking error {err:.2f} m exceeded abort_error_m {self.mission.abort_error_m:g}"
+            )
             return False
         if x[2] >= 0.0 and r.pos[2] < -0.2:
             self.abort = "hit the ground"

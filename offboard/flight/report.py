@@ -8,9 +8,21 @@ from offboard.flight.plan import FlightPlan
 from offboard.report import compute_metrics, timing_stats
 
 
-def build_report(plan: FlightPlan, controller: Controller, *, transport: str, disturbance_name: str,
-                 seed: int, sim_time_s: float, wall_time_s: float, solve_times: list, saturated: int,
-                 fallbacks: int, vehicle_name: str, latency_s: float = 0.0) -> dict:
+def build_report(
+    plan: FlightPlan,
+    controller: Controller,
+    *,
+    transport: str,
+    disturbance_name: str,
+    seed: int,
+    sim_time_s: float,
+    wall_time_s: float,
+    solve_times: list,
+    saturated: int,
+    fallbacks: int,
+    vehicle_name: str,
+    latency_s: float = 0.0,
+) -> dict:
     metrics = compute_metrics(plan.log, plan.mission)
     report = {
         "mission": plan.mission.name,

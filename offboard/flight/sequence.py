@@ -40,102 +40,104 @@ import numpy as np
 from pymavlink.dialects.v20 import common as M
 
 from offboard.controllers.base import Command, Controller
-from offboard.flight.delay import DelayEstimator
-from offboard.flight.linkreport import LinkFigures, link_section
+from offboard.flight.exchange import STAMP_TOL_S, Exchange, FlightError, VehicleRebooted, Wait
+from offboard.flight.linkreport import link_section
 from offboard.flight.phases import (
-    COMMAND_RETRY,
     LANDING_RETRY,
-    LOCKSTEP_SETTLE_S,
     PARAM_RETRY,
     STREAM_RETRY,
-    STREAMED,
     Event,
     Phase,
     Retry,
-    Setpoint,
     next_phase,
 )
 from offboard.flight.plan import ControlRecord, Flight, FlightPlan
 from offboard.flight.report import build_report
-from offboard.flight.state import client_state, max_thrust_N, thrust_curve
-from offboard.link import MODE_HOLD, MODE_OFFBOARD, ClientLink
+from offboard.flight.state import max_thrust_N, thrust_curve
+from offboard.link import MODE_HOLD, MODE_OFFBOARD
 from offboard.logs import record_row
 from offboard.missions import Mission
-from simbridge.model.thrust_curve import ThrustCurve
 from simbridge.model.vehicle import VehicleParams
-from simbridge.protocol.signing import REJECT_KINDS, Signing
+
+__all__ = ["FlightError", "FlightSequence", "VehicleRebooted"]
 
 # PX4's onboard streams the loop does not read (ATTITUDE alone is 100 Hz): off on this link
-UNUSED_STREAMS = (M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_HIGHRES_IMU, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-                  M.MAVLINK_MSG_ID_ODOMETRY, M.MAVLINK_MSG_ID_ALTITUDE, M.MAVLINK_MSG_ID_VFR_HUD,
-                  M.MAVLINK_MSG_ID_GPS_RAW_INT, M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED)
+UNUSED_STREAMS = (
+    M.MAVLINK_MSG_ID_ATTITUDE,
+    M.MAVLINK_MSG_ID_HIGHRES_IMU,
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+    M.MAVLINK_MSG_ID_ODOMETRY,
+    M.MAVLINK_MSG_ID_ALTITUDE,
+    M.MAVLINK_MSG_ID_VFR_HUD,
+    M.MAVLINK_MSG_ID_GPS_RAW_INT,
+    M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
+)
 LOOP_STREAMS = (M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
-TIMESYNC_EVERY = 5  # ticks between TIMESYNC requests (20 Hz at a 10 ms quantum)
 STREAM_BEFORE_ARM_S = 0.5  # vehicle time of setpoints before arming
-MODE_TIMEOUT_S = 3.0  # vehicle time for a mode change to show in the HEARTBEAT
 DISARM_TIMEOUT_S = 60.0  # vehicle time from Land to the auto-disarm
-STAMP_TOL_S = 5e-4  # a state stamped this much before the expected end of quantum is it
 
 
-class FlightError(RuntimeError):
-    """The flight could not be flown (refused vehicle, timeouts, denied commands)."""
-
-
-class VehicleRebooted(FlightError):
-    """The vehicle's clock went back under a running flight: a new boot, not ours to command."""
-
-
-Wait = Generator[float, None, None]  # yields the wall-clock deadline of what it waits for
-
-
-class FlightSequence:
+class FlightSequence(Exchange):
     """One flight, sans-IO. Drive it with ``start(now)``, then ``receive(datagrams, now)``
     whenever datagrams came and ``poll(now)`` when ``deadline_s`` passed; send what
     ``outgoing()`` returns after each call. ``done`` once over: ``result()`` is
     (Flight, exit code). A flight error raises ``FlightError`` from the call that hit it.
     ``journal(frame)`` (optional) gets every frame sent and received, in order (a .tlog)."""
 
-    def __init__(self, mission: Mission, controller: Controller, vehicle: VehicleParams, *, lockstep: bool,
-                 quantum_s: float = 0.01, disturbance_name: str = "none", seed: int = 0,
-                 heartbeat_timeout_s: float = 10.0, wait_timeout_s: float = 5.0,
-                 progress: Callable[[float], None] | None = None, keep_records: bool = False,
-                 keep_rows: bool = False, on_step: Callable | None = None, compensate_delay: bool = True,
-                 signing_key: bytes | None = None, tick_retry: Retry | None = None,
-                 journal: Callable[[bytes], None] | None = None):
-        self.mission, self.ctrl, self.vehicle = mission, controller, vehicle
-        self.lockstep, self.q = lockstep, quantum_s
+    def __init__(
+        self,
+        mission: Mission,
+        controller: Controller,
+        vehicle: VehicleParams,
+        *,
+        lockstep: bool,
+        quantum_s: float = 0.01,
+        disturbance_name: str = "none",
+        seed: int = 0,
+        heartbeat_timeout_s: float = 10.0,
+        wait_timeout_s: float = 5.0,
+        progress: Callable[[float], None] | None = None,
+        keep_records: bool = False,
+        keep_rows: bool = False,
+        on_step: Callable | None = None,
+        compensate_delay: bool = True,
+        signing_key: bytes | None = None,
+        tick_retry: Retry | None = None,
+        journal: Callable[[bytes], None] | None = None,
+    ):
+        super().__init__(
+            controller,
+            vehicle,
+            lockstep=lockstep,
+            quantum_s=quantum_s,
+            wait_timeout_s=wait_timeout_s,
+            compensate_delay=compensate_delay,
+            signing_key=signing_key,
+            tick_retry=tick_retry,
+            journal=journal,
+        )
+        self.mission = mission
         self.dist_name, self.seed = disturbance_name, seed
-        self.hb_timeout, self.wait_timeout = heartbeat_timeout_s, wait_timeout_s
-        # the lockstep setpoint goes once and its state is awaited wait_timeout_s (a re-sent
-        # setpoint that had arrived would advance the vehicle one more quantum)
-        self.tick_retry = tick_retry or Retry(1, timeout_s=wait_timeout_s)
-        self.progress, self.keep_records, self.keep_rows, self.on_step = progress, keep_records, keep_rows, on_step
-        self.journal = journal
-        self.link = ClientLink(signing=Signing(signing_key) if signing_key is not None else None)
-        self.curve = ThrustCurve.for_vehicle(vehicle)
-        self.figs = LinkFigures()
-        self.delay = DelayEstimator(controller, enabled=compensate_delay and not lockstep)
+        self.hb_timeout = heartbeat_timeout_s
+        self.progress, self.keep_records, self.keep_rows, self.on_step = (
+            progress,
+            keep_records,
+            keep_rows,
+            on_step,
+        )
         self.records: list = []
         self.rows: list = []
         self.notes: list[str] = []
         self.interrupted = False
-        self.intervals: dict[int, int] = {}  # MESSAGE_INTERVAL answers: msg id -> us
-        self.phase = Phase.CONNECT
         self.plan: FlightPlan | None = None
-        self.cmd: Command | None = None  # the controller's last command (streamed in FLY)
-        self.now = 0.0
         self.deadline_s: float | None = None
         self.done = False
-        self._n_ticks = 0
-        self._in_loop = False  # True while the MPC flies the vehicle (OFFBOARD): loop figures
-        self._out: list[bytes] = []
         self._gen: Generator[float, None, tuple[Flight, int]] | None = None
         self._result: tuple[Flight, int] | None = None
         self.t_first: float | None = None
         self.t_last: float | None = None
         self.wall0 = 0.0
 
-    # -- driving -------------------------------------------------------------------
     def start(self, now_s: float) -> None:
         self.now = self.wall0 = now_s
         self._gen = self._script()
@@ -162,10 +164,6 @@ class FlightSequence:
         self.now = now_s
         self._resume(KeyboardInterrupt())
 
-    def outgoing(self) -> list[bytes]:
-        out, self._out = self._out, []
-        return out
-
     def result(self) -> tuple[Flight, int]:
         assert self._result is not None, "the flight is not over"
         return self._result
@@ -186,183 +184,18 @@ class FlightSequence:
     def _go(self, event: Event) -> None:
         self.phase = next_phase(self.phase, event)
 
-    # -- I/O -----------------------------------------------------------------------
-    def _send(self, data: bytes) -> None:
-        self._out.append(data)
-        if self.journal:
-            self.journal(data)
-
-    def _send_together(self, frames: list[bytes]) -> None:
-        """Several frames in one datagram: a lossy link delivers all of them or none."""
-        self._out.append(b"".join(frames))
-        if self.journal:
-            for f in frames:  # one time stamp per frame, as .tlog readers expect
-                self.journal(f)
-
-    def _take(self, data: bytes) -> None:
-        msgs = self.link.receive(data, self.now)
-        for m in msgs:
-            t = m.get_type()
-            if t == "MESSAGE_INTERVAL":
-                self.intervals[m.message_id] = m.interval_us
-            elif t == "TIMESYNC":
-                self.delay.on_timesync(m)
-        if self.journal:
-            for m in msgs:
-                self.journal(bytes(m.get_msgbuf()))
-
-    def _wait(self, cond: Callable[[], bool], timeout_s: float, what: str) -> Wait:
-        end = self.now + timeout_s
-        while not cond():
-            if self.now >= end:
-                raise FlightError(f"timed out after {timeout_s:g} s waiting for {what}{self._signing_hint()}")
-            yield end
-
-    def _settle(self, cond: Callable[[], bool]) -> Wait:
-        """Lockstep: wait (wall clock) for an answer the vehicle sends without advancing time."""
-        try:
-            yield from self._wait(cond, LOCKSTEP_SETTLE_S, "an answer")
-        except FlightError:
-            pass  # not answered: the caller ticks and retries as in real time
-
-    # -- state and setpoints ---------------------------------------------------------
-    def _state(self) -> tuple[float, np.ndarray] | None:
-        """(vehicle time s, 13-state) by the client-state rule (``offboard.flight.state``)."""
-        lk = self.link
-        if lk.att_ms is None or lk.pos_ms is None:
-            return None
-        return client_state(lk.pos_ms, np.concatenate([lk.pos, lk.vel]), lk.att_ms,
-                            np.concatenate([lk.q, lk.rates]), carry=not self.lockstep)
-
-    def _state_t(self) -> float | None:
-        s = self._state()
-        return None if s is None else s[0]
-
-    def _setpoint(self, cmd: Command | None, t_s: float) -> bytes:
-        t_ms = int(round(t_s * 1e3))
-        if self.ctrl.control == "rates":
-            if cmd is None:
-                return self.link.rates_setpoint(t_ms, 0.0, (0.0, 0.0, 0.0))
-            return self.link.rates_setpoint(t_ms, cmd.thrust_norm, cmd.rates_frd_rad_s)
-        if cmd is None:
-            return self.link.motors_setpoint(t_ms * 1000, [0.0] * 4)
-        wmax = self.vehicle.omega_max_rad_s
-        u = [self.curve.command((w / wmax) ** 2) for w in cmd.omega_cmd_rad_s]
-        return self.link.motors_setpoint(t_ms * 1000, u)
-
-    def _streamed(self) -> Command | None:
-        """The command this phase streams (``phases.STREAMED``); None is thrust 0."""
-        what = STREAMED[self.phase]
-        if what is Setpoint.NONE:
-            raise RuntimeError(f"flight sequence: phase {self.phase.value!r} streams no setpoint")
-        return self.cmd if what is Setpoint.CONTROLLER else None
-
-    def _tick(self) -> Generator[float, None, tuple[float, np.ndarray]]:
-        """Send the phase's setpoint, then wait for the state of the next tick."""
-        t_before = self._state_t()
-        sp = self._setpoint(self._streamed(), t_before or 0.0)
-        self._n_ticks += 1
-        frames = [sp]
-        if not self.lockstep and t_before is not None and self._n_ticks % TIMESYNC_EVERY == 0:
-            frames.append(self.link.pack(self.delay.request(t_before)))
-        target = (t_before or 0.0) + self.q - STAMP_TOL_S
-        boots = self.link.stats.reboots
-        retry = self.tick_retry
-        for k in range(retry.count):
-            if len(frames) > 1:
-                self._send_together(frames)
-            else:
-                self._send(sp)
-            try:
-                yield from self._wait(lambda: (self._state_t() or -1.0) >= target or self.link.stats.reboots != boots,
-                                      retry.timeout_s, "the next vehicle state")
-                break
-            except FlightError:
-                if k == retry.count - 1:
-                    raise
-                self.figs.tick_resends += 1
-        if self.link.stats.reboots != boots:
-            raise VehicleRebooted(f"vehicle rebooted (its clock went back from {t_before or 0.0:.2f} s): "
-                                  "not commanding the new boot")
-        t, x = self._state()
-        if self._in_loop:  # the control loop's figures (not the idle stream before OFFBOARD)
-            self.figs.ticks += 1
-            if not self.lockstep and t - target > self.q:
-                self.figs.deadline_misses += int((t - target) // self.q)
-        return t, x
-
-    def _command(self, data_fn: Callable[[], bytes], command: int, retry: Retry = COMMAND_RETRY,
-                 accept=(M.MAV_RESULT_ACCEPTED,), retry_on=(M.MAV_RESULT_TEMPORARILY_REJECTED,)) -> Wait:
-        """Send a command, keep streaming, wait for its ACK (``retry.timeout_s`` of vehicle
-        time, as MAVSDK); retry while temporarily rejected, ``retry.spacing_s`` apart."""
-        for _ in range(retry.count):
-            self._send(data_fn())
-            t_sent = self._state_t() or 0.0
-            while True:
-                ack = self.link.acks.get(command)
-                if ack is None and self.lockstep:
-                    # the vehicle answers at receipt, without advancing time: wait for the ACK
-                    # before ticking, so that the number of ticks (and the run) never depends
-                    # on how fast the answer came back
-                    yield from self._settle(lambda: command in self.link.acks)
-                    ack = self.link.acks.get(command)
-                if ack is not None:
-                    break
-                t, _ = yield from self._tick()
-                if t - t_sent > retry.timeout_s:
-                    break
-            if ack is None:
-                continue
-            if ack[0] in accept:
-                return
-            if ack[0] not in retry_on:
-                raise FlightError(f"command {command} refused: result {ack[0]}{self._last_text()}")
-            t0 = self._state_t() or 0.0
-            while (self._state_t() or 0.0) - t0 < retry.spacing_s:
-                yield from self._tick()
-        self._check_signing()
-        raise FlightError(f"command {command} not accepted after {retry.count} tries{self._last_text()}"
-                          f"{self._signing_hint()}")
-
-    def _wait_mode(self, name: str) -> Wait:
-        t0 = self._state_t() or 0.0
-        if self.lockstep:  # the mode change's HEARTBEAT goes out at once
-            yield from self._settle(lambda: self.link.vehicle.mode == name)
-        while self.link.vehicle.mode != name:
-            t, _ = yield from self._tick()
-            if t - t0 > MODE_TIMEOUT_S:
-                raise FlightError(f"vehicle did not enter {name} (mode {self.link.vehicle.mode})")
-
-    # -- why the vehicle may not answer -------------------------------------------------
-    def _signing_hint(self) -> str:
-        link = self.link
-        refused = {k: link.stats.bad_by_kind[k] for k in REJECT_KINDS if link.stats.bad_by_kind.get(k)}
-        if refused:
-            what = ", ".join(f"{v} {k}" for k, v in refused.items())
-            if "unsigned" in refused and len(refused) == 1:
-                return f"; refused the vehicle's frames ({what}): it does not sign; is its signing key set?"
-            return f"; refused the vehicle's frames ({what}): not our signing key?"
-        return ""
-
-    def _check_signing(self) -> None:
-        """A request went unanswered: if the vehicle signs and we do not, that is why."""
-        link = self.link
-        if link.signing is None and link.signed_seen:
-            raise FlightError("the vehicle signs its messages (MAVLink 2 signing) and ignores our unsigned "
-                              "requests: give its key with --signing-key-file PATH or $QUATMPC_SIGNING_KEY"
-                              f"{self._last_text()}")
-
-    def _last_text(self) -> str:
-        return f" ({self.link.statustexts[-1][2]})" if self.link.statustexts else ""
-
     # -- the sequence -----------------------------------------------------------------
     def _script(self) -> Generator[float, None, tuple[Flight, int]]:
         link = self.link
-        yield from self._wait(lambda: link.vehicle.heartbeat_wall_s is not None, self.hb_timeout, "a HEARTBEAT")
+        yield from self._wait(
+            lambda: link.vehicle.heartbeat_wall_s is not None, self.hb_timeout, "a HEARTBEAT"
+        )
         v = link.vehicle
         if not v.is_px4_quad:
-            raise FlightError(f"refusing to fly: autopilot {v.autopilot}, type {v.mav_type} is not a PX4 "
-                              f"quadrotor (MAV_AUTOPILOT_PX4 = 12, MAV_TYPE_QUADROTOR = 2)")
+            raise FlightError(
+                f"refusing to fly: autopilot {v.autopilot}, type {v.mav_type} is not a PX4 "
+                f"quadrotor (MAV_AUTOPILOT_PX4 = 12, MAV_TYPE_QUADROTOR = 2)"
+            )
         self._go(Event.HEARTBEAT)
         yield from self._read_params()
         self._go(Event.PARAMS_READ)
@@ -384,8 +217,10 @@ class FlightSequence:
         else:
             self._go(Event.STREAMING)
         if self.phase is Phase.ARM:
-            yield from self._command(lambda: link.command_long(M.MAV_CMD_COMPONENT_ARM_DISARM, 1),
-                                     M.MAV_CMD_COMPONENT_ARM_DISARM)
+            yield from self._command(
+                lambda: link.command_long(M.MAV_CMD_COMPONENT_ARM_DISARM, 1),
+                M.MAV_CMD_COMPONENT_ARM_DISARM,
+            )
             self._go(Event.ARMED)
         # the take-off plan precomputes its reference (tenths of a second of wall time, longer
         # on a busy machine): before OFFBOARD, where a pause in the stream is harmless; in
@@ -410,7 +245,9 @@ class FlightSequence:
             for _ in range(PARAM_RETRY.count):
                 self._send(link.param_read(name))
                 try:
-                    yield from self._wait(lambda: name in link.params, PARAM_RETRY.timeout_s, f"parameter {name}")
+                    yield from self._wait(
+                        lambda: name in link.params, PARAM_RETRY.timeout_s, f"parameter {name}"
+                    )
                     break
                 except FlightError:
                     self._check_signing()
@@ -436,8 +273,12 @@ class FlightSequence:
             if attempt:
                 self.figs.stream_retries += 1
             if any(mid in wrong for mid in LOOP_STREAMS):  # both at once: one datagram, one phase
-                self._send_together([link.command_long(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, loop_us)
-                                     for mid in LOOP_STREAMS])
+                self._send_together(
+                    [
+                        link.command_long(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, loop_us)
+                        for mid in LOOP_STREAMS
+                    ]
+                )
             for mid in wrong:
                 if mid not in LOOP_STREAMS:
                     self._send(link.command_long(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, -1))
@@ -445,10 +286,15 @@ class FlightSequence:
                 return
             for mid in want:
                 self.intervals.pop(mid, None)
-            self._send_together([link.command_long(M.MAV_CMD_GET_MESSAGE_INTERVAL, mid) for mid in want])
+            self._send_together(
+                [link.command_long(M.MAV_CMD_GET_MESSAGE_INTERVAL, mid) for mid in want]
+            )
             try:
-                yield from self._wait(lambda: all(mid in self.intervals for mid in want), STREAM_RETRY.timeout_s,
-                                      "MESSAGE_INTERVAL")
+                yield from self._wait(
+                    lambda: all(mid in self.intervals for mid in want),
+                    STREAM_RETRY.timeout_s,
+                    "MESSAGE_INTERVAL",
+                )
             except FlightError:
                 pass  # some answers lost: what came is checked, the rest asked again
         wrong = [mid for mid in want if self.intervals.get(mid) != want[mid]]
@@ -464,7 +310,9 @@ class FlightSequence:
         if not self.lockstep:
             return None
         if self._state() is None:
-            self._send_together([link.command_long(M.MAV_CMD_REQUEST_MESSAGE, mid) for mid in LOOP_STREAMS])
+            self._send_together(
+                [link.command_long(M.MAV_CMD_REQUEST_MESSAGE, mid) for mid in LOOP_STREAMS]
+            )
             yield from self._settle(lambda: self._state() is not None)
         return self._state_t()
 
@@ -473,9 +321,14 @@ class FlightSequence:
         link = self.link
         self._send(self._setpoint(None, 0.0))
         if t_frozen is not None:  # lockstep: the answer to this setpoint, one quantum on
-            yield from self._wait(lambda: (self._state_t() or -1.0) >= t_frozen + self.q - STAMP_TOL_S,
-                                  self.wait_timeout, "the answer to the first setpoint")
-        yield from self._wait(lambda: link.state() is not None, self.wait_timeout, "attitude and local position")
+            yield from self._wait(
+                lambda: (self._state_t() or -1.0) >= t_frozen + self.q - STAMP_TOL_S,
+                self.wait_timeout,
+                "the answer to the first setpoint",
+            )
+        yield from self._wait(
+            lambda: link.state() is not None, self.wait_timeout, "attitude and local position"
+        )
         t0 = t_frozen if t_frozen is not None else self._state_t()
         while (self._state_t() or 0.0) - t0 < STREAM_BEFORE_ARM_S:
             yield from self._tick()
@@ -493,8 +346,8 @@ class FlightSequence:
         try:
             while True:
                 if link.vehicle.mode != "OFFBOARD" or not link.vehicle.armed:
-                    why = self._last_text()
-                    plan.abort = f"vehicle left OFFBOARD (now {link.vehicle.mode}, armed {link.vehicle.armed}){why}"
+                    v, why = link.vehicle, self._last_text()
+                    plan.abort = f"vehicle left OFFBOARD (now {v.mode}, armed {v.armed}){why}"
                     self._go(Event.LEFT_OFFBOARD)
                     return 3  # stop commanding: the vehicle (or its operator) took over
                 if k % every == 0:
@@ -535,8 +388,15 @@ class FlightSequence:
     def _record(self, t: float, x: np.ndarray, cmd: Command) -> None:
         plan = self.plan
         if self.keep_rows:
-            self.rows.append(record_row(plan.mission_time(t), "mission" if plan.phase == "mission" else "takeoff",
-                                        x, plan.ref.sample(t), cmd))
+            self.rows.append(
+                record_row(
+                    plan.mission_time(t),
+                    "mission" if plan.phase == "mission" else "takeoff",
+                    x,
+                    plan.ref.sample(t),
+                    cmd,
+                )
+            )
         if self.keep_records or self.on_step is not None:
             rp = plan.ref.sample(t)
             if self.keep_records:
@@ -549,15 +409,24 @@ class FlightSequence:
     def _hold_and_land(self) -> Wait:
         link = self.link
         try:
-            yield from self._command(lambda: link.set_mode(*MODE_HOLD), M.MAV_CMD_DO_SET_MODE, LANDING_RETRY)
+            yield from self._command(
+                lambda: link.set_mode(*MODE_HOLD), M.MAV_CMD_DO_SET_MODE, LANDING_RETRY
+            )
             self._go(Event.IN_HOLD)
-            yield from self._command(lambda: link.command_long(M.MAV_CMD_NAV_LAND), M.MAV_CMD_NAV_LAND, LANDING_RETRY)
+            yield from self._command(
+                lambda: link.command_long(M.MAV_CMD_NAV_LAND), M.MAV_CMD_NAV_LAND, LANDING_RETRY
+            )
             self._go(Event.LANDING)
             t0 = self._state_t() or 0.0
             while link.vehicle.armed:
-                t, _ = yield from self._tick()  # keeps lockstep time moving; ignored outside OFFBOARD
+                (
+                    t,
+                    _,
+                ) = yield from self._tick()  # keeps lockstep time moving; ignored outside OFFBOARD
                 if t - t0 > DISARM_TIMEOUT_S:
-                    self.notes.append(f"vehicle did not disarm within {DISARM_TIMEOUT_S:g} s of landing")
+                    self.notes.append(
+                        f"vehicle did not disarm within {DISARM_TIMEOUT_S:g} s of landing"
+                    )
                     break
             self._go(Event.LANDING_FAILED if link.vehicle.armed else Event.DISARMED)
         except FlightError as e:
@@ -567,9 +436,19 @@ class FlightSequence:
     def _finish(self) -> Flight:
         wall = self.now - self.wall0
         sim = (self.t_last - self.t_first) if self.t_last is not None else 0.0
-        report = build_report(self.plan, self.ctrl, transport="mavlink", disturbance_name=self.dist_name,
-                              seed=self.seed, sim_time_s=sim, wall_time_s=wall, solve_times=self.solve_times,
-                              saturated=self.saturated, fallbacks=self.fallbacks, vehicle_name=self.vehicle.name)
+        report = build_report(
+            self.plan,
+            self.ctrl,
+            transport="mavlink",
+            disturbance_name=self.dist_name,
+            seed=self.seed,
+            sim_time_s=sim,
+            wall_time_s=wall,
+            solve_times=self.solve_times,
+            saturated=self.saturated,
+            fallbacks=self.fallbacks,
+            vehicle_name=self.vehicle.name,
+        )
         report["link"] = link_section(self.link, self.figs, self.delay, lockstep=self.lockstep)
         report["vehicle_landed_disarmed"] = not self.link.vehicle.armed
         if self.notes:

@@ -55,8 +55,9 @@ def unit_quat(q) -> np.ndarray:
     return np.array(q) / n
 
 
-def client_state(pos_ms: int, pos_vel: np.ndarray, att_ms: int, att_rates: np.ndarray, *,
-                 carry: bool = True) -> tuple[float, np.ndarray]:
+def client_state(
+    pos_ms: int, pos_vel: np.ndarray, att_ms: int, att_rates: np.ndarray, *, carry: bool = True
+) -> tuple[float, np.ndarray]:
     """(time s, 13-state) from the last position sample ``pos_vel`` = (x, y, z, vx, vy, vz)
     stamped ``pos_ms`` and attitude sample ``att_rates`` = (qw, qx, qy, qz, p, q, r) stamped
     ``att_ms``. ``carry=False`` (lockstep): the older stamp and the samples as they are."""

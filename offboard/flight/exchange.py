@@ -1,0 +1,285 @@
+"""What the flight sequence is built of, sans-IO: sending (into an outbox), taking datagrams
+in, waiting for a condition with a wall-clock timeout, the state rule, the setpoint of the
+phase, one loop tick, a command with its retries, a mode change.
+
+Every wait is a generator that yields the wall-clock deadline of what it waits for and
+re-checks its condition each time it is resumed (input came, or that time passed): the
+script that uses them (``offboard.flight.sequence``) reads as the sequential flight it is,
+and the adapter around it decides where datagrams and time come from.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Generator
+
+import numpy as np
+from pymavlink.dialects.v20 import common as M
+
+from offboard.controllers.base import Command, Controller
+from offboard.flight.delay import DelayEstimator
+from offboard.flight.linkreport import LinkFigures
+from offboard.flight.phases import (
+    COMMAND_RETRY,
+    LOCKSTEP_SETTLE_S,
+    STREAMED,
+    Phase,
+    Retry,
+    Setpoint,
+)
+from offboard.flight.state import client_state
+from offboard.link import ClientLink
+from simbridge.model.thrust_curve import ThrustCurve
+from simbridge.model.vehicle import VehicleParams
+from simbridge.protocol.signing import REJECT_KINDS, Signing
+
+TIMESYNC_EVERY = 5  # ticks between TIMESYNC requests (20 Hz at a 10 ms quantum)
+MODE_TIMEOUT_S = 3.0  # vehicle time for a mode change to show in the HEARTBEAT
+STAMP_TOL_S = 5e-4  # a state stamped this much before the expected end of quantum is it
+
+
+class FlightError(RuntimeError):
+    """The flight could not be flown (refused vehicle, timeouts, denied commands)."""
+
+
+class VehicleRebooted(FlightError):
+    """The vehicle's clock went back under a running flight: a new boot, not ours to command."""
+
+
+Wait = Generator[float, None, None]  # yields the wall-clock deadline of what it waits for
+
+
+class Exchange:
+    """The client's side of the link for one flight: its outbox, what it knows (``link``),
+    the waits. ``now`` is the wall clock as last given by the adapter."""
+
+    def __init__(
+        self,
+        controller: Controller,
+        vehicle: VehicleParams,
+        *,
+        lockstep: bool,
+        quantum_s: float,
+        wait_timeout_s: float,
+        compensate_delay: bool,
+        signing_key: bytes | None,
+        tick_retry: Retry | None,
+        journal: Callable[[bytes], None] | None,
+    ):
+        self.ctrl, self.vehicle = controller, vehicle
+        self.lockstep, self.q = lockstep, quantum_s
+        self.wait_timeout = wait_timeout_s
+        # the lockstep setpoint goes once and its state is awaited wait_timeout_s (a re-sent
+        # setpoint that had arrived would advance the vehicle one more quantum)
+        self.tick_retry = tick_retry or Retry(1, timeout_s=wait_timeout_s)
+        self.journal = journal
+        self.link = ClientLink(signing=Signing(signing_key) if signing_key is not None else None)
+        self.curve = ThrustCurve.for_vehicle(vehicle)
+        self.figs = LinkFigures()
+        self.delay = DelayEstimator(controller, enabled=compensate_delay and not lockstep)
+        self.intervals: dict[int, int] = {}  # MESSAGE_INTERVAL answers: msg id -> us
+        self.phase = Phase.CONNECT
+        self.cmd: Command | None = None  # the controller's last command (streamed in FLY)
+        self.now = 0.0
+        self._n_ticks = 0
+        self._in_loop = False  # True while the MPC flies the vehicle (OFFBOARD): loop figures
+        self._out: list[bytes] = []
+
+    def outgoing(self) -> list[bytes]:
+        out, self._out = self._out, []
+        return out
+
+    # -- I/O -----------------------------------------------------------------------
+    def _send(self, data: bytes) -> None:
+        self._out.append(data)
+        if self.journal:
+            self.journal(data)
+
+    def _send_together(self, frames: list[bytes]) -> None:
+        """Several frames in one datagram: a lossy link delivers all of them or none."""
+        self._out.append(b"".join(frames))
+        if self.journal:
+            for f in frames:  # one time stamp per frame, as .tlog readers expect
+                self.journal(f)
+
+    def _take(self, data: bytes) -> None:
+        msgs = self.link.receive(data, self.now)
+        for m in msgs:
+            t = m.get_type()
+            if t == "MESSAGE_INTERVAL":
+                self.intervals[m.message_id] = m.interval_us
+            elif t == "TIMESYNC":
+                self.delay.on_timesync(m)
+        if self.journal:
+            for m in msgs:
+                self.journal(bytes(m.get_msgbuf()))
+
+    def _wait(self, cond: Callable[[], bool], timeout_s: float, what: str) -> Wait:
+        end = self.now + timeout_s
+        while not cond():
+            if self.now >= end:
+                raise FlightError(
+                    f"timed out after {timeout_s:g} s waiting for {what}{self._signing_hint()}"
+                )
+            yield end
+
+    def _settle(self, cond: Callable[[], bool]) -> Wait:
+        """Lockstep: wait (wall clock) for an answer the vehicle sends without advancing time."""
+        try:
+            yield from self._wait(cond, LOCKSTEP_SETTLE_S, "an answer")
+        except FlightError:
+            pass  # not answered: the caller ticks and retries as in real time
+
+    # -- state and setpoints ---------------------------------------------------------
+    def _state(self) -> tuple[float, np.ndarray] | None:
+        """(vehicle time s, 13-state) by the client-state rule (``offboard.flight.state``)."""
+        lk = self.link
+        if lk.att_ms is None or lk.pos_ms is None:
+            return None
+        return client_state(
+            lk.pos_ms,
+            np.concatenate([lk.pos, lk.vel]),
+            lk.att_ms,
+            np.concatenate([lk.q, lk.rates]),
+            carry=not self.lockstep,
+        )
+
+    def _state_t(self) -> float | None:
+        s = self._state()
+        return None if s is None else s[0]
+
+    def _setpoint(self, cmd: Command | None, t_s: float) -> bytes:
+        t_ms = int(round(t_s * 1e3))
+        if self.ctrl.control == "rates":
+            if cmd is None:
+                return self.link.rates_setpoint(t_ms, 0.0, (0.0, 0.0, 0.0))
+            return self.link.rates_setpoint(t_ms, cmd.thrust_norm, cmd.rates_frd_rad_s)
+        if cmd is None:
+            return self.link.motors_setpoint(t_ms * 1000, [0.0] * 4)
+        wmax = self.vehicle.omega_max_rad_s
+        u = [self.curve.command((w / wmax) ** 2) for w in cmd.omega_cmd_rad_s]
+        return self.link.motors_setpoint(t_ms * 1000, u)
+
+    def _streamed(self) -> Command | None:
+        """The command this phase streams (``phases.STREAMED``); None is thrust 0."""
+        what = STREAMED[self.phase]
+        if what is Setpoint.NONE:
+            raise RuntimeError(f"flight sequence: phase {self.phase.value!r} streams no setpoint")
+        return self.cmd if what is Setpoint.CONTROLLER else None
+
+    def _tick(self) -> Generator[float, None, tuple[float, np.ndarray]]:
+        """Send the phase's setpoint, then wait for the state of the next tick."""
+        t_before = self._state_t()
+        sp = self._setpoint(self._streamed(), t_before or 0.0)
+        self._n_ticks += 1
+        frames = [sp]
+        if not self.lockstep and t_before is not None and self._n_ticks % TIMESYNC_EVERY == 0:
+            frames.append(self.link.pack(self.delay.request(t_before)))
+        target = (t_before or 0.0) + self.q - STAMP_TOL_S
+        boots = self.link.stats.reboots
+        retry = self.tick_retry
+        for k in range(retry.count):
+            if len(frames) > 1:
+                self._send_together(frames)
+            else:
+                self._send(sp)
+            try:
+                yield from self._wait(
+                    lambda: (self._state_t() or -1.0) >= target or self.link.stats.reboots != boots,
+                    retry.timeout_s,
+                    "the next vehicle state",
+                )
+                break
+            except FlightError:
+                if k == retry.count - 1:
+                    raise
+                self.figs.tick_resends += 1
+        if self.link.stats.reboots != boots:
+            raise VehicleRebooted(
+                f"vehicle rebooted (its clock went back from {t_before or 0.0:.2f} s): "
+                "not commanding the new boot"
+            )
+        t, x = self._state()
+        if self._in_loop:  # the control loop's figures (not the idle stream before OFFBOARD)
+            self.figs.ticks += 1
+            if not self.lockstep and t - target > self.q:
+                self.figs.deadline_misses += int((t - target) // self.q)
+        return t, x
+
+    def _command(
+        self,
+        data_fn: Callable[[], bytes],
+        command: int,
+        retry: Retry = COMMAND_RETRY,
+        accept=(M.MAV_RESULT_ACCEPTED,),
+        retry_on=(M.MAV_RESULT_TEMPORARILY_REJECTED,),
+    ) -> Wait:
+        """Send a command, keep streaming, wait for its ACK (``retry.timeout_s`` of vehicle
+        time, as MAVSDK); retry while temporarily rejected, ``retry.spacing_s`` apart."""
+        for _ in range(retry.count):
+            self._send(data_fn())
+            t_sent = self._state_t() or 0.0
+            while True:
+                ack = self.link.acks.get(command)
+                if ack is None and self.lockstep:
+                    # the vehicle answers at receipt, without advancing time: wait for the ACK
+                    # before ticking, so that the number of ticks (and the run) never depends
+                    # on how fast the answer came back
+                    yield from self._settle(lambda: command in self.link.acks)
+                    ack = self.link.acks.get(command)
+                if ack is not None:
+                    break
+                t, _ = yield from self._tick()
+                if t - t_sent > retry.timeout_s:
+                    break
+            if ack is None:
+                continue
+            if ack[0] in accept:
+                return
+            if ack[0] not in retry_on:
+                raise FlightError(f"command {command} refused: result {ack[0]}{self._last_text()}")
+            t0 = self._state_t() or 0.0
+            while (self._state_t() or 0.0) - t0 < retry.spacing_s:
+                yield from self._tick()
+        self._check_signing()
+        raise FlightError(
+            f"command {command} not accepted after {retry.count} tries{self._last_text()}"
+            f"{self._signing_hint()}"
+        )
+
+    def _wait_mode(self, name: str) -> Wait:
+        t0 = self._state_t() or 0.0
+        if self.lockstep:  # the mode change's HEARTBEAT goes out at once
+            yield from self._settle(lambda: self.link.vehicle.mode == name)
+        while self.link.vehicle.mode != name:
+            t, _ = yield from self._tick()
+            if t - t0 > MODE_TIMEOUT_S:
+                raise FlightError(f"vehicle did not enter {name} (mode {self.link.vehicle.mode})")
+
+    # -- why the vehicle may not answer -------------------------------------------------
+    def _signing_hint(self) -> str:
+        link = self.link
+        refused = {
+            k: link.stats.bad_by_kind[k] for k in REJECT_KINDS if link.stats.bad_by_kind.get(k)
+        }
+        if refused:
+            what = ", ".join(f"{v} {k}" for k, v in refused.items())
+            if "unsigned" in refused and len(refused) == 1:
+                return (
+                    f"; refused the vehicle's frames ({what}): it does not sign; "
+                    "is its signing key set?"
+                )
+            return f"; refused the vehicle's frames ({what}): not our signing key?"
+        return ""
+
+    def _check_signing(self) -> None:
+        """A request went unanswered: if the vehicle signs and we do not, that is why."""
+        link = self.link
+        if link.signing is None and link.signed_seen:
+            raise FlightError(
+                "the vehicle signs its messages (MAVLink 2 signing) and ignores our unsigned "
+                "requests: give its key with --signing-key-file PATH or $QUATMPC_SIGNING_KEY"
+                f"{self._last_text()}"
+            )
+
+    def _last_text(self) -> str:
+        return f" ({self.link.statustexts[-1][2]})" if self.link.statustexts else ""

@@ -1,0 +1,142 @@
+"""The client's flight sequence (``offboard.flight.sequence``), sans-IO: its phase table,
+and the machine joined to the vehicle core in memory (tests/memjoin.py; no socket, no wall
+clock), which must give the UDP lockstep flight's report to the bit and to the tick."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from memjoin import report
+
+from offboard.flight.phases import (
+    STREAMED,
+    TRANSITIONS,
+    Event,
+    IllegalTransition,
+    Phase,
+    Setpoint,
+    next_phase,
+)
+from offboard.missions import load_mission
+from tools.golden import comparable, diff, load
+
+WALL = ("wall_time_s", "realtime_factor", "solve_time_ms")
+WALL_LINK = ("loop_jitter_p99_ms", "loop_period_median_ms")  # zero spacing here: no clock runs
+
+
+@pytest.fixture
+def hover1(tmp_path):
+    """1 s of hover at 0.5 m: a whole flight (stream, arm, take-off, mission, land) in ~0.3 s."""
+    p = tmp_path / "hover1.yaml"
+    p.write_text(
+        "name: hover1\nduration_s: 1.0\n"
+        "trajectory:\n  type: steps\n  start_ned_m: [0.0, 0.0, -0.5]\n  steps: []\n"
+    )
+    return load_mission(str(p))
+
+
+def _same(r: dict, counts: bool = True) -> str:
+    """The report without wall-clock figures (and, with ``counts=False``, the counts of
+    messages and of stale samples: the repeated states at the frozen time)."""
+    r = json.loads(json.dumps(r))
+    for k in WALL:
+        r.pop(k)
+    for k in WALL_LINK + (() if counts else ("messages_received", "messages_sent", "stale_samples")):
+        r["link"].pop(k)
+    return json.dumps(r, sort_keys=True)
+
+
+def test_the_phase_table_is_strict_and_every_phase_names_its_setpoint():
+    assert set(STREAMED) == set(Phase)
+    assert STREAMED[Phase.FLY] is Setpoint.CONTROLLER
+    assert {STREAMED[p] for p in Phase if p is not Phase.FLY} == {
+        Setpoint.NONE,
+        Setpoint.ZERO_THRUST,
+    }
+    assert next_phase(Phase.STREAM, Event.STREAMING) is Phase.ARM
+    with pytest.raises(IllegalTransition, match=r"event 'armed' is not allowed in phase 'connect'"):
+        next_phase(Phase.CONNECT, Event.ARMED)
+    # every phase but the two ends is left somewhere, and every phase can fail
+    assert {p for p, _ in TRANSITIONS} == set(Phase) - {Phase.DONE, Phase.FAILED}
+    assert all(
+        (p, Event.ERROR) in TRANSITIONS for p in Phase if p not in (Phase.DONE, Phase.FAILED)
+    )
+
+
+def test_a_whole_flight_walks_the_table(hover1):
+    from memjoin import join, vehicle_endpoint
+
+    from offboard.controllers import make_controller
+    from offboard.flight.sequence import FlightSequence
+    from simbridge.model.vehicle import load_vehicle
+
+    v = load_vehicle("paper_quad")
+    seq = FlightSequence(hover1, make_controller("paper", v, "motors"), v, lockstep=True)
+    seen = []
+    go = seq._go
+    seq._go = lambda e: (go(e), seen.append(seq.phase))
+    flight, code = join(seq, vehicle_endpoint(v, seed=0, disturbance="none"))
+    assert code == 0 and flight.report["completed"] and flight.report["vehicle_landed_disarmed"]
+    assert seen == [
+        Phase.PARAMS,
+        Phase.STREAMS,
+        Phase.SYNC,
+        Phase.STREAM,
+        Phase.ARM,
+        Phase.OFFBOARD,
+        Phase.FLY,
+        Phase.HOLD,
+        Phase.LAND,
+        Phase.DISARM,
+        Phase.DONE,
+    ]
+
+
+def test_100_in_memory_runs_of_one_seed_are_identical_to_the_tick(hover1):
+    first = report(hover1, "paper", "motors")
+    assert first["completed"] and first["exit_code"] == 0 and first["link"]["ticks"] > 300
+    ref = _same(first)
+    same = sum(_same(report(hover1, "paper", "motors")) == ref for _ in range(99))
+    assert same + 1 == 100
+
+
+def test_keepalives_at_the_frozen_time_never_move_the_flight(hover1):
+    """The race that once cost a tick: a state the vehicle sends at its frozen time (start-up,
+    or a wall-clock keepalive) must never be taken for the answer to a setpoint. Missing the
+    start-up messages (the client asks for the state) or a keepalive before every datagram
+    the vehicle takes in: the same report, the same ticks (only more messages, and the
+    repeated states counted stale)."""
+    ref = _same(report(hover1, "paper", "rates"), counts=False)
+    for kw in (
+        {"startup_keepalive": False},
+        {"keepalive_before_each": True},
+        {"startup_keepalive": False, "keepalive_before_each": True},
+    ):
+        r = report(hover1, "paper", "rates", **kw)
+        assert _same(r, counts=False) == ref, (kw, diff(json.loads(ref), json.loads(_same(r, False))))
+
+
+def test_in_memory_equals_the_udp_lockstep_golden_report():
+    """tests/golden/ was flown over UDP against a simbridge process (tools/golden.py)."""
+    flight = ("step", "paper", "rates")
+    assert diff(load(flight), comparable(report(*flight))) == []
+
+
+def test_a_flight_error_leaves_the_machine_failed(paper_quad, hover1):
+    from offboard.controllers import make_controller
+    from offboard.flight.sequence import FlightError, FlightSequence
+
+    seq = FlightSequence(
+        hover1,
+        make_controller("paper", paper_quad, "rates"),
+        paper_quad,
+        lockstep=True,
+        heartbeat_timeout_s=2.0,
+    )
+    seq.start(0.0)
+    assert not seq.done and seq.deadline_s == 2.0 and seq.outgoing() == []
+    seq.poll(1.0)
+    with pytest.raises(FlightError, match=r"^timed out after 2 s waiting for a HEARTBEAT$"):
+        seq.poll(2.0)
+    assert seq.done and seq.phase is Phase.FAILED
