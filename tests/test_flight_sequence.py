@@ -42,7 +42,8 @@ def _same(r: dict, counts: bool = True) -> str:
     r = json.loads(json.dumps(r))
     for k in WALL:
         r.pop(k)
-    for k in WALL_LINK + (() if counts else ("messages_received", "messages_sent", "stale_samples")):
+    counters = () if counts else ("messages_received", "messages_sent", "stale_samples")
+    for k in WALL_LINK + counters:
         r["link"].pop(k)
     return json.dumps(r, sort_keys=True)
 
@@ -114,7 +115,8 @@ def test_keepalives_at_the_frozen_time_never_move_the_flight(hover1):
         {"startup_keepalive": False, "keepalive_before_each": True},
     ):
         r = report(hover1, "paper", "rates", **kw)
-        assert _same(r, counts=False) == ref, (kw, diff(json.loads(ref), json.loads(_same(r, False))))
+        got = _same(r, counts=False)
+        assert got == ref, (kw, diff(json.loads(ref), json.loads(got)))
 
 
 def test_in_memory_equals_the_udp_lockstep_golden_report():

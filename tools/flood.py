@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import re
 import select
@@ -46,9 +45,9 @@ sys.path.insert(0, str(ROOT))
 from pymavlink.dialects.v10 import common as M1  # noqa: E402
 from pymavlink.dialects.v20 import common as M  # noqa: E402
 
-from simbridge.protocol.codec import LinkCodec  # noqa: E402
 from simbridge.core import API, CoreConfig, VehicleCore  # noqa: E402
 from simbridge.model.vehicle import load_vehicle  # noqa: E402
+from simbridge.protocol.codec import LinkCodec  # noqa: E402
 
 NAN, INF = float("nan"), float("inf")
 VEHICLE = 1  # the sysid under attack
@@ -254,29 +253,19 @@ def resending_flight_class():
     within ``RESEND_S`` of wall time (the shipped client sends it once and waits 5 s: one
     datagram dropped by a full socket buffer stalls the flight; see the README section).
     A re-sent setpoint that had in fact arrived advances one more quantum; under a flood
-    the one re-sent was dropped, so the flight stays bit-identical to the clean one."""
-    from offboard.mavclient import FlightError, MavlinkFlight
+    the one re-sent was dropped, so the flight stays bit-identical to the clean one.
+    The flight's public retry policy: ``tick_retry=Retry(count, timeout_s=RESEND_S)``."""
+    from offboard.flight.phases import Retry
+    from offboard.mavclient import MavlinkFlight
 
     class ResendingFlight(MavlinkFlight):
-        resends = 0
+        def __init__(self, *args, **kw):
+            tries = max(1, int(round(kw.get("wait_timeout_s", 5.0) / RESEND_S)))
+            super().__init__(*args, tick_retry=Retry(tries, timeout_s=RESEND_S), **kw)
 
-        def _tick(self, cmd):
-            t_before = self._state_t()
-            data = self._setpoint(cmd, t_before or 0.0)
-            target = (t_before or 0.0) + self.q - 5e-4
-            deadline = time.monotonic() + self.wait_timeout
-            self.figs.ticks += 1
-            while True:
-                self._send(data)
-                try:
-                    self._wait(lambda: (self._state_t() or -1.0) >= target,
-                               max(0.01, min(RESEND_S, deadline - time.monotonic())), "the next vehicle state")
-                    break
-                except FlightError:
-                    if time.monotonic() >= deadline:
-                        raise
-                    self.resends += 1
-            return self.link.state()
+        @property
+        def resends(self) -> int:
+            return self.seq.figs.tick_resends
 
     return ResendingFlight
 

@@ -1,6 +1,7 @@
 """What the flight sequence is built of, sans-IO: sending (into an outbox), taking datagrams
 in, waiting for a condition with a wall-clock timeout, the state rule, the setpoint of the
-phase, one loop tick, a command with its retries, a mode change.
+phase, one loop tick, a command with its retries, a mode change, the parameter reads and
+the stream settings.
 
 Every wait is a generator that yields the wall-clock deadline of what it waits for and
 re-checks its condition each time it is resumed (input came, or that time passed): the
@@ -21,12 +22,14 @@ from offboard.flight.linkreport import LinkFigures
 from offboard.flight.phases import (
     COMMAND_RETRY,
     LOCKSTEP_SETTLE_S,
+    PARAM_RETRY,
+    STREAM_RETRY,
     STREAMED,
     Phase,
     Retry,
     Setpoint,
 )
-from offboard.flight.state import client_state
+from offboard.flight.state import client_state, max_thrust_N, thrust_curve
 from offboard.link import ClientLink
 from simbridge.model.thrust_curve import ThrustCurve
 from simbridge.model.vehicle import VehicleParams
@@ -35,6 +38,20 @@ from simbridge.protocol.signing import REJECT_KINDS, Signing
 TIMESYNC_EVERY = 5  # ticks between TIMESYNC requests (20 Hz at a 10 ms quantum)
 MODE_TIMEOUT_S = 3.0  # vehicle time for a mode change to show in the HEARTBEAT
 STAMP_TOL_S = 5e-4  # a state stamped this much before the expected end of quantum is it
+
+
+# PX4's onboard streams the loop does not read (ATTITUDE alone is 100 Hz): off on this link
+UNUSED_STREAMS = (
+    M.MAVLINK_MSG_ID_ATTITUDE,
+    M.MAVLINK_MSG_ID_HIGHRES_IMU,
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+    M.MAVLINK_MSG_ID_ODOMETRY,
+    M.MAVLINK_MSG_ID_ALTITUDE,
+    M.MAVLINK_MSG_ID_VFR_HUD,
+    M.MAVLINK_MSG_ID_GPS_RAW_INT,
+    M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
+)
+LOOP_STREAMS = (M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
 
 
 class FlightError(RuntimeError):
@@ -283,3 +300,66 @@ class Exchange:
 
     def _last_text(self) -> str:
         return f" ({self.link.statustexts[-1][2]})" if self.link.statustexts else ""
+
+    def _read_params(self) -> Wait:
+        """The thrust curve and hover thrust tell how to scale commands."""
+        link = self.link
+        for name in ("MPC_THR_HOVER", "THR_MDL_FAC"):
+            for _ in range(PARAM_RETRY.count):
+                self._send(link.param_read(name))
+                try:
+                    yield from self._wait(
+                        lambda: name in link.params, PARAM_RETRY.timeout_s, f"parameter {name}"
+                    )
+                    break
+                except FlightError:
+                    self._check_signing()
+                    continue
+        if "THR_MDL_FAC" in link.params:
+            self.curve = thrust_curve(self.vehicle, link.params)
+        t_max = max_thrust_N(self.vehicle.weight_N, link.params.get("MPC_THR_HOVER"))
+        if t_max is not None:  # max thrust from the vehicle's own hover thrust
+            self.ctrl.set_max_thrust(t_max)
+
+    def _set_streams(self) -> Wait:
+        """The loop's inputs at the loop rate (in lockstep they come at the end of every quantum
+        anyway, so their interval streams are off); high-rate streams the controller does not
+        read are off on this link. In real time the rates are read back and set again until
+        right (an impaired link loses commands and ACKs)."""
+        link = self.link
+        loop_us = -1 if self.lockstep else int(round(self.q * 1e6))
+        want = {mid: loop_us for mid in LOOP_STREAMS} | {mid: -1 for mid in UNUSED_STREAMS}
+        for attempt in range(1 if self.lockstep else STREAM_RETRY.count):
+            wrong = [mid for mid in want if self.intervals.get(mid) != want[mid]]
+            if not wrong:
+                return
+            if attempt:
+                self.figs.stream_retries += 1
+            if any(mid in wrong for mid in LOOP_STREAMS):  # both at once: one datagram, one phase
+                self._send_together(
+                    [
+                        link.command_long(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, loop_us)
+                        for mid in LOOP_STREAMS
+                    ]
+                )
+            for mid in wrong:
+                if mid not in LOOP_STREAMS:
+                    self._send(link.command_long(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, -1))
+            if self.lockstep:
+                return
+            for mid in want:
+                self.intervals.pop(mid, None)
+            self._send_together(
+                [link.command_long(M.MAV_CMD_GET_MESSAGE_INTERVAL, mid) for mid in want]
+            )
+            try:
+                yield from self._wait(
+                    lambda: all(mid in self.intervals for mid in want),
+                    STREAM_RETRY.timeout_s,
+                    "MESSAGE_INTERVAL",
+                )
+            except FlightError:
+                pass  # some answers lost: what came is checked, the rest asked again
+        wrong = [mid for mid in want if self.intervals.get(mid) != want[mid]]
+        if wrong:
+            self.notes.append(f"stream intervals not confirmed for message ids {wrong}")
