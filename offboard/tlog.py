@@ -50,7 +50,7 @@ import numpy as np
 
 from offboard.flight.state import Freshness, client_state, freshness, max_thrust_N, thrust_curve, unit_quat
 from offboard.logs import COLUMNS
-from simbridge.protocol.px4 import mode_name
+from simbridge.protocol.px4 import int_from_float_bits, mode_name
 
 if TYPE_CHECKING:
     from offboard.missions import Mission
@@ -83,12 +83,10 @@ class _NoPrepare:
 
 
 def _param(m) -> tuple[str, float]:
-    import struct
-
     name = m.param_id if isinstance(m.param_id, str) else m.param_id.decode(errors="replace")
     v = m.param_value
     if m.param_type == 6:  # MAV_PARAM_TYPE_INT32: PX4 sends the int bytewise in the float
-        v = float(struct.unpack("<i", struct.pack("<f", v))[0])
+        v = float(int_from_float_bits(v))
     return name.rstrip("\x00"), float(v)
 
 
@@ -167,7 +165,8 @@ def read_tlog(path: Path, vehicle: VehicleParams | None = None, mission: Mission
                     cur_att = (m.time_boot_ms, *q, m.rollspeed, m.pitchspeed, m.yawspeed)
             elif t == "SERVO_OUTPUT_RAW":
                 out_t.append(m.time_usec / 1e3)
-                out_u.append([(getattr(m, f"servo{i}_raw") - 1000) / 1000.0 for i in range(1, 5)])
+                pwm = (m.servo1_raw, m.servo2_raw, m.servo3_raw, m.servo4_raw)
+                out_u.append([(p - 1000) / 1000.0 for p in pwm])
             elif t == "PARAM_VALUE":
                 k, v = _param(m)
                 params[k] = v
