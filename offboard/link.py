@@ -34,7 +34,6 @@ Hostile or broken input never raises and never reaches the state the controller 
 from __future__ import annotations
 
 import math
-import struct
 from collections import deque
 from dataclasses import dataclass, field
 
