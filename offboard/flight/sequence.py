@@ -1,6 +1,6 @@
 """The flight over MAVLink as a sans-IO state machine: datagrams and time in, datagrams out,
 and at the end the report. No socket, no clock, no file: ``offboard.mavclient`` is the UDP
-adapter, ``offboard.flight.memjoin`` joins it to the vehicle core in memory.
+adapter; tests/memjoin.py joins it to the vehicle core in memory.
 
 Sequence (as a PX4 offboard user does it; phases and transitions in
 ``offboard.flight.phases``): wait for a heartbeat (refuse anything but a PX4 quadrotor) ->
@@ -16,9 +16,13 @@ command in between). In lockstep each setpoint advances the vehicle by one quant
 client waits for the state stamped at its end. For that the client must know the vehicle's
 time before its first setpoint (phase SYNC): the state it holds then is the one at the
 frozen time (the vehicle's start-up keepalive), or it asks for it (REQUEST_MESSAGE, answered
-without advancing time). Without this the client once took the start-up state for the answer
-to its first setpoint and ran one quantum behind, until a read that happened to catch two
-answers at once (wall-clock timing) put it back in step: the known one-tick race.
+without advancing time); it then waits for the answer to its own first setpoint, and the
+0.5 s of stream before arming count from the frozen time. Without this the client once took
+the start-up state for the answer to its first setpoint and ran one quantum behind, until a
+socket read that happened to catch two answers at once (wall-clock timing) put it back in
+step before arming, or, when none did, the arm ACK did one quantum later: the whole flight
+then ran one quantum later in vehicle time (one loop tick more or less, a disturbance
+sampled 10 ms apart): the known "one extra tick in 1 run in 4" race.
 
 The script is written as a generator (``_script``): it yields the wall-clock deadline of
 what it waits for and is resumed whenever input came or that time passed; every wait
