@@ -207,6 +207,8 @@ def _dashboard_hook(cfg: RunConfig, mission, controller, vehicle, link_based: bo
             import dataclasses
             import time as _t
 
+            from offboard.flight.state import thr_mdl_fac
+
             now = _t.monotonic()
             ls = link_snapshot(
                 link,
@@ -225,7 +227,7 @@ def _dashboard_hook(cfg: RunConfig, mission, controller, vehicle, link_based: bo
                 heartbeat_age_s=ls.heartbeat_age_s,
             )
             if snap.motor_speeds is None:  # over MAVLink: the vehicle's own outputs
-                fac = min(1.0, max(0.0, link.params.get("THR_MDL_FAC", 0.0)))
+                fac = thr_mdl_fac(link.params)
                 speeds = link.motor_speeds(
                     curve if fac == 0.0 else ThrustCurve.for_vehicle(vehicle, fac)
                 )

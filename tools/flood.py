@@ -252,37 +252,18 @@ def resending_flight_class():
     datagram dropped by a full socket buffer stalls the flight; see the README section).
     A re-sent setpoint that had in fact arrived advances one more quantum; under a flood
     the one re-sent was dropped, so the flight stays bit-identical to the clean one.
-
-    TODO(flight sequence): this overrides the private ``MavlinkFlight._tick`` with a copy that
-    has drifted from it (no reboot check, no TIMESYNC, ticks counted outside the loop). It goes
-    once the flight has a public retry policy for the lockstep tick, e.g.
-    ``MavlinkFlight(..., tick_retry=Retry(count=20, spacing_s=RESEND_S))``: re-send the same
-    setpoint datagram when the state of t + quantum has not come within ``spacing_s``, up to
-    ``count`` times (``count * spacing_s`` = today's ``wait_timeout_s``), and a public count of
-    the re-sends in the report (``link.setpoint_resends``), which ``fly`` reports as
-    ``resends``."""
-    from offboard.mavclient import FlightError, MavlinkFlight
+    The flight's public retry policy: ``tick_retry=Retry(count, timeout_s=RESEND_S)``."""
+    from offboard.flight.phases import Retry
+    from offboard.mavclient import MavlinkFlight
 
     class ResendingFlight(MavlinkFlight):
-        resends = 0
+        def __init__(self, *args, **kw):
+            tries = max(1, int(round(kw.get("wait_timeout_s", 5.0) / RESEND_S)))
+            super().__init__(*args, tick_retry=Retry(tries, timeout_s=RESEND_S), **kw)
 
-        def _tick(self, cmd):
-            t_before = self._state_t()
-            data = self._setpoint(cmd, t_before or 0.0)
-            target = (t_before or 0.0) + self.q - 5e-4
-            deadline = time.monotonic() + self.wait_timeout
-            self.figs.ticks += 1
-            while True:
-                self._send(data)
-                try:
-                    self._wait(lambda: (self._state_t() or -1.0) >= target,
-                               max(0.01, min(RESEND_S, deadline - time.monotonic())), "the next vehicle state")
-                    break
-                except FlightError:
-                    if time.monotonic() >= deadline:
-                        raise
-                    self.resends += 1
-            return self.link.state()
+        @property
+        def resends(self) -> int:
+            return self.seq.figs.tick_resends
 
     return ResendingFlight
 

@@ -1,0 +1,389 @@
+"""The flight over MAVLink as a sans-IO state machine: datagrams and time in, datagrams out,
+and at the end the report. No socket, no clock, no file: ``offboard.mavclient`` is the UDP
+adapter; tests/memjoin.py joins it to the vehicle core in memory.
+
+Sequence (as a PX4 offboard user does it; phases and transitions in
+``offboard.flight.phases``): wait for a heartbeat (refuse anything but a PX4 quadrotor) ->
+read MPC_THR_HOVER and THR_MDL_FAC -> set the attitude and position stream rates to the loop
+rate -> (lockstep) learn the vehicle's frozen time -> start the setpoint stream -> arm ->
+OFFBOARD (retrying on TEMPORARILY_REJECTED) -> take off to the start point with the MPC ->
+the mission -> Hold -> Land -> wait for the auto-disarm -> report. If the vehicle leaves
+OFFBOARD by itself (failsafe, operator), the client stops commanding and says why.
+
+Timing is the vehicle's: the loop ticks every ``quantum_s`` of vehicle time (10 ms), read
+from the telemetry stamps, and the controller runs every ``period_s`` of it (holding its
+command in between). In lockstep each setpoint advances the vehicle by one quantum and the
+client waits for the state stamped at its end. For that the client must know the vehicle's
+time before its first setpoint (phase SYNC): the state it holds then is the one at the
+frozen time (the vehicle's start-up keepalive), or it asks for it (REQUEST_MESSAGE, answered
+without advancing time); it then waits for the answer to its own first setpoint, and the
+0.5 s of stream before arming count from the frozen time. Without this the client once took
+the start-up state for the answer to its first setpoint and ran one quantum behind, until a
+socket read that happened to catch two answers at once (wall-clock timing) put it back in
+step before arming, or, when none did, the arm ACK did one quantum later: the whole flight
+then ran one quantum later in vehicle time (one loop tick more or less, a disturbance
+sampled 10 ms apart): the known "one extra tick in 1 run in 4" race.
+
+The script is written as a generator (``_script``): it yields the wall-clock deadline of
+what it waits for and is resumed whenever input came or that time passed; every wait
+re-checks its condition, so a wait is exactly "until this holds, or time out".
+
+Impaired links (real time): every command is retried until its ACK comes (as MAVSDK),
+parameter reads up to five times, and the stream rates are read back (GET_MESSAGE_INTERVAL)
+and set again until right. The two loop streams are set in one datagram, so that they keep
+one phase. The loop delay is measured with TIMESYNC (``offboard.flight.delay``). MAVLink 2
+signing: see ``offboard.link``; a vehicle that signs while the client has no key is named
+as the reason at the first unanswered request.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Generator
+
+import numpy as np
+from pymavlink.dialects.v20 import common as M
+
+from offboard.controllers.base import Command, Controller
+from offboard.flight.exchange import (
+    LOOP_STREAMS,
+    STAMP_TOL_S,
+    Exchange,
+    FlightError,
+    VehicleRebooted,
+    Wait,
+)
+from offboard.flight.linkreport import link_section
+from offboard.flight.phases import (
+    LANDING_RETRY,
+    Event,
+    Phase,
+    Retry,
+    next_phase,
+)
+from offboard.flight.plan import ControlRecord, Flight, FlightPlan
+from offboard.flight.report import build_report
+from offboard.link import MODE_HOLD, MODE_OFFBOARD
+from offboard.logs import record_row
+from offboard.missions import Mission
+from simbridge.model.vehicle import VehicleParams
+
+__all__ = ["FlightError", "FlightSequence", "VehicleRebooted"]
+
+STREAM_BEFORE_ARM_S = 0.5  # vehicle time of setpoints before arming
+DISARM_TIMEOUT_S = 60.0  # vehicle time from Land to the auto-disarm
+
+
+class FlightSequence(Exchange):
+    """One flight, sans-IO. Drive it with ``start(now)``, then ``receive(datagrams, now)``
+    whenever datagrams came and ``poll(now)`` when ``deadline_s`` passed; send what
+    ``outgoing()`` returns after each call. ``done`` once over: ``result()`` is
+    (Flight, exit code). A flight error raises ``FlightError`` from the call that hit it.
+    ``journal(frame)`` (optional) gets every frame sent and received, in order (a .tlog)."""
+
+    def __init__(
+        self,
+        mission: Mission,
+        controller: Controller,
+        vehicle: VehicleParams,
+        *,
+        lockstep: bool,
+        quantum_s: float = 0.01,
+        disturbance_name: str = "none",
+        seed: int = 0,
+        heartbeat_timeout_s: float = 10.0,
+        wait_timeout_s: float = 5.0,
+        progress: Callable[[float], None] | None = None,
+        keep_records: bool = False,
+        keep_rows: bool = False,
+        on_step: Callable | None = None,
+        compensate_delay: bool = True,
+        signing_key: bytes | None = None,
+        tick_retry: Retry | None = None,
+        journal: Callable[[bytes], None] | None = None,
+    ):
+        super().__init__(
+            controller,
+            vehicle,
+            lockstep=lockstep,
+            quantum_s=quantum_s,
+            wait_timeout_s=wait_timeout_s,
+            compensate_delay=compensate_delay,
+            signing_key=signing_key,
+            tick_retry=tick_retry,
+            journal=journal,
+        )
+        self.mission = mission
+        self.dist_name, self.seed = disturbance_name, seed
+        self.hb_timeout = heartbeat_timeout_s
+        self.progress, self.keep_records, self.keep_rows, self.on_step = (
+            progress,
+            keep_records,
+            keep_rows,
+            on_step,
+        )
+        self.records: list = []
+        self.rows: list = []
+        self.notes: list[str] = []
+        self.interrupted = False
+        self.plan: FlightPlan | None = None
+        self.deadline_s: float | None = None
+        self.done = False
+        self._gen: Generator[float, None, tuple[Flight, int]] | None = None
+        self._result: tuple[Flight, int] | None = None
+        self.t_first: float | None = None
+        self.t_last: float | None = None
+        self.wall0 = 0.0
+
+    def start(self, now_s: float) -> None:
+        self.now = self.wall0 = now_s
+        self._gen = self._script()
+        self._resume()
+
+    def receive(self, datagrams: list[bytes], now_s: float) -> None:
+        """Datagrams from the vehicle (each on its own: UDP keeps boundaries), then go on."""
+        for d in datagrams:
+            self.feed(d, now_s)
+        self.poll(now_s)
+
+    def feed(self, data: bytes, now_s: float) -> None:
+        """Take in one datagram without going on (``poll`` does): an adapter can look at the
+        link after each one (to lock its socket to the vehicle's address)."""
+        self.now = now_s
+        self._take(data)
+
+    def poll(self, now_s: float) -> None:
+        self.now = now_s
+        self._resume()
+
+    def interrupt(self, now_s: float) -> None:
+        """Ctrl-C: in flight, Hold then Land then exit 130; before, it propagates."""
+        self.now = now_s
+        self._resume(KeyboardInterrupt())
+
+    def result(self) -> tuple[Flight, int]:
+        assert self._result is not None, "the flight is not over"
+        return self._result
+
+    def _resume(self, exc: BaseException | None = None) -> None:
+        if self.done or self._gen is None:
+            return
+        try:
+            self.deadline_s = next(self._gen) if exc is None else self._gen.throw(exc)
+        except StopIteration as stop:
+            self._result, self.done, self.deadline_s = stop.value, True, None
+        except BaseException:
+            self.done, self.deadline_s = True, None
+            if self.phase not in (Phase.DONE, Phase.FAILED):
+                self.phase = next_phase(self.phase, Event.ERROR)
+            raise
+
+    def _go(self, event: Event) -> None:
+        self.phase = next_phase(self.phase, event)
+
+    # -- the sequence -----------------------------------------------------------------
+    def _script(self) -> Generator[float, None, tuple[Flight, int]]:
+        link = self.link
+        yield from self._wait(
+            lambda: link.vehicle.heartbeat_wall_s is not None, self.hb_timeout, "a HEARTBEAT"
+        )
+        v = link.vehicle
+        if not v.is_px4_quad:
+            raise FlightError(
+                f"refusing to fly: autopilot {v.autopilot}, type {v.mav_type} is not a PX4 "
+                f"quadrotor (MAV_AUTOPILOT_PX4 = 12, MAV_TYPE_QUADROTOR = 2)"
+            )
+        self._go(Event.HEARTBEAT)
+        yield from self._read_params()
+        self._go(Event.PARAMS_READ)
+        yield from self._set_streams()
+        self._go(Event.STREAMS_SET)
+        t0 = yield from self._sync()
+        self._go(Event.SYNCED)
+        # the setpoint stream (proof of life) before arming and OFFBOARD, as PX4 requires
+        yield from self._start_stream(t0)
+        if not link.vehicle.armed and link.vehicle.mode in ("AUTO_LAND", "AUTO_RTL"):
+            # a vehicle left in Land / Return after an earlier flight refuses to arm there (as
+            # PX4): Hold first, as a MAVSDK user would
+            self._go(Event.STREAMING_IN_LAND)
+            yield from self._command(lambda: link.set_mode(*MODE_HOLD), M.MAV_CMD_DO_SET_MODE)
+            yield from self._wait_mode("AUTO_LOITER")
+            self._go(Event.IN_HOLD)
+        elif link.vehicle.armed:
+            self._go(Event.STREAMING_ARMED)
+        else:
+            self._go(Event.STREAMING)
+        if self.phase is Phase.ARM:
+            yield from self._command(
+                lambda: link.command_long(M.MAV_CMD_COMPONENT_ARM_DISARM, 1),
+                M.MAV_CMD_COMPONENT_ARM_DISARM,
+            )
+            self._go(Event.ARMED)
+        # the take-off plan precomputes its reference (tenths of a second of wall time, longer
+        # on a busy machine): before OFFBOARD, where a pause in the stream is harmless; in
+        # OFFBOARD it would be COM_OF_LOSS_T / speed factor away from the failsafe
+        t, x = self._state()
+        self.ctrl.reset()
+        self.plan = FlightPlan(self.mission, self.ctrl, x[0:3].copy(), t)
+        yield from self._command(lambda: link.set_mode(*MODE_OFFBOARD), M.MAV_CMD_DO_SET_MODE)
+        yield from self._wait_mode("OFFBOARD")
+        self._go(Event.IN_OFFBOARD)
+        self._in_loop = True
+        try:
+            exit_code = yield from self._fly()
+        finally:
+            self._in_loop = False
+        return self._finish(), exit_code
+
+    def _sync(self) -> Generator[float, None, float | None]:
+        """Lockstep: the vehicle's frozen time before the first setpoint. The state held now
+        is stamped with it (the start-up keepalive); if none came (a vehicle that ran before,
+        a client that started late), ask for it: REQUEST_MESSAGE is answered at once, at the
+        frozen time. A later keepalive at that time is then stale, never an answer."""
+        link = self.link
+        if not self.lockstep:
+            return None
+        if self._state() is None:
+            self._send_together(
+                [link.command_long(M.MAV_CMD_REQUEST_MESSAGE, mid) for mid in LOOP_STREAMS]
+            )
+            yield from self._settle(lambda: self._state() is not None)
+        return self._state_t()
+
+    def _start_stream(self, t_frozen: float | None) -> Wait:
+        """First setpoint; then ``STREAM_BEFORE_ARM_S`` of them from the stream's start."""
+        link = self.link
+        self._send(self._setpoint(None, 0.0))
+        if t_frozen is not None:  # lockstep: the answer to this setpoint, one quantum on
+            yield from self._wait(
+                lambda: (self._state_t() or -1.0) >= t_frozen + self.q - STAMP_TOL_S,
+                self.wait_timeout,
+                "the answer to the first setpoint",
+            )
+        yield from self._wait(
+            lambda: link.state() is not None, self.wait_timeout, "attitude and local position"
+        )
+        t0 = t_frozen if t_frozen is not None else self._state_t()
+        while (self._state_t() or 0.0) - t0 < STREAM_BEFORE_ARM_S:
+            yield from self._tick()
+
+    def _fly(self) -> Generator[float, None, int]:
+        link, ctrl, plan = self.link, self.ctrl, self.plan
+        t, x = self._state()
+        self.delay.retune(t, first=True)
+        every = max(1, int(round(ctrl.period_s / self.q)))
+        self.solve_times, self.saturated, self.fallbacks = [], 0, 0
+        self.t_first = t
+        k = 0
+        last_ctrl_t = None
+        exit_code = 0
+        try:
+            while True:
+                if link.vehicle.mode != "OFFBOARD" or not link.vehicle.armed:
+                    v, why = link.vehicle, self._last_text()
+                    plan.abort = f"vehicle left OFFBOARD (now {v.mode}, armed {v.armed}){why}"
+                    self._go(Event.LEFT_OFFBOARD)
+                    return 3  # stop commanding: the vehicle (or its operator) took over
+                if k % every == 0:
+                    if not plan.control_tick(t, x):
+                        break
+                    # wall-clock instant of each control step (jitter), and vehicle time (skips)
+                    self.figs.ctrl_wall_s.append(self.now)
+                    if last_ctrl_t is not None:
+                        self.figs.jitter_ms.append(abs((t - last_ctrl_t) - ctrl.period_s) * 1e3)
+                    last_ctrl_t = t
+                    self.delay.retune(t)
+                    # the command acts once the loop delay is over: ask for that instant
+                    cmd = self.cmd = ctrl.update(t + self.delay.time_shift_s, x, plan.ref)
+                    self.solve_times.append(cmd.solve_time_s)
+                    self.saturated += int(cmd.saturated)
+                    self.fallbacks += int(cmd.status != "ok")
+                    self._record(t, x, cmd)
+                if not plan.log_tick(t, x):
+                    break
+                t, x = yield from self._tick()
+                k += 1
+        except KeyboardInterrupt:
+            self.interrupted = True
+            plan.abort = "interrupted (Ctrl-C): Hold, then Land"
+            exit_code = 130
+        except VehicleRebooted as e:  # a new vehicle: say so, command nothing, report
+            plan.abort = str(e)
+            self.t_last = t
+            self._go(Event.REBOOTED)
+            return 3
+        self.t_last = t
+        self._go(Event.FLIGHT_OVER)
+        yield from self._hold_and_land()
+        if plan.abort and exit_code == 0:
+            exit_code = 1
+        return exit_code
+
+    def _record(self, t: float, x: np.ndarray, cmd: Command) -> None:
+        plan = self.plan
+        if self.keep_rows:
+            self.rows.append(
+                record_row(
+                    plan.mission_time(t),
+                    "mission" if plan.phase == "mission" else "takeoff",
+                    x,
+                    plan.ref.sample(t),
+                    cmd,
+                )
+            )
+        if self.keep_records or self.on_step is not None:
+            rp = plan.ref.sample(t)
+            if self.keep_records:
+                self.records.append(ControlRecord(plan.mission_time(t), x.copy(), rp, cmd))
+            if self.on_step is not None:
+                self.on_step(plan.mission_time(t), x, rp, cmd, self.link)
+        if self.progress is not None and plan.phase == "mission":
+            self.progress(plan.mission_time(t) / self.mission.duration_s)
+
+    def _hold_and_land(self) -> Wait:
+        link = self.link
+        try:
+            yield from self._command(
+                lambda: link.set_mode(*MODE_HOLD), M.MAV_CMD_DO_SET_MODE, LANDING_RETRY
+            )
+            self._go(Event.IN_HOLD)
+            yield from self._command(
+                lambda: link.command_long(M.MAV_CMD_NAV_LAND), M.MAV_CMD_NAV_LAND, LANDING_RETRY
+            )
+            self._go(Event.LANDING)
+            t0 = self._state_t() or 0.0
+            while link.vehicle.armed:
+                (
+                    t,
+                    _,
+                ) = yield from self._tick()  # keeps lockstep time moving; ignored outside OFFBOARD
+                if t - t0 > DISARM_TIMEOUT_S:
+                    self.notes.append(
+                        f"vehicle did not disarm within {DISARM_TIMEOUT_S:g} s of landing"
+                    )
+                    break
+            self._go(Event.LANDING_FAILED if link.vehicle.armed else Event.DISARMED)
+        except FlightError as e:
+            self.notes.append(f"landing: {e}")
+            self._go(Event.LANDING_FAILED)
+
+    def _finish(self) -> Flight:
+        wall = self.now - self.wall0
+        sim = (self.t_last - self.t_first) if self.t_last is not None else 0.0
+        report = build_report(
+            self.plan,
+            self.ctrl,
+            transport="mavlink",
+            disturbance_name=self.dist_name,
+            seed=self.seed,
+            sim_time_s=sim,
+            wall_time_s=wall,
+            solve_times=self.solve_times,
+            saturated=self.saturated,
+            fallbacks=self.fallbacks,
+            vehicle_name=self.vehicle.name,
+        )
+        report["link"] = link_section(self.link, self.figs, self.delay, lockstep=self.lockstep)
+        report["vehicle_landed_disarmed"] = not self.link.vehicle.armed
+        if self.notes:
+            report["notes"] = self.notes
+        return Flight(report, self.plan.log, self.records)
