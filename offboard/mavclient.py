@@ -13,13 +13,9 @@ key through its environment (``QUATMPC_SIGNING_KEY``), never its command line.
 
 from __future__ import annotations
 
-import os
 import select
-import signal
 import socket
 import struct
-import subprocess
-import sys
 import time
 from pathlib import Path
 from typing import Callable
@@ -32,9 +28,8 @@ from offboard.link import ClientLink
 from offboard.logs import write_csv
 from offboard.missions import Mission
 from simbridge.model.vehicle import VehicleParams
-from simbridge.protocol.signing import ENV_VAR
+from simbridge.spawn import SpawnError, spawn
 
-ROOT = Path(__file__).resolve().parent.parent
 POLL_S = 0.05  # longest socket wait before the sequence looks at the clock again
 
 __all__ = [
@@ -158,16 +153,9 @@ class Tlog:
 # ---------------------------------------------------------------------------------------
 # embedded simbridge
 # ---------------------------------------------------------------------------------------
-def _free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
-
-
 class EmbeddedSim:
-    """A simbridge child process sending its API link to ``api_port`` on loopback."""
+    """A simbridge child process sending its API link to ``api_port`` on loopback (started the
+    one way every tool and test starts one: ``simbridge.spawn``)."""
 
     def __init__(
         self,
@@ -181,58 +169,16 @@ class EmbeddedSim:
         extra: tuple[str, ...] = (),
         signing_key: bytes | None = None,
     ):
-        cmd = [
-            sys.executable,
-            "-m",
-            "simbridge",
-            "--udp",
-            str(_free_udp_port()),
-            "--api-udp",
-            str(api_port),
-            "--gcs-local-port",
-            "0",
-            "--api-local-port",
-            "0",
-            "--vehicle",
-            vehicle,
-            "--disturbance",
-            disturbance,
-            "--seed",
-            str(seed),
-            *extra,
-        ]
-        cmd += ["--lockstep"] if lockstep else ["--speed-factor", repr(speed_factor)]
-        env = dict(os.environ)
-        env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
-        env.pop(ENV_VAR, None)
-        if signing_key is not None:  # the environment, not argv: ps shows argv to every user
-            env[ENV_VAR] = signing_key.hex()
-        self.proc = subprocess.Popen(
-            cmd,
-            stdin=subprocess.DEVNULL,
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE,
-            text=True,
-            env=env,
-            cwd=str(ROOT),
-        )
-        line = self.proc.stderr.readline()
-        if "ready" not in line:
-            rest = self.proc.stderr.read() if self.proc.poll() is not None else ""
-            self.stop()
-            raise FlightError(f"embedded simbridge did not start: {(line + rest).strip()}")
+        try:
+            self.sim = spawn(*extra, api_port=api_port, vehicle=vehicle, disturbance=disturbance,
+                             seed=seed, lockstep=lockstep,
+                             speed_factor=None if lockstep else speed_factor,
+                             signing_key=signing_key)
+        except SpawnError as e:
+            raise FlightError(f"embedded simbridge did not start: {e}") from None
 
     def stop(self, timeout_s: float = 10.0) -> int | None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-            try:
-                self.proc.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        if self.proc.stderr:
-            self.proc.stderr.close()
-        return self.proc.returncode
+        return self.sim.stop(timeout_s=timeout_s)[0]
 
 
 # ---------------------------------------------------------------------------------------
