@@ -14,7 +14,7 @@ import pytest
 from offboard.controllers import Control, Controller, controller_names, make_controller
 from offboard.controllers.config import AUTOPILOT_RATE_P_PER_S, load_controller_config
 from offboard.missions import load_mission
-from offboard.runner import MinJerk
+from offboard.flight.plan import MinJerk
 from simbridge.model.config import ConfigError
 from simbridge.physics import Plant
 
@@ -70,7 +70,7 @@ def test_configs_are_frozen_records_and_errors_name_file_and_key(tmp_path):
 def test_modelled_rate_loop_gains_are_the_autopilots_defaults():
     """The tracking MPC models simbridge's rate loop without importing it: the numbers must
     stay those of the autopilot (a test may look at both sides)."""
-    from simbridge.onboard import Gains
+    from simbridge.autopilot.control import Gains
 
     assert AUTOPILOT_RATE_P_PER_S == Gains().rate_p
 

@@ -23,7 +23,7 @@ from pymavlink.dialects.v20 import common as M
 from offboard.controllers import make_controller
 from offboard.controllers.faults import INJECT_ENV
 from offboard.missions import load_mission
-from offboard.runner import fly_inprocess
+from offboard.flight.inprocess import fly_inprocess
 from simbridge.disturbances import make_disturbance
 from simbridge.spawn import spawn
 from simbridge_helpers import free_port

@@ -18,7 +18,7 @@ from pymavlink.dialects.v20 import common as M
 
 from offboard.controllers import make_controller
 from offboard.missions import load_mission
-from offboard.runner import fly_inprocess
+from offboard.flight.inprocess import fly_inprocess
 from simbridge.disturbances import make_disturbance
 from simbridge.model.vehicle import load_vehicle
 from simbridge.spawn import spawn

@@ -7,7 +7,7 @@ from offboard.controllers import make_controller
 from offboard.controllers.config import parse_paper
 from offboard.controllers.paper import PaperMPC
 from offboard.model import hover_model, paper_to_wrench, zoh
-from offboard.runner import MinJerk
+from offboard.flight.plan import MinJerk
 from simbridge.model import quat
 from simbridge.model.config import Reader
 from simbridge.physics import State, derivative

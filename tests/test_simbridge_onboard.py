@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as M
 
 from simbridge.protocol.codec import LinkCodec
-from simbridge.onboard import Mixer, RateController
+from simbridge.autopilot.control import Mixer, RateController
 from simbridge.physics import Plant
 from simbridge.model.thrust_curve import ThrustCurve
 from simbridge.model.vehicle import load_vehicle
@@ -91,7 +91,7 @@ def test_rate_feedforward_cancels_rotational_drag():
     18 / (18 + 13) of a steady rate and the integrator (15 /s) takes seconds; with the
     default FF = k_r / I the loop is first order, tau = 1 / (k_p + k_r / I) = 32 ms, which
     the tracking MPC models (rates_interface)."""
-    from simbridge.onboard import Gains
+    from simbridge.autopilot.control import Gains
 
     p = load_vehicle("paper_quad")
     tau = 1.0 / (18.0 + p.drag_rotational_N_m_s[1] / p.inertia_kg_m2[1])

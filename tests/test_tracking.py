@@ -8,7 +8,7 @@ import pytest
 from offboard.controllers import make_controller
 from offboard.flatness import flat_reference
 from offboard.missions import Mission, Reference, RefPoint, load_mission
-from offboard.runner import fly_inprocess
+from offboard.flight.inprocess import fly_inprocess
 from simbridge.model import quat
 from simbridge.disturbances import Wind, make_disturbance
 from simbridge.physics import Plant, State

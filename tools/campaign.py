@@ -5,7 +5,7 @@
         --disturbances none,wind --seeds 0-4 --workers 2 --csv out/campaign.csv \\
         [--markdown out/campaign.md] [--dask tcp://scheduler:8786 | --dask local]
 
-Each run is one in-process flight (``offboard.runner.fly_inprocess``). Only names and YAML
+Each run is one in-process flight (``offboard.flight.inprocess.fly_inprocess``). Only names and YAML
 paths cross the process boundary; every worker builds its own vehicle, controller and
 disturbance from them, so a run is the same flight wherever it executes (runs are
 deterministic per seed). Results come back in the campaign's canonical order (mission,
@@ -212,7 +212,7 @@ def run_one(mission: str, controller: str, disturbance: str, seed: int, vehicle:
     try:
         from offboard.controllers import make_controller
         from offboard.missions import load_mission
-        from offboard.runner import fly_inprocess
+        from offboard.flight.inprocess import fly_inprocess
         from simbridge.disturbances import make_disturbance
         from simbridge.model.vehicle import load_vehicle
 

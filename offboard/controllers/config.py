@@ -106,7 +106,7 @@ class ObserverConfig:
 
 
 # The simulated autopilot's body-rate P gain per axis (1/s, angular acceleration per rate
-# error): the values of simbridge.onboard.Gains.rate_p, which the tracking MPC models in
+# error): the values of simbridge.autopilot.control.Gains.rate_p, which the tracking MPC models in
 # rates mode when the config does not say (tests/test_tracking.py checks they agree).
 AUTOPILOT_RATE_P_PER_S: Vec3 = (18.0, 18.0, 8.0)
 

@@ -18,10 +18,14 @@ from offboard.controllers.base import Command, Controller
 from offboard.flight.plan import ControlRecord, Flight, FlightPlan
 from offboard.flight.report import build_report
 from offboard.missions import Mission
-from simbridge.disturbances import Disturbance
+from simbridge.disturbances import Disturbance, make_disturbance
 from simbridge.model import quat
 from simbridge.model.vehicle import VehicleParams
 from simbridge.physics import Plant, State
+
+# the in-process runner is the one place of offboard that builds the vehicle side (truth
+# physics, disturbances, the vehicle's rate loop): the CLI takes make_disturbance from here
+__all__ = ["fly_inprocess", "make_disturbance"]
 
 
 def fly_inprocess(
@@ -46,7 +50,7 @@ def fly_inprocess(
     if controller.control == "rates":
         # the autopilot's side of a rates interface: PX4-like body-rate PID + allocation,
         # run at the physics rate like an onboard rate loop
-        from simbridge.onboard import RateController
+        from simbridge.autopilot.control import RateController
 
         rate_loop = RateController(plant_params)
     delay = int(round(latency_s / dt_s))

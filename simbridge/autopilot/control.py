@@ -24,7 +24,7 @@ into thrust and torque through the vehicle's mass, inertia, hover thrust and mix
 same defaults fly both ``paper_quad`` (hover 0.141) and ``iris_x`` (hover 0.521).
 
 Public, documented API (the offboard package uses ``RateController`` for ``--control rates``;
-``simbridge.onboard`` re-exports it under its old name)::
+the in-process runner, offboard.flight.inprocess, flies it in-process)::
 
     rc = RateController(params)                      # params: simbridge.model.vehicle.VehicleParams
     omega_cmd = rc.update(dt_s, rates_sp_frd_rad_s, thrust_norm, state)   # -> np.ndarray[4]
