@@ -1,9 +1,10 @@
 # Two entry points for a fresh machine (see README):
 #   make demo  -> create .venv, install, fly the helix mission
-#   make test  -> create .venv, install with test extras, run the whole suite
+#   make test  -> create .venv, install with test extras, lint, run the whole suite
 # and for a maintainer:
-#   make lint  -> ruff (pyproject's [tool.ruff]) and the import layers (lint-imports,
-#                 [tool.importlinter]); both run, the target fails if either finds something
+#   make lint  -> ruff check + ruff format --check (pyproject's [tool.ruff]) and the import
+#                 layers (lint-imports, [tool.importlinter]); all run, the target fails if any
+#                 finds something. `.venv/bin/ruff format .` fixes the formatting.
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
@@ -19,11 +20,12 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/offboard-mpc --mission helix
 
-test: $(STAMP)
+test: lint
 	$(BIN)/python -m pytest -q
 
 lint: $(STAMP)
-	@rc=0; $(BIN)/ruff check . || rc=1; $(BIN)/lint-imports || rc=1; exit $$rc
+	@rc=0; $(BIN)/ruff check . || rc=1; $(BIN)/ruff format --check . || rc=1; \
+	$(BIN)/lint-imports || rc=1; exit $$rc
 
 bench: $(STAMP)
 	$(BIN)/python -m tools.bench
