@@ -63,8 +63,8 @@ def _flight_error():
 
 def _run(cfg: RunConfig, out: Console, err: Console) -> int:
     from offboard.controllers import make_controller
-    from offboard.missions import load_mission
     from offboard.flight.inprocess import fly_inprocess, make_disturbance
+    from offboard.missions import load_mission
     from simbridge.model.vehicle import load_vehicle
 
     if not (0.05 <= cfg.dt_ms <= 10.0):

@@ -133,8 +133,9 @@ def sparkline(values: Sequence[float], width: int = 40) -> str:
         return ""
     if len(v) > width:
         edges = np.linspace(0, len(v), width + 1).astype(int)
-        v = np.array([np.nanmax(v[a:b]) if np.isfinite(v[a:b]).any() else np.nan
-                      for a, b in pairwise(edges)])
+        v = np.array(
+            [np.nanmax(v[a:b]) if np.isfinite(v[a:b]).any() else np.nan for a, b in pairwise(edges)]
+        )
     fin = v[np.isfinite(v)]
     if len(fin) == 0:
         return " " * len(v)
@@ -219,12 +220,18 @@ def _kv(rows: Sequence[tuple[str, Sequence[Cell]]]) -> Text:
 
 
 def _vehicle_panel(s: Snapshot) -> Panel:
-    return Panel(_kv([
-        ("mode", [(s.mode, "bold cyan")]),
-        ("armed", [("ARMED", "bold green") if s.armed else ("DISARMED", "yellow")]),
-        ("status", [s.system_status]),
-        ("failsafe", [("ACTIVE", "bold red") if s.failsafe else ("none", "dim")]),
-    ]), title="vehicle", box=box.ROUNDED)
+    return Panel(
+        _kv(
+            [
+                ("mode", [(s.mode, "bold cyan")]),
+                ("armed", [("ARMED", "bold green") if s.armed else ("DISARMED", "yellow")]),
+                ("status", [s.system_status]),
+                ("failsafe", [("ACTIVE", "bold red") if s.failsafe else ("none", "dim")]),
+            ]
+        ),
+        title="vehicle",
+        box=box.ROUNDED,
+    )
 
 
 def _link_panel(s: Snapshot) -> Panel:
@@ -234,19 +241,27 @@ def _link_panel(s: Snapshot) -> Panel:
         ("heartbeat", [(f"{_num(s.heartbeat_age_s, '.1f')} s ago", _hb_style(s.heartbeat_age_s))]),
         ("lost", [(f"{s.packets_lost} packets", "yellow" if s.packets_lost else "")]),
     ]
-    rows += [(name.lower(), [f"{_num(hz, '6.1f')} Hz"]) for name, hz in sorted(s.stream_rates_hz.items())]
+    rows += [
+        (name.lower(), [f"{_num(hz, '6.1f')} Hz"]) for name, hz in sorted(s.stream_rates_hz.items())
+    ]
     return Panel(_kv(rows), title="link", box=box.ROUNDED)
 
 
 def _mission_panel(s: Snapshot) -> Panel:
     frac = min(1.0, max(0.0, s.progress if math.isfinite(s.progress) else 0.0))
     ctrl = s.controller or MISSING
-    return Panel(_kv([
-        ("mission", [(s.mission or MISSING, "bold")]),
-        ("control", [f"{ctrl} ({s.control_mode})" if s.control_mode else ctrl]),
-        ("t", [f"{s.t_s:.2f} s"]),
-        ("progress", [(bar(frac, 0.0, 1.0, 12), "cyan"), f" {frac * 100:5.1f} %"]),
-    ]), title="mission", box=box.ROUNDED)
+    return Panel(
+        _kv(
+            [
+                ("mission", [(s.mission or MISSING, "bold")]),
+                ("control", [f"{ctrl} ({s.control_mode})" if s.control_mode else ctrl]),
+                ("t", [f"{s.t_s:.2f} s"]),
+                ("progress", [(bar(frac, 0.0, 1.0, 12), "cyan"), f" {frac * 100:5.1f} %"]),
+            ]
+        ),
+        title="mission",
+        box=box.ROUNDED,
+    )
 
 
 def _position_panel(s: Snapshot) -> Panel:
@@ -268,12 +283,18 @@ def _position_panel(s: Snapshot) -> Panel:
 
 def _attitude_panel(s: Snapshot) -> Panel:
     rpy = s.rpy_deg
-    return Panel(_kv([
-        ("q wxyz", [_vec(s.quat_wxyz, "+.4f")]),
-        ("roll", [f"{_num(rpy[0] if rpy else None, '+8.2f')} deg"]),
-        ("pitch", [f"{_num(rpy[1] if rpy else None, '+8.2f')} deg"]),
-        ("yaw", [f"{_num(rpy[2] if rpy else None, '+8.2f')} deg"]),
-    ]), title="attitude (body FRD -> NED)", box=box.ROUNDED)
+    return Panel(
+        _kv(
+            [
+                ("q wxyz", [_vec(s.quat_wxyz, "+.4f")]),
+                ("roll", [f"{_num(rpy[0] if rpy else None, '+8.2f')} deg"]),
+                ("pitch", [f"{_num(rpy[1] if rpy else None, '+8.2f')} deg"]),
+                ("yaw", [f"{_num(rpy[2] if rpy else None, '+8.2f')} deg"]),
+            ]
+        ),
+        title="attitude (body FRD -> NED)",
+        box=box.ROUNDED,
+    )
 
 
 def _command_panel(s: Snapshot) -> Panel:
@@ -299,8 +320,9 @@ def _motors_panel(s: Snapshot) -> Panel:
     for i, w in enumerate(s.motor_speeds, start=1):
         frac = _fraction(w, lo, hi)
         pct = f"{frac * 100:4.0f} %" if frac is not None else ""
-        rows.append((f"M{i}", [(bar(w, lo, hi, 20), _level_style(frac)),
-                               f" {_num(w, '5.0f')} {pct}"]))
+        rows.append(
+            (f"M{i}", [(bar(w, lo, hi, 20), _level_style(frac)), f" {_num(w, '5.0f')} {pct}"])
+        )
     return Panel(_kv(rows), title=title, box=box.ROUNDED)
 
 
@@ -312,25 +334,51 @@ def _mpc_panel(s: Snapshot) -> Panel:
             return ""
         return "bold red" if v > budget else ("yellow" if v > 0.5 * budget else "green")
 
-    rows: list[tuple[str, Sequence[Cell]]] = [("solve ms", [
-        ("now ", "dim"), (_num(s.solve_ms, ".2f"), style(s.solve_ms)),
-        ("  median ", "dim"), (_num(s.solve_ms_median, ".2f"), style(s.solve_ms_median)),
-        ("  p99 ", "dim"), (_num(s.solve_ms_p99, ".2f"), style(s.solve_ms_p99))])]
+    rows: list[tuple[str, Sequence[Cell]]] = [
+        (
+            "solve ms",
+            [
+                ("now ", "dim"),
+                (_num(s.solve_ms, ".2f"), style(s.solve_ms)),
+                ("  median ", "dim"),
+                (_num(s.solve_ms_median, ".2f"), style(s.solve_ms_median)),
+                ("  p99 ", "dim"),
+                (_num(s.solve_ms_p99, ".2f"), style(s.solve_ms_p99)),
+            ],
+        )
+    ]
     hist = [v for v in s.solve_ms_history if v is not None and math.isfinite(v)]
     rows.append(("history", [(sparkline(s.solve_ms_history, 32), "cyan")]))
     if hist:
-        rows.append(("range", [(f"{min(hist):.2f} .. {max(hist):.2f} ms, last {len(hist)}", "dim")]))
+        rows.append(
+            ("range", [(f"{min(hist):.2f} .. {max(hist):.2f} ms, last {len(hist)}", "dim")])
+        )
     if budget is not None:
-        rows.append(("budget", [(f"{budget:g} ms, {s.deadline_misses} missed",
-                                 "yellow" if s.deadline_misses else "")]))
+        rows.append(
+            (
+                "budget",
+                [
+                    (
+                        f"{budget:g} ms, {s.deadline_misses} missed",
+                        "yellow" if s.deadline_misses else "",
+                    )
+                ],
+            )
+        )
     return Panel(_kv(rows), title="MPC", box=box.ROUNDED)
 
 
 def _disturbance_panel(s: Snapshot) -> Panel:
-    return Panel(_kv([
-        ("force", [f"{_vec(s.dist_force_N)} N (NED)"]),
-        ("torque", [f"{_vec(s.dist_torque_N_m, '+.4f')} N m (FRD)"]),
-    ]), title="disturbance estimate", box=box.ROUNDED)
+    return Panel(
+        _kv(
+            [
+                ("force", [f"{_vec(s.dist_force_N)} N (NED)"]),
+                ("torque", [f"{_vec(s.dist_torque_N_m, '+.4f')} N m (FRD)"]),
+            ]
+        ),
+        title="disturbance estimate",
+        box=box.ROUNDED,
+    )
 
 
 def _row(*cells: RenderableType, ratios: Sequence[int]) -> Table:
@@ -351,8 +399,11 @@ def render(snapshot: Snapshot) -> RenderableType:
         *banner,
         _row(_vehicle_panel(s), _link_panel(s), _mission_panel(s), ratios=(26, 37, 37)),
         _row(_position_panel(s), _attitude_panel(s), ratios=(1, 1)),
-        _row(Group(_command_panel(s), _motors_panel(s)),
-             Group(_mpc_panel(s), _disturbance_panel(s)), ratios=(1, 1)),
+        _row(
+            Group(_command_panel(s), _motors_panel(s)),
+            Group(_mpc_panel(s), _disturbance_panel(s)),
+            ratios=(1, 1),
+        ),
     )
 
 
@@ -373,7 +424,8 @@ def render_line(snapshot: Snapshot) -> str:
         f"err_ned_mm={_csv(tuple(x * 1e3 for x in e) if e else None, '+.1f')}",
         f"err_norm_mm={_num(norm * 1e3 if norm is not None else None, '.1f')}",
         f"thrust_N={_num(s.thrust_cmd_N, '.2f')}",
-        f"solve_ms={_num(s.solve_ms, '.2f')}/{_num(s.solve_ms_median, '.2f')}/{_num(s.solve_ms_p99, '.2f')}",
+        f"solve_ms={_num(s.solve_ms, '.2f')}/{_num(s.solve_ms_median, '.2f')}/"
+        f"{_num(s.solve_ms_p99, '.2f')}",
     ]
     if s.motor_speeds:
         top = max(s.motor_speeds)
@@ -391,11 +443,22 @@ def _csv(v: Sequence[float] | None, fmt: str = "+.3f") -> str:
 # ---------------------------------------------------------------------------- building and pacing
 
 
-def from_control(t_s: float, x: np.ndarray, ref_pos_ned_m: Sequence[float], cmd: Any, *,
-                 vehicle: Any = None, mission: str = "", progress: float = 0.0,
-                 controller: Any = None, solve_history_ms: Sequence[float] = (),
-                 deadline_misses: int = 0, mode: str = "OFFBOARD", armed: bool = True,
-                 system_status: str = "ACTIVE") -> Snapshot:
+def from_control(
+    t_s: float,
+    x: np.ndarray,
+    ref_pos_ned_m: Sequence[float],
+    cmd: Any,
+    *,
+    vehicle: Any = None,
+    mission: str = "",
+    progress: float = 0.0,
+    controller: Any = None,
+    solve_history_ms: Sequence[float] = (),
+    deadline_misses: int = 0,
+    mode: str = "OFFBOARD",
+    armed: bool = True,
+    system_status: str = "ACTIVE",
+) -> Snapshot:
     """A snapshot of an in-process control step.
 
     ``x``: the plant state (13 or 17: pos, vel, quat, rates[, rotor speeds rad/s]); ``cmd``:
@@ -406,8 +469,11 @@ def from_control(t_s: float, x: np.ndarray, ref_pos_ned_m: Sequence[float], cmd:
     x = np.asarray(x, dtype=float)
     now, med, p99 = solve_stats(solve_history_ms)
     motors = tuple(float(w) for w in x[13:17]) if len(x) >= 17 else None
-    limits = ((vehicle.omega_min_rad_s, vehicle.omega_max_rad_s) if vehicle is not None
-              else (0.0, max(motors) if motors else 1.0))
+    limits = (
+        (vehicle.omega_min_rad_s, vehicle.omega_max_rad_s)
+        if vehicle is not None
+        else (0.0, max(motors) if motors else 1.0)
+    )
     u = cmd.u if cmd is not None else None
     est = controller.estimates() if controller is not None else {}
     d_f, d_t = est.get("force_ned_N"), est.get("torque_frd_Nm")
@@ -417,20 +483,33 @@ def from_control(t_s: float, x: np.ndarray, ref_pos_ned_m: Sequence[float], cmd:
         return None if a is None else tuple(float(c) for c in a)  # type: ignore[return-value]
 
     return Snapshot(
-        mode=mode, armed=armed, system_status=system_status,
-        t_s=float(t_s), pos_ned_m=v3(x[0:3]), ref_ned_m=v3(ref_pos_ned_m),
+        mode=mode,
+        armed=armed,
+        system_status=system_status,
+        t_s=float(t_s),
+        pos_ned_m=v3(x[0:3]),
+        ref_ned_m=v3(ref_pos_ned_m),
         quat_wxyz=tuple(float(c) for c in x[6:10]),  # type: ignore[arg-type]
         thrust_cmd_N=float(u[0]) if u is not None else None,
         thrust_cmd_norm=cmd.thrust_norm if cmd is not None else None,
         rates_cmd_frd_rad_s=v3(cmd.rates_frd_rad_s if cmd is not None else None),
-        motor_cmd_rad_s=(tuple(float(w) for w in cmd.omega_cmd_rad_s)
-                         if cmd is not None and cmd.omega_cmd_rad_s is not None else None),
-        motor_speeds=motors, motor_limits=(float(limits[0]), float(limits[1])),
-        solve_ms=now, solve_ms_median=med, solve_ms_p99=p99,
+        motor_cmd_rad_s=(
+            tuple(float(w) for w in cmd.omega_cmd_rad_s)
+            if cmd is not None and cmd.omega_cmd_rad_s is not None
+            else None
+        ),
+        motor_speeds=motors,
+        motor_limits=(float(limits[0]), float(limits[1])),
+        solve_ms=now,
+        solve_ms_median=med,
+        solve_ms_p99=p99,
         solve_ms_history=tuple(float(v) for v in solve_history_ms[-200:]),
-        solve_budget_ms=period * 1e3 if period else None, deadline_misses=deadline_misses,
-        dist_force_N=v3(d_f), dist_torque_N_m=v3(d_t),
-        mission=mission, progress=float(progress),
+        solve_budget_ms=period * 1e3 if period else None,
+        deadline_misses=deadline_misses,
+        dist_force_N=v3(d_f),
+        dist_torque_N_m=v3(d_t),
+        mission=mission,
+        progress=float(progress),
         controller=controller.name if controller is not None else "",
         control_mode=str(controller.control.value) if controller is not None else "",
     )

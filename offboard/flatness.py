@@ -78,12 +78,14 @@ def choose_construction(b3: np.ndarray, yaw: np.ndarray) -> str:
 def _vee_rate(Ra: np.ndarray, Rm: np.ndarray, Rp: np.ndarray, h: float) -> np.ndarray:
     """Body rate at the middle sample from R at -h, 0, +h: vee(R^T R')."""
     W = np.einsum("nji,njk->nik", Ra, (Rp - Rm) / (2 * h))
-    return 0.5 * np.stack([W[:, 2, 1] - W[:, 1, 2], W[:, 0, 2] - W[:, 2, 0],
-                           W[:, 1, 0] - W[:, 0, 1]], axis=1)
+    return 0.5 * np.stack(
+        [W[:, 2, 1] - W[:, 1, 2], W[:, 0, 2] - W[:, 2, 0], W[:, 1, 0] - W[:, 0, 1]], axis=1
+    )
 
 
-def flat_reference(ref: Reference, ts: np.ndarray, p: VehicleParams,
-                   construction: str | None = None) -> tuple[FlatRef, str]:
+def flat_reference(
+    ref: Reference, ts: np.ndarray, p: VehicleParams, construction: str | None = None
+) -> tuple[FlatRef, str]:
     ts = np.asarray(ts, dtype=float)
     n = len(ts)
     offs = np.array([-2, -1, 0, 1, 2]) * H_FD

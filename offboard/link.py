@@ -88,7 +88,9 @@ class LinkStats:
     rx_by_type: dict = field(default_factory=dict)
     bad_frames: int = 0  # total of bad_by_kind
     bad_by_kind: dict = field(default_factory=dict)  # codec kinds: garbage, bad_crc, truncated, ...
-    rejected: dict = field(default_factory=dict)  # decoded but refused: foreign_source, non_finite, ...
+    rejected: dict = field(
+        default_factory=dict
+    )  # decoded but refused: foreign_source, non_finite, ...
     lost: int = 0  # sequence gaps of the vehicle's messages
     stale: int = 0  # samples older than (or as old as) the newest of their kind
     reboots: int = 0
@@ -147,7 +149,9 @@ class ClientLink:
         return self.pack(M.MAVLink_command_long_message(*self.target, command, 0, *p))
 
     def set_mode(self, main: int, sub: int) -> bytes:
-        base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (M.MAV_MODE_FLAG_SAFETY_ARMED if self.vehicle.armed else 0)
+        base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
+            M.MAV_MODE_FLAG_SAFETY_ARMED if self.vehicle.armed else 0
+        )
         return self.command_long(M.MAV_CMD_DO_SET_MODE, base, main, sub)
 
     def param_read(self, name: str) -> bytes:
@@ -157,13 +161,24 @@ class ClientLink:
         return self.command_long(M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
 
     def rates_setpoint(self, t_ms: int, thrust_norm: float, rates) -> bytes:
-        return self.pack(M.MAVLink_set_attitude_target_message(
-            t_ms & 0xFFFFFFFF, *self.target, 0x80, [1.0, 0.0, 0.0, 0.0],
-            float(rates[0]), float(rates[1]), float(rates[2]), float(thrust_norm)))
+        return self.pack(
+            M.MAVLink_set_attitude_target_message(
+                t_ms & 0xFFFFFFFF,
+                *self.target,
+                0x80,
+                [1.0, 0.0, 0.0, 0.0],
+                float(rates[0]),
+                float(rates[1]),
+                float(rates[2]),
+                float(thrust_norm),
+            )
+        )
 
     def motors_setpoint(self, t_us: int, u) -> bytes:
         controls = [float(v) for v in u] + [0.0] * (8 - len(u))
-        return self.pack(M.MAVLink_set_actuator_control_target_message(t_us, 0, *self.target, controls))
+        return self.pack(
+            M.MAVLink_set_actuator_control_target_message(t_us, 0, *self.target, controls)
+        )
 
     # -- in ------------------------------------------------------------------------
     def receive(self, data: bytes, wall_s: float) -> list:
@@ -205,7 +220,11 @@ class ClientLink:
         if t == "HEARTBEAT":
             v.sysid, v.compid = src
             v.mav_type, v.autopilot = m.type, m.autopilot
-            v.base_mode, v.custom_mode, v.system_status = m.base_mode, m.custom_mode, m.system_status
+            v.base_mode, v.custom_mode, v.system_status = (
+                m.base_mode,
+                m.custom_mode,
+                m.system_status,
+            )
             v.heartbeat_wall_s = wall_s
         elif t == "ATTITUDE_QUATERNION":
             q = (m.q1, m.q2, m.q3, m.q4)
@@ -238,7 +257,9 @@ class ClientLink:
                 return self._reject("wrong_target")
             self.acks[m.command] = (m.result, wall_s)
         elif t == "PARAM_VALUE":
-            name = m.param_id if isinstance(m.param_id, str) else m.param_id.decode(errors="replace")
+            name = (
+                m.param_id if isinstance(m.param_id, str) else m.param_id.decode(errors="replace")
+            )
             name = name.rstrip("\x00")
             val = m.param_value
             if m.param_type == M.MAV_PARAM_TYPE_INT32:  # PX4: bytewise in the float
@@ -261,8 +282,10 @@ class ClientLink:
         (``simbridge.model.thrust_curve.ThrustCurve``); None before one came."""
         if self.motor_pwm is None:
             return None
-        return tuple(curve.rotor_speed(min(1.0, max(0.0, (pwm - 1000) / 1000.0))) if pwm >= 1000 else 0.0
-                     for pwm in self.motor_pwm)
+        return tuple(
+            curve.rotor_speed(min(1.0, max(0.0, (pwm - 1000) / 1000.0))) if pwm >= 1000 else 0.0
+            for pwm in self.motor_pwm
+        )
 
     def _fresh(self, last_ms: int | None, t_ms: int) -> bool:
         """Reject stale samples; detect a vehicle reboot (its clock restarts): the client-state

@@ -72,11 +72,22 @@ class LiveDashboard:
             self._proc.join(1.0)
 
 
-STATUS_NAMES = {0: "UNINIT", 1: "BOOT", 2: "CALIBRATING", 3: "STANDBY", 4: "ACTIVE", 5: "CRITICAL",
-                6: "EMERGENCY", 7: "POWEROFF", 8: "TERMINATION"}
+STATUS_NAMES = {
+    0: "UNINIT",
+    1: "BOOT",
+    2: "CALIBRATING",
+    3: "STANDBY",
+    4: "ACTIVE",
+    5: "CRITICAL",
+    6: "EMERGENCY",
+    7: "POWEROFF",
+    8: "TERMINATION",
+}
 
 
-def link_snapshot(link, *, rates_hz: dict | None = None, now: float | None = None, **kw) -> db.Snapshot:
+def link_snapshot(
+    link, *, rates_hz: dict | None = None, now: float | None = None, **kw
+) -> db.Snapshot:
     """Vehicle and link fields of a snapshot from what a ClientLink knows."""
     v = link.vehicle
     now = time.monotonic() if now is None else now
@@ -86,15 +97,21 @@ def link_snapshot(link, *, rates_hz: dict | None = None, now: float | None = Non
         failsafe = texts[-1] if texts else "CRITICAL"
     st = link.state()
     fields = dict(
-        mode=v.mode if v.heartbeat_wall_s is not None else "NO HEARTBEAT", armed=v.armed,
-        system_status=STATUS_NAMES.get(v.system_status, str(v.system_status)), failsafe=failsafe,
-        stream_rates_hz=rates_hz or {}, packets_lost=link.stats.lost,
+        mode=v.mode if v.heartbeat_wall_s is not None else "NO HEARTBEAT",
+        armed=v.armed,
+        system_status=STATUS_NAMES.get(v.system_status, str(v.system_status)),
+        failsafe=failsafe,
+        stream_rates_hz=rates_hz or {},
+        packets_lost=link.stats.lost,
         heartbeat_age_s=(now - v.heartbeat_wall_s) if v.heartbeat_wall_s is not None else math.inf,
     )
     if st is not None and "pos_ned_m" not in kw:
         t, x = st
-        fields.update(t_s=t, pos_ned_m=tuple(float(c) for c in x[0:3]),
-                      quat_wxyz=tuple(float(c) for c in x[6:10]))
+        fields.update(
+            t_s=t,
+            pos_ned_m=tuple(float(c) for c in x[0:3]),
+            quat_wxyz=tuple(float(c) for c in x[6:10]),
+        )
     fields.update(kw)
     return db.Snapshot(**fields)
 
@@ -141,12 +158,23 @@ def monitor(url: str, duration_s: float | None = None, dash: LiveDashboard | Non
             for d in tr.recv(0.05):
                 link.receive(d, now)
             if now >= next_hb and tr.peer is not None:
-                tr.send(link.pack(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0,
-                                                               M.MAV_STATE_ACTIVE, 3)))
+                tr.send(
+                    link.pack(
+                        M.MAVLink_heartbeat_message(
+                            M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE, 3
+                        )
+                    )
+                )
                 next_hb = now + 1.0
             if dash.due():
-                dash.push(link_snapshot(link, rates_hz=meter.update(link.stats.rx_by_type, now), now=now,
-                                        controller="monitor (read-only)"))
+                dash.push(
+                    link_snapshot(
+                        link,
+                        rates_hz=meter.update(link.stats.rx_by_type, now),
+                        now=now,
+                        controller="monitor (read-only)",
+                    )
+                )
     except KeyboardInterrupt:
         pass
     finally:

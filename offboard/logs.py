@@ -5,7 +5,8 @@ Columns (units and frames in the names; world NED, body FRD, quaternion w, x, y,
 =================================  ===================================================
 ``t_s``                            mission time (s); negative during take-off
 ``phase``                          ``takeoff`` or ``mission``
-``pos_n_m, pos_e_m, pos_d_m``      position (the vehicle's true state at the control step in-process)
+``pos_n_m, pos_e_m, pos_d_m``      position (the vehicle's true state at the control step
+                                   in-process)
 ``vel_n_m_s, vel_e_m_s, vel_d_m_s`` velocity
 ``q_w, q_x, q_y, q_z``             attitude
 ``p_rad_s, q_rad_s, r_rad_s``      body rates
@@ -30,13 +31,45 @@ from pathlib import Path
 
 import numpy as np
 
-COLUMNS = (
-    ["t_s", "phase", "pos_n_m", "pos_e_m", "pos_d_m", "vel_n_m_s", "vel_e_m_s", "vel_d_m_s",
-     "q_w", "q_x", "q_y", "q_z", "p_rad_s", "q_rad_s", "r_rad_s",
-     "ref_n_m", "ref_e_m", "ref_d_m", "ref_vn_m_s", "ref_ve_m_s", "ref_vd_m_s", "ref_yaw_rad",
-     "u1", "u2", "u3", "u4", "motor1_rad_s", "motor2_rad_s", "motor3_rad_s", "motor4_rad_s",
-     "thrust_norm", "rate_sp_p", "rate_sp_q", "rate_sp_r", "solve_ms", "saturated", "status"]
-)
+COLUMNS = [
+    "t_s",
+    "phase",
+    "pos_n_m",
+    "pos_e_m",
+    "pos_d_m",
+    "vel_n_m_s",
+    "vel_e_m_s",
+    "vel_d_m_s",
+    "q_w",
+    "q_x",
+    "q_y",
+    "q_z",
+    "p_rad_s",
+    "q_rad_s",
+    "r_rad_s",
+    "ref_n_m",
+    "ref_e_m",
+    "ref_d_m",
+    "ref_vn_m_s",
+    "ref_ve_m_s",
+    "ref_vd_m_s",
+    "ref_yaw_rad",
+    "u1",
+    "u2",
+    "u3",
+    "u4",
+    "motor1_rad_s",
+    "motor2_rad_s",
+    "motor3_rad_s",
+    "motor4_rad_s",
+    "thrust_norm",
+    "rate_sp_p",
+    "rate_sp_q",
+    "rate_sp_r",
+    "solve_ms",
+    "saturated",
+    "status",
+]
 
 
 def _f(v) -> str:
@@ -44,8 +77,15 @@ def _f(v) -> str:
 
 
 def record_row(t_s: float, phase: str, x: np.ndarray, ref, cmd) -> list[str]:
-    row = [_f(t_s), phase, *(_f(v) for v in x[0:13]), *(_f(v) for v in ref.pos), *(_f(v) for v in ref.vel),
-           _f(ref.yaw_rad), *(_f(v) for v in cmd.u)]
+    row = [
+        _f(t_s),
+        phase,
+        *(_f(v) for v in x[0:13]),
+        *(_f(v) for v in ref.pos),
+        *(_f(v) for v in ref.vel),
+        _f(ref.yaw_rad),
+        *(_f(v) for v in cmd.u),
+    ]
     if cmd.omega_cmd_rad_s is not None:
         row += [_f(v) for v in cmd.omega_cmd_rad_s] + ["", "", "", ""]
     else:
@@ -64,7 +104,10 @@ def write_csv(path: Path, rows: list[list[str]]) -> None:
 
 def write_flight_csv(path: Path, flight) -> None:
     """CSV of an in-process flight flown with ``keep_records=True``."""
-    rows = [record_row(r.t_s, "mission" if r.t_s >= 0 else "takeoff", r.x, r.ref, r.cmd) for r in flight.records]
+    rows = [
+        record_row(r.t_s, "mission" if r.t_s >= 0 else "takeoff", r.x, r.ref, r.cmd)
+        for r in flight.records
+    ]
     write_csv(Path(path), rows)
 
 

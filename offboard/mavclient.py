@@ -170,10 +170,16 @@ class EmbeddedSim:
         signing_key: bytes | None = None,
     ):
         try:
-            self.sim = spawn(*extra, api_port=api_port, vehicle=vehicle, disturbance=disturbance,
-                             seed=seed, lockstep=lockstep,
-                             speed_factor=None if lockstep else speed_factor,
-                             signing_key=signing_key)
+            self.sim = spawn(
+                *extra,
+                api_port=api_port,
+                vehicle=vehicle,
+                disturbance=disturbance,
+                seed=seed,
+                lockstep=lockstep,
+                speed_factor=None if lockstep else speed_factor,
+                signing_key=signing_key,
+            )
         except SpawnError as e:
             raise FlightError(f"embedded simbridge did not start: {e}") from None
 

@@ -152,17 +152,26 @@ class Mission(Reference):
         T = self.ramp_in_s
         if T > 0 and t_s < T:
             u = max(t_s, 0.0) / T
-            sv = [T * (2.5 * u**4 - 3 * u**5 + u**6), 10 * u**3 - 15 * u**4 + 6 * u**5,
-                  (30 * u**2 - 60 * u**3 + 30 * u**4) / T, (60 * u - 180 * u**2 + 120 * u**3) / T**2,
-                  (60 - 360 * u + 360 * u**2) / T**3]
+            sv = [
+                T * (2.5 * u**4 - 3 * u**5 + u**6),
+                10 * u**3 - 15 * u**4 + 6 * u**5,
+                (30 * u**2 - 60 * u**3 + 30 * u**4) / T,
+                (60 * u - 180 * u**2 + 120 * u**3) / T**2,
+                (60 - 360 * u + 360 * u**2) / T**3,
+            ]
         else:
             sv = [t_s - T / 2, 1.0, 0.0, 0.0, 0.0]
         out = np.empty((5, 3))
         for i, a in enumerate(self.axes):
             f0, f1, f2, f3, f4 = a.derivs(sv[0])
             _, s1, s2, s3, s4 = sv
-            out[:, i] = (f0, f1 * s1, f2 * s1**2 + f1 * s2, f3 * s1**3 + 3 * f2 * s1 * s2 + f1 * s3,
-                         f4 * s1**4 + 6 * f3 * s1**2 * s2 + f2 * (3 * s2**2 + 4 * s1 * s3) + f1 * s4)
+            out[:, i] = (
+                f0,
+                f1 * s1,
+                f2 * s1**2 + f1 * s2,
+                f3 * s1**3 + 3 * f2 * s1 * s2 + f1 * s3,
+                f4 * s1**4 + 6 * f3 * s1**2 * s2 + f2 * (3 * s2**2 + 4 * s1 * s3) + f1 * s4,
+            )
         return RefPoint(out[0], out[1], out[2], out[3], out[4], self.yaw_rad)
 
     def pos_vel(self, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -254,8 +263,11 @@ def parse_mission(r: Reader) -> Mission:
         kind=kind,
     )
     if kind == "harmonic":
-        m = Mission(**common, axes=tuple(_axis(tr.sub(a, {})) for a in AXES),
-                    ramp_in_s=tr.number("ramp_in_s", 0.0, ge=0.0))
+        m = Mission(
+            **common,
+            axes=tuple(_axis(tr.sub(a, {})) for a in AXES),
+            ramp_in_s=tr.number("ramp_in_s", 0.0, ge=0.0),
+        )
     else:
         steps = []
         for sr in tr.items("steps"):

@@ -119,12 +119,17 @@ class RigidBody:
         tx = G[1][0] * w2[0] + G[1][1] * w2[1] + G[1][2] * w2[2] + G[1][3] * w2[3]
         ty = G[2][0] * w2[0] + G[2][1] * w2[1] + G[2][2] * w2[2] + G[2][3] * w2[3]
         tz = G[3][0] * w2[0] + G[3][1] * w2[1] + G[3][2] * w2[2] + G[3][3] * w2[3]
-        wr = (s[0] * rotor_rad_s[0] + s[1] * rotor_rad_s[1] + s[2] * rotor_rad_s[2]
-              + s[3] * rotor_rad_s[3])
+        wr = (
+            s[0] * rotor_rad_s[0]
+            + s[1] * rotor_rad_s[1]
+            + s[2] * rotor_rad_s[2]
+            + s[3] * rotor_rad_s[3]
+        )
         return T, tx, ty, tz, wr
 
-    def step(self, x: np.ndarray, omega_cmd, f_ext_ned=(0.0, 0.0, 0.0),
-             tau_ext_frd=(0.0, 0.0, 0.0)) -> np.ndarray:
+    def step(
+        self, x: np.ndarray, omega_cmd, f_ext_ned=(0.0, 0.0, 0.0), tau_ext_frd=(0.0, 0.0, 0.0)
+    ) -> np.ndarray:
         """One RK4 step of dt_s, rotor command and external wrench held constant."""
         p = self.params
         dt = self.dt_s

@@ -53,8 +53,11 @@ BOUND_STYLE = {"color": "tab:red", "linestyle": "--", "linewidth": 1.0}
 REF_COLUMNS = ("ref_n_m", "ref_e_m", "ref_d_m")
 REQUIRED = ("t_s", "pos_n_m", "pos_e_m", "pos_d_m", *REF_COLUMNS)
 OUT_COLUMNS = ("out1_rad_s", "out2_rad_s", "out3_rad_s", "out4_rad_s")
-_CONV_NAME = {"wrench": "wrench: T, tau", "paper": "the paper's u: T, tau_x/l, tau_y/l, tau_z",
-              "rates": "rates interface: T, p, q, r"}
+_CONV_NAME = {
+    "wrench": "wrench: T, tau",
+    "paper": "the paper's u: T, tau_x/l, tau_y/l, tau_z",
+    "rates": "rates interface: T, p, q, r",
+}
 
 
 class PlotError(ValueError):
@@ -70,7 +73,9 @@ def is_rates_log(columns: Mapping[str, np.ndarray]) -> bool:
     return tn is not None and bool(np.any(np.isfinite(tn)))
 
 
-def input_convention(columns: Mapping[str, np.ndarray], vehicle: VehicleParams | None = None) -> str:
+def input_convention(
+    columns: Mapping[str, np.ndarray], vehicle: VehicleParams | None = None
+) -> str:
     """What the log's u1..u4 are: ``rates`` (T N, p, q, r rad/s), ``wrench``
     (T N, tau_x, tau_y, tau_z N m; the tracking controller) or ``paper`` (T, tau_x/l, tau_y/l
     N, tau_z N m; the paper's eq. (8) scaling).
@@ -107,8 +112,13 @@ class InputSpec:
     upper: tuple[float | None, ...]
 
 
-def input_spec(convention: str, vehicle: VehicleParams | None = None, *,
-               rate_limit_rad_s: float | None = None, thrust_min: float = 0.0) -> InputSpec:
+def input_spec(
+    convention: str,
+    vehicle: VehicleParams | None = None,
+    *,
+    rate_limit_rad_s: float | None = None,
+    thrust_min: float = 0.0,
+) -> InputSpec:
     """Bounds from ``vehicle.wrench_bounds()`` (the box of eqs. (22)-(24); /l on u2, u3 for
     ``paper``); for ``rates`` thrust in [thrust_min, 1] x T_max and rates within
     +-``rate_limit_rad_s`` (the controller's config; unknown if None)."""
@@ -120,8 +130,13 @@ def input_spec(convention: str, vehicle: VehicleParams | None = None, *,
         if rate_limit_rad_s is not None:
             for i in (1, 2, 3):
                 lo[i], hi[i] = -rate_limit_rad_s, rate_limit_rad_s
-        return InputSpec("rates", ("u1 = T", "u2 = p", "u3 = q", "u4 = r"),
-                         ("N", "rad/s", "rad/s", "rad/s"), tuple(lo), tuple(hi))
+        return InputSpec(
+            "rates",
+            ("u1 = T", "u2 = p", "u3 = q", "u4 = r"),
+            ("N", "rad/s", "rad/s", "rad/s"),
+            tuple(lo),
+            tuple(hi),
+        )
     if convention == "wrench":
         labels = ("u1 = T", "u2 = tau_x", "u3 = tau_y", "u4 = tau_z")
         units = ("N", "N m", "N m", "N m")
@@ -136,8 +151,9 @@ def input_spec(convention: str, vehicle: VehicleParams | None = None, *,
     if convention == "paper":
         lo_a[1:3] /= vehicle.arm_length_m
         hi_a[1:3] /= vehicle.arm_length_m
-    return InputSpec(convention, labels, units,
-                     tuple(float(v) for v in lo_a), tuple(float(v) for v in hi_a))
+    return InputSpec(
+        convention, labels, units, tuple(float(v) for v in lo_a), tuple(float(v) for v in hi_a)
+    )
 
 
 # ---------------------------------------------------------------------------- in-process flights
@@ -148,8 +164,10 @@ def columns_from_records(records: Sequence[Any]) -> dict[str, np.ndarray]:
     ``flight.records`` (``fly_inprocess(..., keep_records=True)``), without the file."""
     from offboard.logs import COLUMNS, record_row
 
-    rows = [record_row(r.t_s, "mission" if r.t_s >= 0 else "takeoff", r.x, r.ref, r.cmd)
-            for r in records]
+    rows = [
+        record_row(r.t_s, "mission" if r.t_s >= 0 else "takeoff", r.x, r.ref, r.cmd)
+        for r in records
+    ]
     out: dict[str, np.ndarray] = {}
     for i, name in enumerate(COLUMNS):
         col = [row[i] for row in rows]
@@ -166,11 +184,14 @@ def columns_from_records(records: Sequence[Any]) -> dict[str, np.ndarray]:
 def has_reference(columns: Mapping[str, np.ndarray]) -> bool:
     """Any finite reference position (a tlog read without its mission has none)."""
     return all(c in columns for c in REF_COLUMNS) and any(
-        bool(np.any(np.isfinite(columns[c]))) for c in REF_COLUMNS)
+        bool(np.any(np.isfinite(columns[c]))) for c in REF_COLUMNS
+    )
 
 
-NO_REFERENCE = ("the log has no reference (a .tlog carries none: give the mission flown, "
-                "e.g. plot_flight.py --mission NAME, or plot the CSV log)")
+NO_REFERENCE = (
+    "the log has no reference (a .tlog carries none: give the mission flown, "
+    "e.g. plot_flight.py --mission NAME, or plot the CSV log)"
+)
 
 
 def unavailable(columns: Mapping[str, np.ndarray]) -> dict[str, str]:
@@ -268,8 +289,13 @@ def _padded(lo: float, hi: float, frac: float = 0.06) -> tuple[float, float]:
     return lo - pad, hi + pad
 
 
-def _bounded_figure(t: np.ndarray, mission: np.ndarray, rows: Sequence[_Row], title: str,
-                    xlabel: str = "mission time (s)") -> Figure:
+def _bounded_figure(
+    t: np.ndarray,
+    mission: np.ndarray,
+    rows: Sequence[_Row],
+    title: str,
+    xlabel: str = "mission time (s)",
+) -> Figure:
     """One row per signal; with any bound known, a left column against the bounds and a
     right column zoomed on the signal over the mission phase (the take-off, shaded, may
     leave that scale)."""
@@ -319,8 +345,17 @@ def _bounded_figure(t: np.ndarray, mission: np.ndarray, rows: Sequence[_Row], ti
         axes[0, 1].set_xlim(float(np.min(t[mission])), float(np.max(t[mission])))
     if (~mission).any() and mission.any():
         t_to = 0.5 * (float(np.min(t)) + float(np.min(t[mission])))
-        axes[0, 0].text(t_to, 0.72, "take-off", transform=axes[0, 0].get_xaxis_transform(),
-                        rotation=90, ha="center", va="center", fontsize=7, color="0.35")
+        axes[0, 0].text(
+            t_to,
+            0.72,
+            "take-off",
+            transform=axes[0, 0].get_xaxis_transform(),
+            rotation=90,
+            ha="center",
+            va="center",
+            fontsize=7,
+            color="0.35",
+        )
     fig.suptitle(title, fontsize=11)
     return fig
 
@@ -341,13 +376,26 @@ def path_figure(columns: Mapping[str, np.ndarray], title: str = "") -> Figure:
         # the reference wide and pale underneath, so a path within millimetres still shows both
         ax.plot(re[m], rn[m], rup[m], color="tab:red", lw=4.0, alpha=0.3, label="reference")
     offb = _time_label(columns) != "mission time (s)"
-    ax.plot(e[m], n[m], up[m], color="tab:blue", lw=1.1, label="flown (OFFBOARD)" if offb else "flown (mission)")
+    ax.plot(
+        e[m],
+        n[m],
+        up[m],
+        color="tab:blue",
+        lw=1.1,
+        label="flown (OFFBOARD)" if offb else "flown (mission)",
+    )
     if (~m).any():
         ax.plot(e[~m], n[~m], up[~m], ":", color="0.5", lw=1.0, label="take-off")
     if m.any():
         i0, i1 = np.nonzero(m)[0][[0, -1]]
-        ax.scatter([e[i0]], [n[i0]], [up[i0]], color="tab:green", s=25,
-                   label="first command" if offb else "mission start")
+        ax.scatter(
+            [e[i0]],
+            [n[i0]],
+            [up[i0]],
+            color="tab:green",
+            s=25,
+            label="first command" if offb else "mission start",
+        )
         ax.scatter([e[i1]], [n[i1]], [up[i1]], color="black", marker="x", s=30, label="end")
     ax.set_xlabel("East (m)")
     ax.set_ylabel("North (m)")
@@ -393,8 +441,14 @@ def error_figure(columns: Mapping[str, np.ndarray], title: str = "") -> Figure:
         ax.axhline(0.0, color="0.5", lw=0.6)
         ax.set_ylabel(f"{name} ({unit})", fontsize=9)
         ax.grid(True, alpha=0.3)
-        ax.set_title(f"RMSE {rmse * scale:.3g} {unit}, max {np.nanmax(np.abs(y)) * scale:.3g} {unit}"
-                     if len(y) else "", loc="right", fontsize=8, color="0.25")
+        ax.set_title(
+            f"RMSE {rmse * scale:.3g} {unit}, max {np.nanmax(np.abs(y)) * scale:.3g} {unit}"
+            if len(y)
+            else "",
+            loc="right",
+            fontsize=8,
+            color="0.25",
+        )
     axes[-1].set_xlabel("mission time (s)")
     fig.suptitle(title or "tracking error (position - reference, NED)", fontsize=11)
     return fig
@@ -403,22 +457,40 @@ def error_figure(columns: Mapping[str, np.ndarray], title: str = "") -> Figure:
 def effort_figure(columns: Mapping[str, np.ndarray], spec: InputSpec, title: str = "") -> Figure:
     """u1..u4 (zero-order held, as applied) with the bounds of ``spec``."""
     _check(columns)
-    rows = [_Row(spec.labels[i], spec.units[i], np.asarray(columns[f"u{i + 1}"], dtype=float),
-                 spec.lower[i], spec.upper[i]) for i in range(4)]
-    return _bounded_figure(columns["t_s"], _mission_mask(columns), rows,
-                           title or f"control effort u1..u4 ({_CONV_NAME[spec.convention]})",
-                           xlabel=_time_label(columns))
+    rows = [
+        _Row(
+            spec.labels[i],
+            spec.units[i],
+            np.asarray(columns[f"u{i + 1}"], dtype=float),
+            spec.lower[i],
+            spec.upper[i],
+        )
+        for i in range(4)
+    ]
+    return _bounded_figure(
+        columns["t_s"],
+        _mission_mask(columns),
+        rows,
+        title or f"control effort u1..u4 ({_CONV_NAME[spec.convention]})",
+        xlabel=_time_label(columns),
+    )
 
 
-def motors_figure(columns: Mapping[str, np.ndarray], vehicle: VehicleParams | None = None,
-                  title: str = "", *, rate_limit_rad_s: float | None = None,
-                  thrust_min: float = 0.0) -> Figure:
+def motors_figure(
+    columns: Mapping[str, np.ndarray],
+    vehicle: VehicleParams | None = None,
+    title: str = "",
+    *,
+    rate_limit_rad_s: float | None = None,
+    thrust_min: float = 0.0,
+) -> Figure:
     """Rotor speed commands with W_min, W_max; rates logs: thrust_norm and rate setpoints."""
     _check(columns)
     t, m = columns["t_s"], _mission_mask(columns)
     motor_cols = [f"motor{i}_rad_s" for i in range(1, 5)]
     has_motors = all(c in columns for c in motor_cols) and any(
-        np.any(np.isfinite(columns[c])) for c in motor_cols)
+        np.any(np.isfinite(columns[c])) for c in motor_cols
+    )
     if has_motors:
         lo = vehicle.omega_min_rad_s if vehicle is not None else None
         hi = vehicle.omega_max_rad_s if vehicle is not None else None
@@ -426,33 +498,73 @@ def motors_figure(columns: Mapping[str, np.ndarray], vehicle: VehicleParams | No
         rows = []
         for i, c in enumerate(motor_cols, start=1):
             out = columns.get(OUT_COLUMNS[i - 1])
-            extra = ((f"W{i} vehicle output (SERVO_OUTPUT_RAW)", np.asarray(out, dtype=float), "-"),) \
-                if out is not None and np.any(np.isfinite(out)) else ()
-            rows.append(_Row(f"W{i}", "rad/s", np.asarray(columns[c], dtype=float), lo, hi,
-                             extra=extra, ref_line=hover))
-        return _bounded_figure(t, m, rows, title or "motor angular velocity commands",
-                               xlabel=_time_label(columns))
+            extra = (
+                ((f"W{i} vehicle output (SERVO_OUTPUT_RAW)", np.asarray(out, dtype=float), "-"),)
+                if out is not None and np.any(np.isfinite(out))
+                else ()
+            )
+            rows.append(
+                _Row(
+                    f"W{i}",
+                    "rad/s",
+                    np.asarray(columns[c], dtype=float),
+                    lo,
+                    hi,
+                    extra=extra,
+                    ref_line=hover,
+                )
+            )
+        return _bounded_figure(
+            t, m, rows, title or "motor angular velocity commands", xlabel=_time_label(columns)
+        )
     if not is_rates_log(columns):
         raise PlotError("log has neither motor commands nor thrust_norm")
     hover_n = ("hover", vehicle.hover_thrust_normalized) if vehicle is not None else None
-    rows = [_Row("thrust_norm", "0..1", np.asarray(columns["thrust_norm"], dtype=float),
-                 thrust_min, 1.0, ref_line=hover_n)]
-    for ax_name, sp, meas in (("p", "rate_sp_p", "p_rad_s"), ("q", "rate_sp_q", "q_rad_s"),
-                              ("r", "rate_sp_r", "r_rad_s")):
+    rows = [
+        _Row(
+            "thrust_norm",
+            "0..1",
+            np.asarray(columns["thrust_norm"], dtype=float),
+            thrust_min,
+            1.0,
+            ref_line=hover_n,
+        )
+    ]
+    for ax_name, sp, meas in (
+        ("p", "rate_sp_p", "p_rad_s"),
+        ("q", "rate_sp_q", "q_rad_s"),
+        ("r", "rate_sp_r", "r_rad_s"),
+    ):
         extra = ((f"{ax_name} measured", columns[meas], "-"),) if meas in columns else ()
         rl = rate_limit_rad_s
-        rows.append(_Row(f"{ax_name} setpoint", "rad/s", np.asarray(columns[sp], dtype=float),
-                         -rl if rl is not None else None, rl, extra=extra))
+        rows.append(
+            _Row(
+                f"{ax_name} setpoint",
+                "rad/s",
+                np.asarray(columns[sp], dtype=float),
+                -rl if rl is not None else None,
+                rl,
+                extra=extra,
+            )
+        )
     return _bounded_figure(
-        t, m, rows,
+        t,
+        m,
+        rows,
         title or "rates interface: no motor commands in the log; thrust and body-rate setpoints",
-        xlabel=_time_label(columns))
+        xlabel=_time_label(columns),
+    )
 
 
-def flight_figures(columns: Mapping[str, np.ndarray], vehicle: VehicleParams | None = None,
-                   title: str = "", *, convention: str | None = None,
-                   rate_limit_rad_s: float | None = None, thrust_min: float = 0.0,
-                   ) -> dict[str, Figure]:
+def flight_figures(
+    columns: Mapping[str, np.ndarray],
+    vehicle: VehicleParams | None = None,
+    title: str = "",
+    *,
+    convention: str | None = None,
+    rate_limit_rad_s: float | None = None,
+    thrust_min: float = 0.0,
+) -> dict[str, Figure]:
     """The flight figures by name (``FLIGHT_FIGURES``, less ``unavailable(columns)``), unsaved."""
     _check(columns)
     conv = convention or input_convention(columns, vehicle)
@@ -465,23 +577,35 @@ def flight_figures(columns: Mapping[str, np.ndarray], vehicle: VehicleParams | N
         err = np.stack([columns[f"pos_{a}_m"][m] - columns[f"ref_{a}_m"][m] for a in "ned"])
         rmse = float(np.sqrt(np.nanmean(np.sum(err**2, axis=0)))) if err.shape[1] else float("nan")
         s, u = _length_unit(rmse * 3)
-        figs["path3d"] = path_figure(columns, f"{pre}3-D path vs reference (RMSE |e| {rmse * s:.3g} {u})")
+        figs["path3d"] = path_figure(
+            columns, f"{pre}3-D path vs reference (RMSE |e| {rmse * s:.3g} {u})"
+        )
         figs["error"] = error_figure(columns, f"{pre}tracking error (position - reference, NED)")
     else:
         figs["path3d"] = path_figure(columns, f"{pre}3-D path")
     return figs | {
         "effort": effort_figure(columns, spec, f"{pre}control effort u1..u4 ({_CONV_NAME[conv]})"),
         "motors": motors_figure(
-            columns, vehicle,
+            columns,
+            vehicle,
             f"{pre}{rates_title}" if conv == "rates" else f"{pre}motor angular velocity commands",
-            rate_limit_rad_s=rate_limit_rad_s, thrust_min=thrust_min),
+            rate_limit_rad_s=rate_limit_rad_s,
+            thrust_min=thrust_min,
+        ),
     }
 
 
-def plot_flight(columns: Mapping[str, np.ndarray], out_dir: Path, vehicle: VehicleParams | None = None,
-                title: str = "", *, convention: str | None = None,
-                rate_limit_rad_s: float | None = None, thrust_min: float = 0.0,
-                dpi: int = 100) -> list[Path]:
+def plot_flight(
+    columns: Mapping[str, np.ndarray],
+    out_dir: Path,
+    vehicle: VehicleParams | None = None,
+    title: str = "",
+    *,
+    convention: str | None = None,
+    rate_limit_rad_s: float | None = None,
+    thrust_min: float = 0.0,
+    dpi: int = 100,
+) -> list[Path]:
     """Write path3d.png, error.png, effort.png, motors.png into ``out_dir``; their paths
     (without error.png for a log with no reference: see ``unavailable``).
 
@@ -490,8 +614,14 @@ def plot_flight(columns: Mapping[str, np.ndarray], out_dir: Path, vehicle: Vehic
     ``rate_limit_rad_s`` and ``thrust_min`` are the rates-interface limits of the controller
     (``TrackingMPC.rate_lim``, ``.thr_min``). Raises ``PlotError`` for a file that is not a log.
     """
-    figs = flight_figures(columns, vehicle, title, convention=convention,
-                          rate_limit_rad_s=rate_limit_rad_s, thrust_min=thrust_min)
+    figs = flight_figures(
+        columns,
+        vehicle,
+        title,
+        convention=convention,
+        rate_limit_rad_s=rate_limit_rad_s,
+        thrust_min=thrust_min,
+    )
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = []
@@ -560,8 +690,18 @@ def campaign_groups(rows: Sequence[Mapping[str, Any]]) -> list[BarGroup]:
     for (d, m, c), runs in acc.items():
         vals = np.array([v for ok, v in runs if ok and math.isfinite(v)])
         if len(vals):
-            out.append(BarGroup(d, m, c, len(runs), len(vals), float(vals.mean()),
-                                float(vals.min()), float(vals.max())))
+            out.append(
+                BarGroup(
+                    d,
+                    m,
+                    c,
+                    len(runs),
+                    len(vals),
+                    float(vals.mean()),
+                    float(vals.min()),
+                    float(vals.max()),
+                )
+            )
         else:
             nan = float("nan")
             out.append(BarGroup(d, m, c, len(runs), 0, nan, nan, nan))
@@ -600,20 +740,38 @@ def campaign_figure(rows: Sequence[Mapping[str, Any]], title: str = "") -> Figur
                     continue
                 x = mi + (ci - (len(ctrls) - 1) / 2) * width
                 if g.completed == 0:
-                    ax.text(x, 0.02, "aborted", transform=ax.get_xaxis_transform(), rotation=90,
-                            ha="center", va="bottom", fontsize=7, color="tab:red")
+                    ax.text(
+                        x,
+                        0.02,
+                        "aborted",
+                        transform=ax.get_xaxis_transform(),
+                        rotation=90,
+                        ha="center",
+                        va="bottom",
+                        fontsize=7,
+                        color="tab:red",
+                    )
                     continue
                 xs.append(x)
                 hs.append(g.mean_m * 1e3)
                 # identical runs: the mean can round below the min by an ulp
                 lo.append(max(0.0, (g.mean_m - g.min_m) * 1e3))
                 hi.append(max(0.0, (g.max_m - g.mean_m) * 1e3))
-                labels.append(_fmt_mm(g.mean_m * 1e3) + ("" if g.completed == g.runs else
-                                                          f"\n{g.completed}/{g.runs}"))
+                labels.append(
+                    _fmt_mm(g.mean_m * 1e3)
+                    + ("" if g.completed == g.runs else f"\n{g.completed}/{g.runs}")
+                )
             if xs:
-                bars = ax.bar(xs, hs, width * 0.95, color=colors[ci], label=c,
-                              yerr=[lo, hi] if any(v > 0 for v in lo + hi) else None,
-                              capsize=2, error_kw={"lw": 0.8})
+                bars = ax.bar(
+                    xs,
+                    hs,
+                    width * 0.95,
+                    color=colors[ci],
+                    label=c,
+                    yerr=[lo, hi] if any(v > 0 for v in lo + hi) else None,
+                    capsize=2,
+                    error_kw={"lw": 0.8},
+                )
                 ax.bar_label(bars, labels=labels, fontsize=7, padding=2)
             else:
                 ax.bar([], [], color=colors[ci], label=c)
@@ -627,8 +785,10 @@ def campaign_figure(rows: Sequence[Mapping[str, Any]], title: str = "") -> Figur
             ax.margins(y=0.15)
     axes[0].set_ylabel("RMSE |e| (mm)" + (", log scale" if log else ""))
     axes[0].legend(title="controller", fontsize=8, title_fontsize=8)
-    fig.suptitle(title or "position RMSE per mission and controller (mean over seeds, bars min..max)",
-                 fontsize=10)
+    fig.suptitle(
+        title or "position RMSE per mission and controller (mean over seeds, bars min..max)",
+        fontsize=10,
+    )
     return fig
 
 

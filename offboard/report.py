@@ -39,8 +39,15 @@ class FlightLog:
         self.tilt_deg.append(tilt)
 
 
-def step_metrics(t: np.ndarray, y: np.ndarray, t_step: float, t_end: float, y0: float, y1: float,
-                 band: float = 0.02) -> dict[str, float]:
+def step_metrics(
+    t: np.ndarray,
+    y: np.ndarray,
+    t_step: float,
+    t_end: float,
+    y0: float,
+    y1: float,
+    band: float = 0.02,
+) -> dict[str, float]:
     sel = (t >= t_step) & (t < t_end)
     ts, ys = t[sel], y[sel]
     d = y1 - y0
@@ -76,7 +83,8 @@ def compute_metrics(log: FlightLog, mission) -> dict[str, Any]:
     extent = float((R.max(axis=0) - R.min(axis=0)).max())
     out["rmse_m"] = {**{a: float(rmse[i]) for i, a in enumerate(AXES)}, "norm": norm}
     out["rmse_pct"] = {
-        a: (float(100.0 * rmse[i] / extent) if extent > 0 else float("nan")) for i, a in enumerate(AXES)
+        a: (float(100.0 * rmse[i] / extent) if extent > 0 else float("nan"))
+        for i, a in enumerate(AXES)
     }
     out["max_error_m"] = float(np.max(np.linalg.norm(E, axis=1)))
     out["max_tilt_deg"] = float(np.max(log.tilt_deg))
@@ -95,7 +103,11 @@ def timing_stats(samples_s: list[float]) -> dict[str, float]:
     if not samples_s:
         return {"median": float("nan"), "p99": float("nan"), "max": float("nan")}
     a = np.array(samples_s) * 1e3
-    return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+    return {
+        "median": float(np.median(a)),
+        "p99": float(np.percentile(a, 99)),
+        "max": float(a.max()),
+    }
 
 
 def _json_safe(v):
@@ -141,16 +153,32 @@ def render(report: dict) -> Table:
     if "step" in report:
         s = report["step"]
         # an axis without a step has no entry: shown as "-"
-        t.add_row("settling time 2 % (s)", *(fmt(s[a]["settling_time_s"], 3) if a in s else "-" for a in AXES), "")
-        t.add_row("overshoot (%)", *(fmt(s[a]["overshoot_pct"], 3) if a in s else "-" for a in AXES), "")
+        t.add_row(
+            "settling time 2 % (s)",
+            *(fmt(s[a]["settling_time_s"], 3) if a in s else "-" for a in AXES),
+            "",
+        )
+        t.add_row(
+            "overshoot (%)", *(fmt(s[a]["overshoot_pct"], 3) if a in s else "-" for a in AXES), ""
+        )
     st = report["solve_time_ms"]
     t.add_row("max error (m)", "", "", "", fmt(report["max_error_m"]))
-    t.add_row("solve time ms (median / p99 / max)", "", "", "",
-              f"{fmt(st['median'], 3)} / {fmt(st['p99'], 3)} / {fmt(st['max'], 3)}")
+    t.add_row(
+        "solve time ms (median / p99 / max)",
+        "",
+        "",
+        "",
+        f"{fmt(st['median'], 3)} / {fmt(st['p99'], 3)} / {fmt(st['max'], 3)}",
+    )
     t.add_row("control rate (Hz)", "", "", "", fmt(report["control_rate_hz"], 1))
     t.add_row("saturated steps", "", "", "", str(report["saturated_steps"]))
-    t.add_row("sim / wall time (s)", "", "", "",
-              f"{fmt(report['sim_time_s'], 1)} / {fmt(report['wall_time_s'], 2)}")
+    t.add_row(
+        "sim / wall time (s)",
+        "",
+        "",
+        "",
+        f"{fmt(report['sim_time_s'], 1)} / {fmt(report['wall_time_s'], 2)}",
+    )
     t.add_row("real-time factor", "", "", "", fmt(report["realtime_factor"], 1))
     t.add_row("completed", "", "", "", ok)
     if report.get("abort_reason"):

@@ -48,7 +48,14 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from offboard.flight.state import Freshness, client_state, freshness, max_thrust_N, thrust_curve, unit_quat
+from offboard.flight.state import (
+    Freshness,
+    client_state,
+    freshness,
+    max_thrust_N,
+    thrust_curve,
+    unit_quat,
+)
 from offboard.logs import COLUMNS
 from simbridge.protocol.px4 import int_from_float_bits, mode_name
 
@@ -120,10 +127,14 @@ def _client_state(pos: tuple, att: tuple) -> tuple[float, np.ndarray]:
     """(t s, 13-state) the client computed from (``offboard.flight.state.client_state``, the
     one rule) for the last position (time_boot_ms, x, y, z, vx, vy, vz) and attitude
     (time_boot_ms, qw, qx, qy, qz, p, q, r) samples."""
-    return client_state(pos[0], np.array(pos[1:], dtype=float), att[0], np.array(att[1:], dtype=float))
+    return client_state(
+        pos[0], np.array(pos[1:], dtype=float), att[0], np.array(att[1:], dtype=float)
+    )
 
 
-def read_tlog(path: Path, vehicle: VehicleParams | None = None, mission: Mission | None = None) -> TlogFlight:
+def read_tlog(
+    path: Path, vehicle: VehicleParams | None = None, mission: Mission | None = None
+) -> TlogFlight:
     """Columns of a client flight from its ``.tlog`` (see the module docstring).
 
     ``vehicle`` (the one the controller was built for) turns motor commands into rotor
@@ -132,7 +143,8 @@ def read_tlog(path: Path, vehicle: VehicleParams | None = None, mission: Mission
     """
     path = Path(path)
     msgs = _read_messages(path)
-    # the vehicle: the autopilot component of the first HEARTBEAT; the client: whoever sent setpoints
+    # the vehicle: the autopilot component of the first HEARTBEAT; the client: whoever sent
+    # setpoints
     hb = next((m for m in msgs if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1), None)
     if hb is None:
         raise TlogError(f"{path.name}: no vehicle HEARTBEAT in the log")
@@ -159,7 +171,9 @@ def read_tlog(path: Path, vehicle: VehicleParams | None = None, mission: Mission
                     cur_pos = (m.time_boot_ms, m.x, m.y, m.z, m.vx, m.vy, m.vz)
             elif t == "ATTITUDE_QUATERNION":
                 q = (m.q1, m.q2, m.q3, m.q4)
-                fresh = cur_att is None or freshness(cur_att[0], m.time_boot_ms) is not Freshness.STALE
+                fresh = (
+                    cur_att is None or freshness(cur_att[0], m.time_boot_ms) is not Freshness.STALE
+                )
                 if fresh and abs(np.linalg.norm(q) - 1.0) < 0.01:
                     q = unit_quat(q)  # as ClientLink: the float32 quaternion renormalized
                     cur_att = (m.time_boot_ms, *q, m.rollspeed, m.pitchspeed, m.yawspeed)
@@ -181,19 +195,33 @@ def read_tlog(path: Path, vehicle: VehicleParams | None = None, mission: Mission
                 if t == "SET_ACTUATOR_CONTROL_TARGET":
                     rows.append((m.time_usec / 1e3, "motors", tuple(m.controls[0:4]), state))
                 else:
-                    rows.append((float(m.time_boot_ms), "rates",
-                                 (m.thrust, m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate), state))
+                    rows.append(
+                        (
+                            float(m.time_boot_ms),
+                            "rates",
+                            (m.thrust, m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate),
+                            state,
+                        )
+                    )
         elif started and t == "COMMAND_LONG":
             ended, end_reason = True, f"client sent command {m.command}"
-        elif (t == "COMMAND_LONG" and m.command == 176 and int(m.param2) == 6 and plan_start is None
-              and cur_pos is not None and cur_att is not None):
+        elif (
+            t == "COMMAND_LONG"
+            and m.command == 176
+            and int(m.param2) == 6
+            and plan_start is None
+            and cur_pos is not None
+            and cur_att is not None
+        ):
             # the client builds its take-off plan from the state it has just before asking for
             # OFFBOARD (PX4 main mode 6): the plan's start time and position
             plan_start = _client_state(cur_pos, cur_att)
     if not rows:
         if started:  # setpoints in OFFBOARD, but no state before them
-            raise TlogError(f"{path.name}: no LOCAL_POSITION_NED / ATTITUDE_QUATERNION before the "
-                            "setpoints in OFFBOARD")
+            raise TlogError(
+                f"{path.name}: no LOCAL_POSITION_NED / ATTITUDE_QUATERNION before the "
+                "setpoints in OFFBOARD"
+            )
         raise TlogError(f"{path.name}: no setpoints sent in OFFBOARD (not a client flight log?)")
     kinds = {r[1] for r in rows}
     if len(kinds) > 1:
@@ -211,17 +239,32 @@ def read_tlog(path: Path, vehicle: VehicleParams | None = None, mission: Mission
         cols[name] = X[:, i]
 
     curve = thrust_curve(vehicle, params) if vehicle is not None else None
-    for name in ("u1", "u2", "u3", "u4", "motor1_rad_s", "motor2_rad_s", "motor3_rad_s", "motor4_rad_s",
-                 "thrust_norm", "rate_sp_p", "rate_sp_q", "rate_sp_r", "solve_ms", "saturated"):
+    for name in (
+        "u1",
+        "u2",
+        "u3",
+        "u4",
+        "motor1_rad_s",
+        "motor2_rad_s",
+        "motor3_rad_s",
+        "motor4_rad_s",
+        "thrust_norm",
+        "rate_sp_p",
+        "rate_sp_q",
+        "rate_sp_r",
+        "solve_ms",
+        "saturated",
+    ):
         cols[name] = nan.copy()
     if control == "motors":
         if curve is not None:
             # the client sends u = curve.command((W / W_max)^2): invert to the commanded W
             W = vehicle.omega_max_rad_s * np.sqrt(
-                np.array([[curve.thrust_fraction(u) for u in row] for row in sp]))
+                np.array([[curve.thrust_fraction(u) for u in row] for row in sp])
+            )
             for i in range(4):
                 cols[f"motor{i + 1}_rad_s"] = W[:, i]
-            wrench = (vehicle.mixer @ (W**2).T)
+            wrench = vehicle.mixer @ (W**2).T
             for i in range(4):
                 cols[f"u{i + 1}"] = wrench[i]
     else:
@@ -247,8 +290,10 @@ def read_tlog(path: Path, vehicle: VehicleParams | None = None, mission: Mission
     ref = np.full((n, 7), np.nan)
     if mission is not None:
         t_s, phase, ref, n_kept, why = _replay(mission, t_s, X, plan_start)
-        reference = (f"recomputed from mission {mission.name!r} (the client's FlightPlan replayed on the "
-                     "logged states; a .tlog carries no reference)")
+        reference = (
+            f"recomputed from mission {mission.name!r} (the client's FlightPlan replayed on the "
+            "logged states; a .tlog carries no reference)"
+        )
         if n_kept < n:
             notes.append(f"plan replay ended {n - n_kept} setpoint(s) early: {why}")
             for k in list(cols):
@@ -258,8 +303,9 @@ def read_tlog(path: Path, vehicle: VehicleParams | None = None, mission: Mission
         t_s = t_s - t_s[0]
     cols["t_s"] = t_s
     cols["phase"] = phase
-    for i, name in enumerate(("ref_n_m", "ref_e_m", "ref_d_m", "ref_vn_m_s", "ref_ve_m_s", "ref_vd_m_s",
-                              "ref_yaw_rad")):
+    for i, name in enumerate(
+        ("ref_n_m", "ref_e_m", "ref_d_m", "ref_vn_m_s", "ref_ve_m_s", "ref_vd_m_s", "ref_yaw_rad")
+    ):
         cols[name] = ref[:, i]
     cols["status"] = np.full(n, "", dtype=str)
     if end_reason.startswith("vehicle"):  # the normal end is the client's Hold command

@@ -52,33 +52,93 @@ def _positive(s: str) -> float:
 
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="simbridge", description="PX4-compatible SITL quadrotor over MAVLink/UDP")
-    p.add_argument("--udp", type=_port, default=14550, help="GCS link remote port (QGroundControl), default 14550")
-    p.add_argument("--api-udp", type=_port, default=None, help="API/offboard link remote port, default 14540+instance")
-    p.add_argument("--gcs-local-port", type=_port, default=None, help="GCS link local port, default 18570+instance (0: any)")
-    p.add_argument("--api-local-port", type=_port, default=None, help="API link local port, default 14580+instance (0: any)")
+    p.add_argument(
+        "--udp",
+        type=_port,
+        default=14550,
+        help="GCS link remote port (QGroundControl), default 14550",
+    )
+    p.add_argument(
+        "--api-udp",
+        type=_port,
+        default=None,
+        help="API/offboard link remote port, default 14540+instance",
+    )
+    p.add_argument(
+        "--gcs-local-port",
+        type=_port,
+        default=None,
+        help="GCS link local port, default 18570+instance (0: any)",
+    )
+    p.add_argument(
+        "--api-local-port",
+        type=_port,
+        default=None,
+        help="API link local port, default 14580+instance (0: any)",
+    )
     p.add_argument("--vehicle", default="paper_quad", help="vehicle config name or YAML path")
-    p.add_argument("--speed-factor", type=_positive, default=1.0, help="run K times faster than real time")
-    p.add_argument("--lockstep", action="store_true", help="advance time only on offboard setpoints")
-    p.add_argument("--lockstep-step-ms", type=int, default=10, help="simulated ms per lockstep setpoint (default 10)")
-    p.add_argument("--instance", type=int, default=0, help="multi-vehicle instance: sysid 1+N, ports +N")
-    p.add_argument("--bind", default="127.0.0.1", help="local address (default loopback; others only explicitly)")
-    p.add_argument("--disturbance", default=None, help="disturbance config name (configs/disturbances)")
+    p.add_argument(
+        "--speed-factor", type=_positive, default=1.0, help="run K times faster than real time"
+    )
+    p.add_argument(
+        "--lockstep", action="store_true", help="advance time only on offboard setpoints"
+    )
+    p.add_argument(
+        "--lockstep-step-ms",
+        type=int,
+        default=10,
+        help="simulated ms per lockstep setpoint (default 10)",
+    )
+    p.add_argument(
+        "--instance", type=int, default=0, help="multi-vehicle instance: sysid 1+N, ports +N"
+    )
+    p.add_argument(
+        "--bind",
+        default="127.0.0.1",
+        help="local address (default loopback; others only explicitly)",
+    )
+    p.add_argument(
+        "--disturbance", default=None, help="disturbance config name (configs/disturbances)"
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of every random generator")
     p.add_argument("--sim-config", default=None, help="home / telemetry config (configs/simbridge)")
-    s = p.add_argument_group("MAVLink 2 signing (32-byte key, raw or 64 hex digits; default: $QUATMPC_SIGNING_KEY "
-                             "if set)")
-    s.add_argument("--signing-key-file", metavar="PATH", default=None, help="read the signing key from this file")
-    s.add_argument("--signing-key-env", metavar="NAME", default=None,
-                   help="read the signing key (hex) from this environment variable")
+    s = p.add_argument_group(
+        "MAVLink 2 signing (32-byte key, raw or 64 hex digits; default: $QUATMPC_SIGNING_KEY "
+        "if set)"
+    )
+    s.add_argument(
+        "--signing-key-file",
+        metavar="PATH",
+        default=None,
+        help="read the signing key from this file",
+    )
+    s.add_argument(
+        "--signing-key-env",
+        metavar="NAME",
+        default=None,
+        help="read the signing key (hex) from this environment variable",
+    )
     s.add_argument("--signing-key", metavar="KEY", default=None, help=argparse.SUPPRESS)
-    g = p.add_argument_group("impaired links (both links; V for both directions or RECEIVE,SEND as seen "
-                             "from the vehicle; simulated time; real time only; seeded by --seed)")
+    g = p.add_argument_group(
+        "impaired links (both links; V for both directions or RECEIVE,SEND as seen "
+        "from the vehicle; simulated time; real time only; seeded by --seed)"
+    )
     g.add_argument("--link-loss", default="0", metavar="P", help="probability a datagram is lost")
-    g.add_argument("--link-latency", default="0", metavar="MS", help="one-way delay, ms of simulated time")
-    g.add_argument("--link-jitter", default="0", metavar="MS", help="delay spread: latency +/- uniform(MS)")
-    g.add_argument("--link-duplicate", default="0", metavar="P", help="probability a datagram arrives twice")
-    g.add_argument("--link-reorder", default="0", metavar="P",
-                   help="probability a datagram swaps places with the next one")
+    g.add_argument(
+        "--link-latency", default="0", metavar="MS", help="one-way delay, ms of simulated time"
+    )
+    g.add_argument(
+        "--link-jitter", default="0", metavar="MS", help="delay spread: latency +/- uniform(MS)"
+    )
+    g.add_argument(
+        "--link-duplicate", default="0", metavar="P", help="probability a datagram arrives twice"
+    )
+    g.add_argument(
+        "--link-reorder",
+        default="0",
+        metavar="P",
+        help="probability a datagram swaps places with the next one",
+    )
     return p
 
 
@@ -86,14 +146,22 @@ def impairments(args):
     """(vehicle-receive, vehicle-send) specs from the --link-* flags; ValueError names the flag."""
     from .impair import specs_from_flags
 
-    specs = specs_from_flags(args.link_loss, args.link_latency, args.link_jitter, args.link_duplicate,
-                             args.link_reorder)
+    specs = specs_from_flags(
+        args.link_loss, args.link_latency, args.link_jitter, args.link_duplicate, args.link_reorder
+    )
     if args.lockstep:
-        for flag, attr in (("--link-loss", "loss"), ("--link-latency", "latency_s"), ("--link-jitter", "jitter_s"),
-                           ("--link-duplicate", "duplicate"), ("--link-reorder", "reorder")):
+        for flag, attr in (
+            ("--link-loss", "loss"),
+            ("--link-latency", "latency_s"),
+            ("--link-jitter", "jitter_s"),
+            ("--link-duplicate", "duplicate"),
+            ("--link-reorder", "reorder"),
+        ):
             if any(getattr(sp, attr) for sp in specs):
-                raise ValueError(f"{flag} cannot be used with --lockstep (its contract needs every state "
-                                 f"to arrive and its time moves only with setpoints); use --speed-factor")
+                raise ValueError(
+                    f"{flag} cannot be used with --lockstep (its contract needs every state "
+                    f"to arrive and its time moves only with setpoints); use --speed-factor"
+                )
     return specs
 
 
@@ -103,8 +171,10 @@ def signing_key(args) -> bytes | None:
     from .protocol.signing import SigningKeyError, load_key
 
     if args.signing_key is not None:
-        raise ValueError("--signing-key: a key on the command line is visible to every user (ps, shell "
-                         "history); use --signing-key-file PATH or --signing-key-env NAME")
+        raise ValueError(
+            "--signing-key: a key on the command line is visible to every user (ps, shell "
+            "history); use --signing-key-file PATH or --signing-key-env NAME"
+        )
     if args.signing_key_file is not None and args.signing_key_env is not None:
         raise ValueError("--signing-key-file and --signing-key-env: give one of them")
     try:
@@ -181,11 +251,19 @@ def _toggle_cut(bridge) -> None:
     bridge.set_cut(not bridge.cut)
     if bridge.cut:
         last = "none" if core.last_sp_us is None else f"{core.last_sp_us * 1e-6:.3f} s"
-        print(f"simbridge: link cut: the vehicle receives nothing (t={core.time_s:.3f} s, last setpoint "
-              f"t={last})", file=sys.stderr, flush=True)
+        print(
+            f"simbridge: link cut: the vehicle receives nothing (t={core.time_s:.3f} s, "
+            f"last setpoint t={last})",
+            file=sys.stderr,
+            flush=True,
+        )
     else:
-        print(f"simbridge: link restored (t={core.time_s:.3f} s, {bridge.cut_count} datagrams cut so far)",
-              file=sys.stderr, flush=True)
+        print(
+            f"simbridge: link restored (t={core.time_s:.3f} s, "
+            f"{bridge.cut_count} datagrams cut so far)",
+            file=sys.stderr,
+            flush=True,
+        )
 
 
 async def _serve(bridge) -> None:
@@ -198,7 +276,11 @@ async def _serve(bridge) -> None:
     # startup objects out of the collector's way so that full collections stay short.
     gc.collect()
     gc.freeze()
-    print(f"simbridge: ready: {bridge.core.vehicle.name}, {bridge.describe()}", file=sys.stderr, flush=True)
+    print(
+        f"simbridge: ready: {bridge.core.vehicle.name}, {bridge.describe()}",
+        file=sys.stderr,
+        flush=True,
+    )
     await bridge.run()
 
 
@@ -210,19 +292,27 @@ def main(argv: list[str] | None = None) -> int:
         print(f"simbridge: error: {e}", file=sys.stderr)
         return 2
     if not is_loopback(args.bind) and not bridge.signing:
-        print(f"simbridge: warning: --bind {args.bind} is not loopback and signing is off: anyone who can reach "
-              f"it can arm and fly the vehicle (set --signing-key-file PATH)", file=sys.stderr, flush=True)
+        print(
+            f"simbridge: warning: --bind {args.bind} is not loopback and signing is off: "
+            f"anyone who can reach it can arm and fly the vehicle (set --signing-key-file PATH)",
+            file=sys.stderr,
+            flush=True,
+        )
     try:
         asyncio.run(_serve(bridge))
     except OSError as e:
-        print(f"simbridge: error: cannot open UDP links on {args.bind}: {e.strerror or e}", file=sys.stderr)
+        print(
+            f"simbridge: error: cannot open UDP links on {args.bind}: {e.strerror or e}",
+            file=sys.stderr,
+        )
         return 1
     s = bridge.stats
     core = bridge.core
     rej = ", ".join(f"{k} {v}" for k, v in sorted(core.rejections.items())) or "none"
     print(
         f"simbridge: stopped at t={core.time_s:.3f} s, {s.steps} real-time steps, "
-        f"{100 * s.late_fraction:.2f} % late (max {1000 * s.max_lateness_s:.1f} ms), rejections: {rej}",
+        f"{100 * s.late_fraction:.2f} % late (max {1000 * s.max_lateness_s:.1f} ms), "
+        f"rejections: {rej}",
         file=sys.stderr,
         flush=True,
     )

@@ -76,9 +76,23 @@ from .sensors import Telemetry, TelemetryConfig
 UNIX_EPOCH_2026_US = 1_767_225_600_000_000
 
 __all__ = [
-    "API", "API_RATES_HZ", "GCS", "GCS_RATES_HZ", "LINKS", "LINK_NAMES", "REFUSAL_TEXT_INTERVAL_US",
-    "REJECT_TEXT_INTERVAL_US", "STREAM_IDS", "STREAM_NAMES", "TEXT_BURST", "CoreConfig", "Events",
-    "Mode", "SetpointAccepted", "TelemetryConfig", "VehicleCore",
+    "API",
+    "API_RATES_HZ",
+    "GCS",
+    "GCS_RATES_HZ",
+    "LINKS",
+    "LINK_NAMES",
+    "REFUSAL_TEXT_INTERVAL_US",
+    "REJECT_TEXT_INTERVAL_US",
+    "STREAM_IDS",
+    "STREAM_NAMES",
+    "TEXT_BURST",
+    "CoreConfig",
+    "Events",
+    "Mode",
+    "SetpointAccepted",
+    "TelemetryConfig",
+    "VehicleCore",
 ]
 
 
@@ -148,18 +162,53 @@ class VehicleCore:
         self.ctl = ControlState(p.omega_min_rad_s)
         # the modules
         self.outbox = Outbox(self.vs)
-        self.control = FlightControl(p, self.dt_s, self.vs, self.arming, self.land, self.cmdr,
-                                     self.off, self.nav, self.ctl, self.params)
-        self.commander = Commander(self.vs, self.arming, self.land, self.cmdr, self.nav, self.off,
-                                   self.params, self.outbox, self._heartbeat_now,
-                                   self.control.reset, cfg.home_alt_m)
+        self.control = FlightControl(
+            p,
+            self.dt_s,
+            self.vs,
+            self.arming,
+            self.land,
+            self.cmdr,
+            self.off,
+            self.nav,
+            self.ctl,
+            self.params,
+        )
+        self.commander = Commander(
+            self.vs,
+            self.arming,
+            self.land,
+            self.cmdr,
+            self.nav,
+            self.off,
+            self.params,
+            self.outbox,
+            self._heartbeat_now,
+            self.control.reset,
+            cfg.home_alt_m,
+        )
         self.control.takeoff_complete = self.commander.takeoff_complete
         self.param_server = ParamServer(self.params, self.outbox, self._on_param_set)
-        site = Site(cfg.sysid, cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m,
-                    cfg.unix_time_origin_us, p.gravity_m_s2)
-        self.snapshot = Snapshot(site, self.vs, self.arming, self.land, self.cmdr, self.nav,
-                                 self.ctl, self.commander.battery_low,
-                                 lambda: not self.commander.preflight_failures(), self.vs.x)
+        site = Site(
+            cfg.sysid,
+            cfg.home_lat_deg,
+            cfg.home_lon_deg,
+            cfg.home_alt_m,
+            cfg.unix_time_origin_us,
+            p.gravity_m_s2,
+        )
+        self.snapshot = Snapshot(
+            site,
+            self.vs,
+            self.arming,
+            self.land,
+            self.cmdr,
+            self.nav,
+            self.ctl,
+            self.commander.battery_low,
+            lambda: not self.commander.preflight_failures(),
+            self.vs.x,
+        )
         tel = cfg.telemetry
         self.telemetry = Telemetry(tel, self.dt_us, cfg.seed) if tel.enabled else None
         self.streams = Streams(self.vs, self.dt_us, self.outbox, self.snapshot, self._measured)
@@ -351,8 +400,12 @@ class VehicleCore:
             self.outbox.emit(link, m)
 
     def _ack(self, link, msg, command: int, result: int) -> None:
-        self.outbox.emit(link, M.MAVLink_command_ack_message(
-            command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
+        self.outbox.emit(
+            link,
+            M.MAVLink_command_ack_message(
+                command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+            ),
+        )
 
     def _on_set_mode(self, link, msg) -> None:
         if msg.target_system not in (0, self.sysid):
@@ -394,8 +447,10 @@ class VehicleCore:
 
     def _on_mission_request_list(self, link, msg) -> None:
         mtype = getattr(msg, "mission_type", 0)
-        self.outbox.emit(link, M.MAVLink_mission_count_message(
-            msg.get_srcSystem(), msg.get_srcComponent(), 0, mtype))
+        self.outbox.emit(
+            link,
+            M.MAVLink_mission_count_message(msg.get_srcSystem(), msg.get_srcComponent(), 0, mtype),
+        )
 
     # ==================================================================================
     # the 1 kHz step

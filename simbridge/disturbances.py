@@ -49,12 +49,16 @@ class Wind(Disturbance):
         fx, fy, fz = self.mean_force_ned_N
         mag = math.hypot(fx, fy)
         ux, uy = (fx / mag, fy / mag) if mag > 0 else (1.0, 0.0)
-        g = self.gust_amplitude_N * math.sin(2 * math.pi * t_s / self.gust_period_s + self.gust_phase_rad)
+        g = self.gust_amplitude_N * math.sin(
+            2 * math.pi * t_s / self.gust_period_s + self.gust_phase_rad
+        )
         return (fx + g * ux, fy + g * uy, fz), ZERO3
 
     def describe(self) -> str:
         f = math.hypot(*self.mean_force_ned_N)
-        return f"wind {f:.3f} N mean + {self.gust_amplitude_N:.3f} N gust / {self.gust_period_s:g} s"
+        return (
+            f"wind {f:.3f} N mean + {self.gust_amplitude_N:.3f} N gust / {self.gust_period_s:g} s"
+        )
 
 
 class Turbulence(Disturbance):
@@ -98,7 +102,10 @@ class Turbulence(Disturbance):
         return (float(f[0]), float(f[1]), float(f[2])), ZERO3
 
     def describe(self) -> str:
-        return f"Dryden-type turbulence sigma {tuple(self.sigma)} m/s, tau {tuple(np.round(self.tau_s, 2))} s"
+        return (
+            f"Dryden-type turbulence sigma {tuple(self.sigma)} m/s, "
+            f"tau {tuple(np.round(self.tau_s, 2))} s"
+        )
 
 
 KINDS = ("none", "wind", "turbulence")
@@ -122,7 +129,9 @@ def parse_disturbance(r: Reader, vehicle: VehicleParams, seed: int) -> Disturban
             gust_period_s=r.number("gust_period_s", 5.0, gt=0.0),
             gust_phase_rad=2 * math.pi * rng.random(),
         )
-    drag = r.vector("drag_N_s_m", 3, vehicle.drag_translational_N_s_m, lambda v: v >= 0, "must be >= 0")
+    drag = r.vector(
+        "drag_N_s_m", 3, vehicle.drag_translational_N_s_m, lambda v: v >= 0, "must be >= 0"
+    )
     return Turbulence(
         sigma_m_s=r.vector("sigma_m_s", 3, check=lambda v: v >= 0, what="must be >= 0"),
         length_scale_m=r.vector("length_scale_m", 3, check=lambda v: v > 0, what="must be > 0"),

@@ -26,15 +26,25 @@ class Reply:
 
 
 class VehicleEndpoint:
-    def __init__(self, core: VehicleCore, *, lockstep: bool, signing_key: bytes | None = None,
-                 signing_clock=None):
+    def __init__(
+        self,
+        core: VehicleCore,
+        *,
+        lockstep: bool,
+        signing_key: bytes | None = None,
+        signing_clock=None,
+    ):
         self.core = core
         self.lockstep = lockstep
         clock = {} if signing_clock is None else {"clock": signing_clock}
-        self.codecs = [LinkCodec(core.sysid, core.compid,
-                                 None if signing_key is None
-                                 else Signing(signing_key, link_id=link, **clock))
-                       for link in LINKS]
+        self.codecs = [
+            LinkCodec(
+                core.sysid,
+                core.compid,
+                None if signing_key is None else Signing(signing_key, link_id=link, **clock),
+            )
+            for link in LINKS
+        ]
 
     def on_datagram(self, link: int, data: bytes) -> Reply:
         core = self.core

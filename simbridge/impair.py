@@ -71,15 +71,19 @@ class ImpairStats:
     cut: int = 0  # dropped while the direction was cut (not drawn from the model)
 
     def summary(self) -> str:
-        return (f"{self.offered} offered, {self.lost} lost, {self.duplicated} duplicated, "
-                f"{self.reordered} reordered, {self.cut} cut")
+        return (
+            f"{self.offered} offered, {self.lost} lost, {self.duplicated} duplicated, "
+            f"{self.reordered} reordered, {self.cut} cut"
+        )
 
 
 def impair_rng(seed: int, link: int, direction: int) -> np.random.Generator:
     """The generator of one link direction: derived from ``--seed`` but a separate stream
     (a spawn key the core never uses), so the physics and disturbance streams are the same
     with or without impairments."""
-    return np.random.default_rng(np.random.SeedSequence(entropy=seed, spawn_key=(SEED_KEY, link, direction)))
+    return np.random.default_rng(
+        np.random.SeedSequence(entropy=seed, spawn_key=(SEED_KEY, link, direction))
+    )
 
 
 class LinkImpairment:
@@ -177,8 +181,9 @@ def parse_pair(flag: str, text: str, lo: float, hi: float) -> tuple[float, float
     return (vals[0], vals[-1])
 
 
-def specs_from_flags(loss: str, latency_ms: str, jitter_ms: str, duplicate: str,
-                     reorder: str) -> tuple[ImpairSpec, ImpairSpec]:
+def specs_from_flags(
+    loss: str, latency_ms: str, jitter_ms: str, duplicate: str, reorder: str
+) -> tuple[ImpairSpec, ImpairSpec]:
     """The (vehicle-receive, vehicle-send) specs of simbridge's ``--link-*`` flags."""
     lo = parse_pair("--link-loss", loss, 0.0, 1.0)
     la = parse_pair("--link-latency", latency_ms, 0.0, 10000.0)

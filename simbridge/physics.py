@@ -35,6 +35,11 @@ from .model.vehicle import VehicleParams
 N_STATE = 17
 POS, VEL, QUAT, RATES, ROTORS = slice(0, 3), slice(3, 6), slice(6, 10), slice(10, 13), slice(13, 17)
 
+# The default "no external force / torque" of ``derivative``: one shared array, only ever
+# read (added to fresh arrays), so it is made read-only to keep it that way.
+_ZERO3 = np.zeros(3)
+_ZERO3.flags.writeable = False
+
 
 class State:
     """Named views of a state vector (no copies)."""
@@ -57,15 +62,17 @@ def derivative(
     p: VehicleParams,
     x: np.ndarray,
     omega_cmd: np.ndarray,
-    f_ext_ned: np.ndarray = np.zeros(3),
-    tau_ext_frd: np.ndarray = np.zeros(3),
+    f_ext_ned: np.ndarray = _ZERO3,
+    tau_ext_frd: np.ndarray = _ZERO3,
 ) -> np.ndarray:
     """Vector form of eqs. (2), (7), (8): the reference implementation (slow, clear)."""
     from .model.quat import multiply, to_dcm
 
     v, q, w, W = x[VEL], x[QUAT], x[RATES], x[ROTORS]
     if p.motor_time_constant_s > 0:
-        W_dot = (np.clip(omega_cmd, p.omega_min_rad_s, p.omega_max_rad_s) - W) / p.motor_time_constant_s
+        W_dot = (
+            np.clip(omega_cmd, p.omega_min_rad_s, p.omega_max_rad_s) - W
+        ) / p.motor_time_constant_s
     else:
         W = np.clip(omega_cmd, p.omega_min_rad_s, p.omega_max_rad_s)
         W_dot = np.zeros(4)
@@ -130,7 +137,12 @@ class Plant:
         tx = G[1][0] * w2[0] + G[1][1] * w2[1] + G[1][2] * w2[2] + G[1][3] * w2[3]
         ty = G[2][0] * w2[0] + G[2][1] * w2[1] + G[2][2] * w2[2] + G[2][3] * w2[3]
         tz = G[3][0] * w2[0] + G[3][1] * w2[1] + G[3][2] * w2[2] + G[3][3] * w2[3]
-        wr = s[0] * rotor_rad_s[0] + s[1] * rotor_rad_s[1] + s[2] * rotor_rad_s[2] + s[3] * rotor_rad_s[3]
+        wr = (
+            s[0] * rotor_rad_s[0]
+            + s[1] * rotor_rad_s[1]
+            + s[2] * rotor_rad_s[2]
+            + s[3] * rotor_rad_s[3]
+        )
         return T, tx, ty, tz, wr
 
     def on_ground(self, x: np.ndarray) -> bool:

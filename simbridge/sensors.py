@@ -29,8 +29,13 @@ class TelemetryConfig:
 
     @property
     def enabled(self) -> bool:
-        return bool(self.pos_noise_m or self.vel_noise_m_s or self.att_noise_rad
-                    or self.gyro_noise_rad_s or self.latency_ms)
+        return bool(
+            self.pos_noise_m
+            or self.vel_noise_m_s
+            or self.att_noise_rad
+            or self.gyro_noise_rad_s
+            or self.latency_ms
+        )
 
 
 class Telemetry:

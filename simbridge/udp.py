@@ -127,8 +127,15 @@ class UdpBridge:
             raise ValueError("link impairments need real time: in lockstep every state must arrive")
         self.impair_specs = specs
         # models[link][direction]; None = that direction is clean (no draws, no queue)
-        self.models = [[LinkImpairment(specs[d], impair_rng(impair_seed, link, d)) if specs[d].active else None
-                        for d in (RX, TX)] for link in (GCS, API)]
+        self.models = [
+            [
+                LinkImpairment(specs[d], impair_rng(impair_seed, link, d))
+                if specs[d].active
+                else None
+                for d in (RX, TX)
+            ]
+            for link in (GCS, API)
+        ]
         self.impaired = any(m is not None for pair in self.models for m in pair)
         self._rxq = DeliveryQueue()  # items (link, data, addr)
         self._txq = DeliveryQueue()  # items (link, data)
@@ -142,8 +149,9 @@ class UdpBridge:
         self.speed_factor = float(speed_factor)
         self.lockstep = lockstep
         self.signing = signing_key is not None
-        self.endpoint = VehicleEndpoint(core, lockstep=lockstep, signing_key=signing_key,
-                                        signing_clock=signing_clock)
+        self.endpoint = VehicleEndpoint(
+            core, lockstep=lockstep, signing_key=signing_key, signing_clock=signing_clock
+        )
         self.endpoints: list[_Endpoint] = []
         self.stats = Stats()
         self._stop = asyncio.Event()
@@ -156,7 +164,10 @@ class UdpBridge:
         loop = asyncio.get_running_loop()
         family = socket.AF_INET6 if ":" in self.bind_host else socket.AF_INET
         for link in (GCS, API):
-            ep_factory = lambda link=link: _Endpoint(self, link, (self.remote_host, self.remote_ports[link]))
+
+            def ep_factory(link=link):
+                return _Endpoint(self, link, (self.remote_host, self.remote_ports[link]))
+
             _, ep = await loop.create_datagram_endpoint(
                 ep_factory, local_addr=(self.bind_host, self.local_ports[link]), family=family
             )
@@ -175,8 +186,11 @@ class UdpBridge:
         for d in (RX, TX):
             sp = self.impair_specs[d]
             if sp.active:
-                text += (f", {DIRECTION_NAMES[d]} loss {sp.loss:g} latency {sp.latency_s * 1e3:g} ms jitter "
-                         f"{sp.jitter_s * 1e3:g} ms duplicate {sp.duplicate:g} reorder {sp.reorder:g}")
+                text += (
+                    f", {DIRECTION_NAMES[d]} loss {sp.loss:g} latency {sp.latency_s * 1e3:g} ms "
+                    f"jitter {sp.jitter_s * 1e3:g} ms duplicate {sp.duplicate:g} "
+                    f"reorder {sp.reorder:g}"
+                )
         return text
 
     # ------------------------------------------------------------------ impairments

@@ -19,6 +19,9 @@ def paper_quad():
 def hover_mission(tmp_path):
     """A 3 s hover at 1.5 m: the short mission of the real-process flight tests."""
     p = tmp_path / "hover3.yaml"
-    p.write_text("name: hover3\nduration_s: 3.0\ntrajectory:\n  type: steps\n  start_ned_m: [0.0, 0.0, -1.5]\n"
-                 "  steps: []\n")
+    p.write_text(
+        "name: hover3\nduration_s: 3.0\ntrajectory:\n  type: steps\n"
+        "  start_ned_m: [0.0, 0.0, -1.5]\n"
+        "  steps: []\n"
+    )
     return str(p)

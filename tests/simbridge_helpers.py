@@ -41,12 +41,20 @@ class Client:
         p = list(params) + [0.0] * (7 - len(params))
         return self.send(M.MAVLink_command_long_message(target[0], target[1], cmd, 0, *p), link)
 
-    def rates(self, rates=(0.0, 0.0, 0.0), thrust=0.5, mask=MASK_RATES, q=(1.0, 0.0, 0.0, 0.0)) -> list:
-        return self.send(M.MAVLink_set_attitude_target_message(0, 1, 1, mask, list(q), *rates, thrust))
-
-    def position(self, x, y, z, yaw=0.0, mask=MASK_POS, frame=M.MAV_FRAME_LOCAL_NED, vel=(0, 0, 0)) -> list:
+    def rates(
+        self, rates=(0.0, 0.0, 0.0), thrust=0.5, mask=MASK_RATES, q=(1.0, 0.0, 0.0, 0.0)
+    ) -> list:
         return self.send(
-            M.MAVLink_set_position_target_local_ned_message(0, 1, 1, frame, mask, x, y, z, *vel, 0, 0, 0, yaw, 0)
+            M.MAVLink_set_attitude_target_message(0, 1, 1, mask, list(q), *rates, thrust)
+        )
+
+    def position(
+        self, x, y, z, yaw=0.0, mask=MASK_POS, frame=M.MAV_FRAME_LOCAL_NED, vel=(0, 0, 0)
+    ) -> list:
+        return self.send(
+            M.MAVLink_set_position_target_local_ned_message(
+                0, 1, 1, frame, mask, x, y, z, *vel, 0, 0, 0, yaw, 0
+            )
         )
 
     def set_param(self, name: str, value: float, ptype=M.MAV_PARAM_TYPE_REAL32) -> list:
@@ -83,8 +91,11 @@ def fly_offboard(core: VehicleCore, cl: Client, seconds: float, setpoint, hz: fl
     return out
 
 
-def arm_offboard_hover(core: VehicleCore, cl: Client, z: float = -2.0, settle_s: float = 6.0) -> None:
+def arm_offboard_hover(
+    core: VehicleCore, cl: Client, z: float = -2.0, settle_s: float = 6.0
+) -> None:
     """Arm, enter OFFBOARD with a position setpoint at (0, 0, z) and let it settle."""
+
     def sp() -> list:
         return cl.position(0.0, 0.0, z)
 
@@ -101,11 +112,15 @@ free_port = free_udp_port  # simbridge/spawn.py: the one free-port helper
 
 def udp_client(source_system: int = 255):
     """A pymavlink client listening on an ephemeral loopback port; returns (conn, port)."""
-    conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=source_system, source_component=190)
+    conn = mavutil.mavlink_connection(
+        "udpin:127.0.0.1:0", source_system=source_system, source_component=190
+    )
     return conn, conn.port.getsockname()[1]
 
 
-def Simbridge(*args: str, gcs_port: int, api_port: int) -> SimProcess:  # was a class: its name stays
+def Simbridge(
+    *args: str, gcs_port: int, api_port: int
+) -> SimProcess:  # was a class: its name stays
     """A real ``simbridge`` subprocess on ephemeral loopback ports (simbridge/spawn.py)."""
     return spawn(*args, gcs_port=gcs_port, api_port=api_port, cwd=ROOT)
 

@@ -29,9 +29,14 @@ def test_mode_table_names_every_mode_and_only_known_requirements():
     assert len(PREFLIGHT_CHECKS) == 4
 
 
-@pytest.mark.parametrize("mode,why", [(Mode.MANUAL, "no RC in simbridge"),
-                                      (Mode.AUTO_MISSION, "no mission"),
-                                      (Mode.OFFBOARD, "no setpoint stream")])
+@pytest.mark.parametrize(
+    "mode,why",
+    [
+        (Mode.MANUAL, "no RC in simbridge"),
+        (Mode.AUTO_MISSION, "no mission"),
+        (Mode.OFFBOARD, "no setpoint stream"),
+    ],
+)
 def test_mode_refusals_come_from_the_table(mode, why):
     core = make_core()
     cl = Client(core)
@@ -52,8 +57,11 @@ def test_failsafe_with_no_hold_time_announces_its_action_with_a_heartbeat():
     while core.failsafe is None:
         out = core.advance(1)
     assert core.mode is Mode.AUTO_RTL  # NAV_RCL_ACT 2 (no RC)
-    seq = [(m.get_type(), getattr(m, "text", None), getattr(m, "custom_mode", None))
-           for link, m in out if link == GCS and m.get_type() in ("STATUSTEXT", "HEARTBEAT")]
+    seq = [
+        (m.get_type(), getattr(m, "text", None), getattr(m, "custom_mode", None))
+        for link, m in out
+        if link == GCS and m.get_type() in ("STATUSTEXT", "HEARTBEAT")
+    ]
     i = seq.index(("STATUSTEXT", "Failsafe activated: offboard lost, Hold", None))
     assert seq[i + 1] == ("HEARTBEAT", None, Mode.AUTO_LOITER.custom_mode)
     assert seq[i + 2] == ("STATUSTEXT", "Failsafe: Return", None)
@@ -62,8 +70,9 @@ def test_failsafe_with_no_hold_time_announces_its_action_with_a_heartbeat():
 
 # ------------------------------------------------------------------ receiver
 def _pos(x=0.0, y=0.0, z=-1.0, mask=0x9F8, frame=M.MAV_FRAME_LOCAL_NED):
-    return M.MAVLink_set_position_target_local_ned_message(0, 1, 1, frame, mask, x, y, z,
-                                                           0, 0, 0, 0, 0, 0, 0.0, 0.0)
+    return M.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, frame, mask, x, y, z, 0, 0, 0, 0, 0, 0, 0.0, 0.0
+    )
 
 
 def test_receiver_gives_a_setpoint_or_a_rejection():
@@ -73,7 +82,8 @@ def test_receiver_gives_a_setpoint_or_a_rejection():
     assert isinstance(sp, Setpoint) and sp.kind == "position"
     assert sp.pos.pos_ned_m == (1.0, 2.0, -3.0) and math.isnan(sp.pos.vel_ned_m_s[0])
     assert receiver.position_target_local_ned(_pos(NAN), x) == Rejection(
-        "nan_setpoint", "pos setpoint: non-finite pos")
+        "nan_setpoint", "pos setpoint: non-finite pos"
+    )
     assert receiver.position_target_local_ned(_pos(mask=0x1FF), x).kind == "empty_setpoint"
     x[0] = 5.0  # offset frame: relative to the current position
     off = receiver.position_target_local_ned(_pos(1.0, frame=M.MAV_FRAME_LOCAL_OFFSET_NED), x)
@@ -125,7 +135,8 @@ def test_scalar_quaternion_helpers_agree_with_the_numpy_ones():
         assert np.allclose(quat.dcm_z(tuple(a)), quat.to_dcm(a)[:, 2], atol=1e-12)
         assert quat.yaw_of(tuple(a)) == pytest.approx(quat.to_euler(a)[2], abs=1e-12)
         R = quat.to_dcm(a)
-        assert np.allclose(quat.quat_from_columns(R[:, 0], R[:, 1], R[:, 2]), quat.from_dcm(R),
-                           atol=1e-12)
+        assert np.allclose(
+            quat.quat_from_columns(R[:, 0], R[:, 1], R[:, 2]), quat.from_dcm(R), atol=1e-12
+        )
         q = quat.quat_between((0.0, 0.0, 1.0), tuple(quat.to_dcm(a)[:, 2]))
         assert np.allclose(quat.rotate(np.array(q), np.array([0.0, 0.0, 1.0])), R[:, 2], atol=1e-12)

@@ -53,7 +53,9 @@ SEEDS = (0, 1)
 
 
 def same(a, b) -> bool:
-    return a == b or (isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b))
+    return a == b or (
+        isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b)
+    )
 
 
 def deterministic(row: dict) -> dict:
@@ -68,24 +70,52 @@ def flown(tmp_path_factory):
     (d / "hop.yaml").write_text(HOP)
     (d / "nudge.yaml").write_text(NUDGE)
     common = [
-        "--missions", f"{d / 'hop.yaml'},{d / 'nudge.yaml'}",
-        "--controllers", ",".join(CONTROLLERS), "--disturbances", ",".join(DISTURBANCES),
-        "--seeds", "0-1", "--quiet",
+        "--missions",
+        f"{d / 'hop.yaml'},{d / 'nudge.yaml'}",
+        "--controllers",
+        ",".join(CONTROLLERS),
+        "--disturbances",
+        ",".join(DISTURBANCES),
+        "--seeds",
+        "0-1",
+        "--quiet",
     ]
-    assert campaign.main([*common, "--workers", "2", "--csv", str(d / "pool.csv"),
-                          "--markdown", str(d / "pool.md")]) == 0
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  host="127.0.0.1", dashboard_address=None) as cluster:
-        assert campaign.main([*common, "--dask", cluster.scheduler_address,
-                              "--csv", str(d / "dask.csv")]) == 0
+    assert (
+        campaign.main(
+            [
+                *common,
+                "--workers",
+                "2",
+                "--csv",
+                str(d / "pool.csv"),
+                "--markdown",
+                str(d / "pool.md"),
+            ]
+        )
+        == 0
+    )
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+    ) as cluster:
+        assert (
+            campaign.main(
+                [*common, "--dask", cluster.scheduler_address, "--csv", str(d / "dask.csv")]
+            )
+            == 0
+        )
     return d
 
 
 def test_rows_are_one_per_run_in_canonical_order(flown):
     rows = campaign.read_csv(flown / "pool.csv")
     keys = [(r["mission"], r["controller"], r["disturbance"], r["seed"]) for r in rows]
-    assert keys == [(m, c, dd, s) for m in ("hop", "nudge") for c in CONTROLLERS
-                    for dd in DISTURBANCES for s in SEEDS]
+    assert keys == [
+        (m, c, dd, s)
+        for m in ("hop", "nudge")
+        for c in CONTROLLERS
+        for dd in DISTURBANCES
+        for s in SEEDS
+    ]
     assert all(r["vehicle"] == "paper_quad" and r["transport"] == "inprocess" for r in rows)
     # the step mission's nested metrics flatten like the rest; hop rows leave them empty
     assert isinstance(rows[-1]["step.x.settling_time_s"], float)
@@ -103,12 +133,17 @@ def test_pool_and_dask_agree_seed_for_seed(flown):
         assert not diff, (p["mission"], p["controller"], p["disturbance"], p["seed"], diff)
     # the comparison has teeth: the wind seed changes the flight
     by = {(r["mission"], r["controller"], r["disturbance"], r["seed"]): r for r in pool}
-    assert by["nudge", "tracking", "wind", 0]["rmse_m.y"] != by["nudge", "tracking", "wind", 1]["rmse_m.y"]
+    assert (
+        by["nudge", "tracking", "wind", 0]["rmse_m.y"]
+        != by["nudge", "tracking", "wind", 1]["rmse_m.y"]
+    )
 
 
 def test_pool_run_equals_a_run_in_this_process(flown):
     row = campaign.read_csv(flown / "pool.csv")[-1]  # nudge, tracking, wind, seed 1
-    here = campaign.flatten(campaign.run_one(str(flown / "nudge.yaml"), "tracking", "wind", 1, "paper_quad"))
+    here = campaign.flatten(
+        campaign.run_one(str(flown / "nudge.yaml"), "tracking", "wind", 1, "paper_quad")
+    )
     assert here.keys() <= row.keys()
     expected = deterministic({k: here.get(k, "") for k in row})
     assert all(same(v, expected[k]) for k, v in deterministic(row).items())
@@ -118,7 +153,10 @@ def test_csv_round_trips(flown, tmp_path):
     rows = campaign.read_csv(flown / "pool.csv")
     report = campaign.run_one(str(flown / "nudge.yaml"), "paper", "none", 0, "paper_quad")
     flat = campaign.flatten(report)
-    assert flat["rmse_m.x"] == report["rmse_m"]["x"] and flat["solve_time_ms.p99"] == report["solve_time_ms"]["p99"]
+    assert (
+        flat["rmse_m.x"] == report["rmse_m"]["x"]
+        and flat["solve_time_ms.p99"] == report["solve_time_ms"]["p99"]
+    )
     written = [*rows, flat]
     campaign.write_csv(written, tmp_path / "again.csv")
     back = campaign.read_csv(tmp_path / "again.csv")
@@ -126,8 +164,14 @@ def test_csv_round_trips(flown, tmp_path):
     assert len(back) == len(written)
     for w, b in zip(written, back):
         assert list(b) == cols
-        assert all(same(b[k], w.get(k, "")) for k in cols), [k for k in cols if not same(b[k], w.get(k, ""))]
-        assert type(b["completed"]) is bool and type(b["seed"]) is int and type(b["rmse_m.norm"]) is float
+        assert all(same(b[k], w.get(k, "")) for k in cols), [
+            k for k in cols if not same(b[k], w.get(k, ""))
+        ]
+        assert (
+            type(b["completed"]) is bool
+            and type(b["seed"]) is int
+            and type(b["rmse_m.norm"]) is float
+        )
 
 
 def percentile(values: list[float], q: float) -> float:
@@ -143,9 +187,15 @@ def test_summary_equals_hand_computation(flown):
     rows = campaign.read_csv(flown / "pool.csv")
     groups = campaign.summarize(rows)
     assert [(g.mission, g.controller, g.disturbance) for g in groups] == [
-        (m, c, dd) for m in ("hop", "nudge") for c in CONTROLLERS for dd in DISTURBANCES]
+        (m, c, dd) for m in ("hop", "nudge") for c in CONTROLLERS for dd in DISTURBANCES
+    ]
     for g in groups:
-        rs = [r for r in rows if (r["mission"], r["controller"], r["disturbance"]) == (g.mission, g.controller, g.disturbance)]
+        rs = [
+            r
+            for r in rows
+            if (r["mission"], r["controller"], r["disturbance"])
+            == (g.mission, g.controller, g.disturbance)
+        ]
         done = [r for r in rs if r["completed"]]
         assert (g.runs, g.completed) == (len(rs), len(done))
         for a in ("x", "y", "z", "norm"):
@@ -157,13 +207,22 @@ def test_summary_equals_hand_computation(flown):
             assert g.p95_m[a] == pytest.approx(percentile(v, 95), rel=1e-12)
     # the test missions were built for this mix: hop aborts the paper MPC, not the tracking one
     rate = {(g.mission, g.controller): g.completed for g in groups}
-    assert rate["hop", "paper"] == 0 and rate["hop", "tracking"] == 2 and rate["nudge", "tracking"] == 2
+    assert (
+        rate["hop", "paper"] == 0
+        and rate["hop", "tracking"] == 2
+        and rate["nudge", "tracking"] == 2
+    )
 
 
 def test_summary_over_completed_runs_only():
     rows = [
-        {"mission": "m", "controller": "c", "disturbance": "d", "completed": ok,
-         **{f"rmse_m.{a}": v for a in ("x", "y", "z", "norm")}}
+        {
+            "mission": "m",
+            "controller": "c",
+            "disturbance": "d",
+            "completed": ok,
+            **{f"rmse_m.{a}": v for a in ("x", "y", "z", "norm")},
+        }
         for ok, v in ((True, 1.0), (True, 2.0), (False, 100.0), (True, 3.0), (True, 4.0))
     ]
     (g,) = campaign.summarize(rows)
@@ -175,18 +234,29 @@ def test_markdown_and_table_show_the_summary(flown):
     groups = campaign.summarize(campaign.read_csv(flown / "pool.csv"))
     md = (flown / "pool.md").read_text()
     assert md == campaign.render_markdown(groups, md.splitlines()[0])
-    g = next(g for g in groups if (g.mission, g.controller, g.disturbance) == ("hop", "tracking", "wind"))
-    cells = ["hop", "tracking", "wind", "2/2"] + [f"{x * 1e3:.2f}" for a in ("norm", "x", "y", "z")
-                                                  for x in (g.mean_m[a], g.p95_m[a])]
+    g = next(
+        g for g in groups if (g.mission, g.controller, g.disturbance) == ("hop", "tracking", "wind")
+    )
+    cells = ["hop", "tracking", "wind", "2/2"] + [
+        f"{x * 1e3:.2f}" for a in ("norm", "x", "y", "z") for x in (g.mean_m[a], g.p95_m[a])
+    ]
     assert "| " + " | ".join(cells) + " |" in md.splitlines()
     assert "| hop | paper | none | 0/2 | - | - |" in md
     con = Console(file=io.StringIO(), width=80)
     con.print(campaign.render(groups))
     lines = con.file.getvalue().splitlines()
     assert max(len(line) for line in lines) <= 80
-    i = next(i for i, line in enumerate(lines) if line.split()[:4] == ["hop", "tracking", "wind", "2/2"])
-    assert lines[i].split()[4:] == ["mean", *(f"{g.mean_m[a] * 1e3:.2f}" for a in ("norm", "x", "y", "z"))]
-    assert lines[i + 1].split() == ["p95", *(f"{g.p95_m[a] * 1e3:.2f}" for a in ("norm", "x", "y", "z"))]
+    i = next(
+        i for i, line in enumerate(lines) if line.split()[:4] == ["hop", "tracking", "wind", "2/2"]
+    )
+    assert lines[i].split()[4:] == [
+        "mean",
+        *(f"{g.mean_m[a] * 1e3:.2f}" for a in ("norm", "x", "y", "z")),
+    ]
+    assert lines[i + 1].split() == [
+        "p95",
+        *(f"{g.p95_m[a] * 1e3:.2f}" for a in ("norm", "x", "y", "z")),
+    ]
 
 
 def test_parse_seeds_and_lists():
@@ -204,10 +274,29 @@ def test_parse_seeds_and_lists():
 def test_controller_at_rates_flies_the_rates_interface(tmp_path):
     (tmp_path / "nudge.yaml").write_text(NUDGE)
     m = str(tmp_path / "nudge.yaml")
-    assert campaign.main(["--missions", m, "--controllers", "tracking,tracking@rates", "--disturbances", "none",
-                          "--seeds", "0", "--quiet", "--csv", str(tmp_path / "c.csv")]) == 0
+    assert (
+        campaign.main(
+            [
+                "--missions",
+                m,
+                "--controllers",
+                "tracking,tracking@rates",
+                "--disturbances",
+                "none",
+                "--seeds",
+                "0",
+                "--quiet",
+                "--csv",
+                str(tmp_path / "c.csv"),
+            ]
+        )
+        == 0
+    )
     rows = campaign.read_csv(tmp_path / "c.csv")
-    assert [(r["controller"], r["control"]) for r in rows] == [("tracking", "motors"), ("tracking@rates", "rates")]
+    assert [(r["controller"], r["control"]) for r in rows] == [
+        ("tracking", "motors"),
+        ("tracking@rates", "rates"),
+    ]
     assert rows[0]["rmse_m.norm"] != rows[1]["rmse_m.norm"]  # two different flights
     assert [g.controller for g in campaign.summarize(rows)] == ["tracking", "tracking@rates"]
     # same flight as run_one in this process
@@ -215,16 +304,22 @@ def test_controller_at_rates_flies_the_rates_interface(tmp_path):
     assert here["rmse_m.norm"] == rows[1]["rmse_m.norm"]
 
 
-@pytest.mark.parametrize("args, words", [
-    (["--controllers", "tracking@thrust"], ["tracking@thrust", "unknown control interface", "rates"]),
-    (["--missions", "nonesuch"], ["nonesuch", "unknown mission", "helix"]),
-    (["--controllers", "paper,nonesuch"], ["nonesuch", "tracking"]),
-    (["--controllers", "paper,paper"], ["--controllers", "more than once", "paper"]),
-    (["--disturbances", "gale"], ["gale", "wind"]),
-    (["--vehicle", "nonesuch"], ["nonesuch", "paper_quad"]),
-    (["--seeds", "4-2"], ["--seeds", "4-2"]),
-    (["--workers", "0"], ["--workers", ">= 1"]),
-])
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (
+            ["--controllers", "tracking@thrust"],
+            ["tracking@thrust", "unknown control interface", "rates"],
+        ),
+        (["--missions", "nonesuch"], ["nonesuch", "unknown mission", "helix"]),
+        (["--controllers", "paper,nonesuch"], ["nonesuch", "tracking"]),
+        (["--controllers", "paper,paper"], ["--controllers", "more than once", "paper"]),
+        (["--disturbances", "gale"], ["gale", "wind"]),
+        (["--vehicle", "nonesuch"], ["nonesuch", "paper_quad"]),
+        (["--seeds", "4-2"], ["--seeds", "4-2"]),
+        (["--workers", "0"], ["--workers", ">= 1"]),
+    ],
+)
 def test_bad_input_is_one_line_and_exit_2(args, words, tmp_path, capsys):
     assert campaign.main([*args, "--csv", str(tmp_path / "x.csv")]) == 2
     line = capsys.readouterr().err.strip()
@@ -234,9 +329,22 @@ def test_bad_input_is_one_line_and_exit_2(args, words, tmp_path, capsys):
 
 
 def test_script_exits_2_on_a_bad_name(tmp_path):
-    p = subprocess.run([sys.executable, "-m", "tools.campaign", "--missions", "nonesuch",
-                        "--csv", str(tmp_path / "x.csv")], cwd=ROOT, capture_output=True, text=True, timeout=60,
-                       check=False)
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "tools.campaign",
+            "--missions",
+            "nonesuch",
+            "--csv",
+            str(tmp_path / "x.csv"),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
     assert p.returncode == 2
     assert p.stderr.strip().startswith("campaign: error: nonesuch: unknown mission; valid names: ")
 

@@ -13,8 +13,8 @@ import pytest
 
 from offboard.controllers import Control, Controller, controller_names, make_controller
 from offboard.controllers.config import AUTOPILOT_RATE_P_PER_S, load_controller_config
-from offboard.missions import load_mission
 from offboard.flight.plan import MinJerk
+from offboard.missions import load_mission
 from simbridge.model.config import ConfigError
 from simbridge.physics import Plant
 
@@ -86,8 +86,11 @@ def _imports(path: Path) -> set[str]:
 
 
 def test_controllers_import_nothing_from_the_vehicle_side():
-    files = [*sorted((ROOT / "offboard/controllers").rglob("*.py")),
-             ROOT / "offboard/model.py", ROOT / "offboard/flatness.py"]
+    files = [
+        *sorted((ROOT / "offboard/controllers").rglob("*.py")),
+        ROOT / "offboard/model.py",
+        ROOT / "offboard/flatness.py",
+    ]
     for f in files:
         for mod in _imports(f):
             if mod.startswith("simbridge"):
@@ -120,11 +123,16 @@ def test_a_fresh_but_equal_reference_every_step_is_the_same_reference(paper_quad
     m = load_mission("helix")
     one = m.shifted(0.0)
     a, b, c = (make_controller("tracking", paper_quad) for _ in range(3))
-    cmds, times = _closed_loop(paper_quad, 300, [
-        lambda k: one,
-        lambda k: m.shifted(0.0),  # a new Shifted object each step, equal by content
-        lambda k: dataclasses.replace(m).shifted(0.0),  # and a new, equal mission under it
-    ], [a, b, c])
+    cmds, times = _closed_loop(
+        paper_quad,
+        300,
+        [
+            lambda k: one,
+            lambda k: m.shifted(0.0),  # a new Shifted object each step, equal by content
+            lambda k: dataclasses.replace(m).shifted(0.0),  # and a new, equal mission under it
+        ],
+        [a, b, c],
+    )
     for other in cmds[1:]:
         assert all(np.array_equal(x, y) for x, y in zip(cmds[0], other))
     assert a.chunks_inline == b.chunks_inline == c.chunks_inline == 1  # 300 steps < one chunk

@@ -18,16 +18,33 @@ Q = tuple(float(c) for c in quat.from_euler(math.radians(10), math.radians(-5), 
 
 
 FULL = db.Snapshot(
-    mode="OFFBOARD", armed=True, system_status="ACTIVE", failsafe="",
+    mode="OFFBOARD",
+    armed=True,
+    system_status="ACTIVE",
+    failsafe="",
     stream_rates_hz={"ATTITUDE_QUATERNION": 250.0, "LOCAL_POSITION_NED": 100.0, "HEARTBEAT": 1.0},
-    packets_lost=3, heartbeat_age_s=0.4, t_s=12.34,
-    pos_ned_m=(1.2345, -0.5, -2.0), ref_ned_m=(1.2335, -0.502, -2.0001), quat_wxyz=Q,
-    thrust_cmd_N=6.39, motor_cmd_rad_s=(226.1, 226.4, 225.9, 225.7),
-    motor_speeds=(300.0, 226.4, 600.0, 0.0), motor_limits=(0.0, 600.0),
-    solve_ms=0.52, solve_ms_median=0.48, solve_ms_p99=1.9,
-    solve_ms_history=(0.5, 0.6, 0.5, 0.4, 2.0, 0.5), solve_budget_ms=10.0, deadline_misses=1,
-    dist_force_N=(0.22, 0.23, -0.01), dist_torque_N_m=(0.0, 0.0001, 0.0),
-    mission="helix", progress=0.29, controller="tracking", control_mode="motors",
+    packets_lost=3,
+    heartbeat_age_s=0.4,
+    t_s=12.34,
+    pos_ned_m=(1.2345, -0.5, -2.0),
+    ref_ned_m=(1.2335, -0.502, -2.0001),
+    quat_wxyz=Q,
+    thrust_cmd_N=6.39,
+    motor_cmd_rad_s=(226.1, 226.4, 225.9, 225.7),
+    motor_speeds=(300.0, 226.4, 600.0, 0.0),
+    motor_limits=(0.0, 600.0),
+    solve_ms=0.52,
+    solve_ms_median=0.48,
+    solve_ms_p99=1.9,
+    solve_ms_history=(0.5, 0.6, 0.5, 0.4, 2.0, 0.5),
+    solve_budget_ms=10.0,
+    deadline_misses=1,
+    dist_force_N=(0.22, 0.23, -0.01),
+    dist_torque_N_m=(0.0, 0.0001, 0.0),
+    mission="helix",
+    progress=0.29,
+    controller="tracking",
+    control_mode="motors",
 )
 
 
@@ -48,8 +65,19 @@ def line_with(text: str, key: str) -> str:
 def test_render_shows_state_link_and_tracking():
     out = screen(full())
     assert all(len(ln) <= 100 for ln in out.splitlines())
-    for text in ("OFFBOARD", "ARMED", "ACTIVE", "helix", "tracking (motors)", "12.34 s",
-                 "29.0 %", "0.4 s ago", "3 packets", "attitude_quaternion", "250.0 Hz"):
+    for text in (
+        "OFFBOARD",
+        "ARMED",
+        "ACTIVE",
+        "helix",
+        "tracking (motors)",
+        "12.34 s",
+        "29.0 %",
+        "0.4 s ago",
+        "3 packets",
+        "attitude_quaternion",
+        "250.0 Hz",
+    ):
         assert text in out, text
     assert "DISARMED" not in out
     # per-axis error in mm: position - reference
@@ -97,8 +125,14 @@ def test_failsafe_disarmed_and_empty_snapshot():
 
 
 def test_rates_command_shown():
-    out = screen(full(motor_cmd_rad_s=None, thrust_cmd_norm=0.1416,
-                      rates_cmd_frd_rad_s=(0.01, -0.02, 0.0), control_mode="rates"))
+    out = screen(
+        full(
+            motor_cmd_rad_s=None,
+            thrust_cmd_norm=0.1416,
+            rates_cmd_frd_rad_s=(0.01, -0.02, 0.0),
+            control_mode="rates",
+        )
+    )
     assert "(0.142 of max)" in out and "+0.010 -0.020 +0.000 rad/s (FRD)" in out
     assert "tracking (rates)" in out
 
@@ -191,10 +225,20 @@ def test_from_control(paper_quad):
 
     x = np.zeros(17)
     x[0:3], x[6:10], x[13:17] = (1.0, 2.0, -3.0), Q, (220.0, 221.0, 222.0, 600.0)
-    cmd = Command(omega_cmd_rad_s=np.full(4, 225.0), u=np.array([6.4, 0.0, 0.0, 0.0]),
-                  solve_time_s=5e-4)
-    s = db.from_control(4.2, x, (1.0, 2.001, -3.0), cmd, vehicle=paper_quad, mission="helix",
-                        progress=0.1, controller=Ctrl(), solve_history_ms=[0.4, 0.5, 0.6])
+    cmd = Command(
+        omega_cmd_rad_s=np.full(4, 225.0), u=np.array([6.4, 0.0, 0.0, 0.0]), solve_time_s=5e-4
+    )
+    s = db.from_control(
+        4.2,
+        x,
+        (1.0, 2.001, -3.0),
+        cmd,
+        vehicle=paper_quad,
+        mission="helix",
+        progress=0.1,
+        controller=Ctrl(),
+        solve_history_ms=[0.4, 0.5, 0.6],
+    )
     assert s.error_ned_m == pytest.approx((0.0, -0.001, 0.0))
     assert s.motor_speeds == (220.0, 221.0, 222.0, 600.0) and s.motor_limits == (0.0, 600.0)
     assert s.thrust_cmd_N == 6.4 and s.motor_cmd_rad_s == (225.0,) * 4

@@ -25,8 +25,10 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 TMUX = shutil.which("tmux")
 pytestmark = pytest.mark.skipif(
-    TMUX is None, reason="tmux is not installed: the end-to-end dashboard check did not run "
-                         "(apt-get install -y tmux)")
+    TMUX is None,
+    reason="tmux is not installed: the end-to-end dashboard check did not run "
+    "(apt-get install -y tmux)",
+)
 
 MISSION = """name: e2e_circle
 duration_s: 3.0
@@ -55,11 +57,14 @@ class Tmux:
         self.sock = f"quatmpc-test-{uuid.uuid4().hex[:8]}"
 
     def __call__(self, *args: str) -> str:
-        return subprocess.run([TMUX, "-L", self.sock, *args], capture_output=True, text=True,
-                              timeout=10, check=True).stdout
+        return subprocess.run(
+            [TMUX, "-L", self.sock, *args], capture_output=True, text=True, timeout=10, check=True
+        ).stdout
 
     def kill(self) -> None:
-        subprocess.run([TMUX, "-L", self.sock, "kill-server"], capture_output=True, timeout=10, check=False)
+        subprocess.run(
+            [TMUX, "-L", self.sock, "kill-server"], capture_output=True, timeout=10, check=False
+        )
 
 
 def parse(screen: str) -> dict:
@@ -82,7 +87,9 @@ def parse(screen: str) -> dict:
     m = HB_AGE.search(screen)
     if m:
         out["hb_age"] = float(m.group(1))
-    out["active"] = bool(re.search(r"│ status\s+ACTIVE", screen) and re.search(r"│ failsafe\s+none", screen))
+    out["active"] = bool(
+        re.search(r"│ status\s+ACTIVE", screen) and re.search(r"│ failsafe\s+none", screen)
+    )
     out["no_loss"] = bool(re.search(r"│ lost\s+0 packets", screen))
     out["offboard"] = bool(re.search(r"│ mode\s+OFFBOARD", screen))
     out["armed"] = bool(re.search(r"│ armed\s+ARMED", screen))
@@ -93,15 +100,30 @@ def test_dashboard_in_a_real_terminal_while_flying(tmp_path):
     mission = tmp_path / "e2e.yaml"
     mission.write_text(MISSION)
     report, exit_file = tmp_path / "r.json", tmp_path / "exit"
-    cmd = (f"cd {shlex.quote(str(ROOT))} && PYTHONPATH={shlex.quote(str(ROOT))} "
-           f"{shlex.quote(sys.executable)} -m offboard --mission {shlex.quote(str(mission))} "
-           f"--sim embedded --realtime --dashboard --report-json {shlex.quote(str(report))}; "
-           f"echo $? > {shlex.quote(str(exit_file))}; sleep 60")
+    cmd = (
+        f"cd {shlex.quote(str(ROOT))} && PYTHONPATH={shlex.quote(str(ROOT))} "
+        f"{shlex.quote(sys.executable)} -m offboard --mission {shlex.quote(str(mission))} "
+        f"--sim embedded --realtime --dashboard --report-json {shlex.quote(str(report))}; "
+        f"echo $? > {shlex.quote(str(exit_file))}; sleep 60"
+    )
     tmux = Tmux()
     screens: list[str] = []
     try:
-        tmux("new-session", "-d", "-x", "160", "-y", "50", "-s", "fly", "-e", "COLUMNS=160", "-e", "LINES=50",
-             cmd)
+        tmux(
+            "new-session",
+            "-d",
+            "-x",
+            "160",
+            "-y",
+            "50",
+            "-s",
+            "fly",
+            "-e",
+            "COLUMNS=160",
+            "-e",
+            "LINES=50",
+            cmd,
+        )
         end = time.monotonic() + 90.0
         while not exit_file.exists() and time.monotonic() < end:
             time.sleep(0.2)
@@ -118,13 +140,20 @@ def test_dashboard_in_a_real_terminal_while_flying(tmp_path):
     parsed = [parse(s) | {"screen": s} for s in screens]
     # the live view, drawn in the terminal (box panels), not the plain log lines of a non-TTY
     assert any("╭" in s and "vehicle" in s and "position vs reference (NED)" in s for s in screens)
-    flying = [p for p in parsed if p["offboard"] and p["armed"] and "t" in p and p["t"] >= 0.0
-              and all(a in p for a in ("N", "E", "D", "err_norm"))]
+    flying = [
+        p
+        for p in parsed
+        if p["offboard"]
+        and p["armed"]
+        and "t" in p
+        and p["t"] >= 0.0
+        and all(a in p for a in ("N", "E", "D", "err_norm"))
+    ]
     # mission time is >= 0 already while the vehicle settles at the start point after the
     # climb (runner.FlightPlan.mission_time), and restarts at 0 with the mission: keep the
     # screens from the last restart on
     starts = [i for i in range(1, len(flying)) if flying[i]["t"] < flying[i - 1]["t"]]
-    flying = flying[starts[-1]:] if starts else flying
+    flying = flying[starts[-1] :] if starts else flying
     assert len(flying) >= 5, f"{len(flying)} screens of the mission phase:\n" + screens[-1]
     # it refreshes while flying: mission time and progress move on screen
     ts = [p["t"] for p in flying]

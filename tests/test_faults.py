@@ -22,8 +22,8 @@ from pymavlink.dialects.v20 import common as M
 
 from offboard.controllers import make_controller
 from offboard.controllers.faults import INJECT_ENV
-from offboard.missions import load_mission
 from offboard.flight.inprocess import fly_inprocess
+from offboard.missions import load_mission
 from simbridge.disturbances import make_disturbance
 from simbridge.spawn import spawn
 from simbridge_helpers import free_port
@@ -52,14 +52,28 @@ class Vehicle:
     """A simbridge process (fixed local ports, so that a second one can take its place) whose
     GCS link we watch; ``t`` is the vehicle's clock from the last ATTITUDE (50 Hz)."""
 
-    def __init__(self, *args: str, gcs_local: int | None = None, api_local: int | None = None,
-                 gcs=None, api_port: int | None = None):
-        self.gcs = gcs or mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
+    def __init__(
+        self,
+        *args: str,
+        gcs_local: int | None = None,
+        api_local: int | None = None,
+        gcs=None,
+        api_port: int | None = None,
+    ):
+        self.gcs = gcs or mavutil.mavlink_connection(
+            "udpin:127.0.0.1:0", source_system=255, source_component=190
+        )
         self.api_port = api_port or _free_port()
         self.gcs_local, self.api_local = gcs_local or _free_port(), api_local or _free_port()
-        self.sim = spawn(*args, gcs_port=self.gcs.port.getsockname()[1], api_port=self.api_port,
-                         gcs_local_port=self.gcs_local, api_local_port=self.api_local,
-                         speed_factor=float(SPEED), cwd=ROOT)
+        self.sim = spawn(
+            *args,
+            gcs_port=self.gcs.port.getsockname()[1],
+            api_port=self.api_port,
+            gcs_local_port=self.gcs_local,
+            api_local_port=self.api_local,
+            speed_factor=float(SPEED),
+            cwd=ROOT,
+        )
         self.proc = self.sim.proc
         self.texts: list[str] = []
         self.t: float | None = None
@@ -100,9 +114,22 @@ class Vehicle:
 
 
 def _client(api_port: int, *args: str, env=None) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "offboard", "--connect", f"udpin:127.0.0.1:{api_port}",
-                             "--quiet", *args], cwd=ROOT, env=env or _env(), stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "offboard",
+            "--connect",
+            f"udpin:127.0.0.1:{api_port}",
+            "--quiet",
+            *args,
+        ],
+        cwd=ROOT,
+        env=env or _env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 def _until_mode(veh: Vehicle, mode: tuple[int, int], timeout: float) -> float:
@@ -113,13 +140,18 @@ def _until_mode(veh: Vehicle, mode: tuple[int, int], timeout: float) -> float:
 
 
 # ------------------------------------------------------------------ 1. controller hung
-@pytest.mark.parametrize("action, param", [(RTL, None), (LAND, ("COM_OBL_RC_ACT", 4)), (LAND, ("NAV_RCL_ACT", 3))],
-                         ids=["default-return", "obl-rc-act-land", "nav-rcl-act-land"])
+@pytest.mark.parametrize(
+    "action, param",
+    [(RTL, None), (LAND, ("COM_OBL_RC_ACT", 4)), (LAND, ("NAV_RCL_ACT", 3))],
+    ids=["default-return", "obl-rc-act-land", "nav-rcl-act-land"],
+)
 def test_hung_controller_hold_then_failsafe_action_then_client_stops(action, param):
     veh = Vehicle()
     c = None
     try:
-        if param is not None:  # COM_OBL_RC_ACT 4 = Land; or its RC-less fallback NAV_RCL_ACT 3 = Land
+        if (
+            param is not None
+        ):  # COM_OBL_RC_ACT 4 = Land; or its RC-less fallback NAV_RCL_ACT 3 = Land
             veh.set_int_param(*param)
         c = _client(veh.api_port, "--mission", "helix", "--controller", "paper")
         veh.wait(lambda m: _mode(m) == OFFBOARD and m.base_mode & 128, 30, "armed OFFBOARD")
@@ -143,12 +175,20 @@ def test_hung_controller_hold_then_failsafe_action_then_client_stops(action, par
         # in it: the failsafe's Hold or its action
         name = "AUTO_RTL" if action == RTL else "AUTO_LAND"
         assert c.returncode == 3, err
-        assert re.search(rf"left OFFBOARD \(now (AUTO_LOITER|{name}), armed True\) \(Failsafe", err), err
+        assert re.search(
+            rf"left OFFBOARD \(now (AUTO_LOITER|{name}), armed True\) \(Failsafe", err
+        ), err
         # the woken client never took the vehicle back: still in the failsafe action
         t_end = veh.t + 2.0
         seen = []
-        veh.wait(lambda m: (seen.append(_mode(m)) if m.get_type() == "HEARTBEAT" else None) or
-                 (veh.t is not None and veh.t > t_end), 10, "2 s more")
+        veh.wait(
+            lambda m: (
+                (seen.append(_mode(m)) if m.get_type() == "HEARTBEAT" else None)
+                or (veh.t is not None and veh.t > t_end)
+            ),
+            10,
+            "2 s more",
+        )
         assert seen and set(seen) == {action}, seen
     finally:
         if c is not None and c.poll() is None:
@@ -165,7 +205,15 @@ def test_gcs_gone_mid_flight_offboard_flight_continues(hover_mission):
     veh = Vehicle()
     gport = veh.gcs.port.getsockname()[1]
     try:
-        c = _client(veh.api_port, "--mission", hover_mission, "--controller", "tracking", "--report-json", "-")
+        c = _client(
+            veh.api_port,
+            "--mission",
+            hover_mission,
+            "--controller",
+            "tracking",
+            "--report-json",
+            "-",
+        )
         veh.wait(lambda m: _mode(m) == OFFBOARD and m.base_mode & 128, 30, "armed OFFBOARD")
         veh.gcs.close()  # the GCS stops talking and its port is gone (ICMP port unreachable)
         out, err = c.communicate(timeout=60)
@@ -176,9 +224,13 @@ def test_gcs_gone_mid_flight_offboard_flight_continues(hover_mission):
         assert r["rmse_m"]["norm"] < 0.02 and r["fallback_steps"] == 0, r
         assert veh.proc.poll() is None  # sending into a closed port did not kill the vehicle
         # a GCS back on the same port is served again: landed (the client ended in Land), disarmed
-        veh.gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gport}", source_system=255, source_component=190)
+        veh.gcs = mavutil.mavlink_connection(
+            f"udpin:127.0.0.1:{gport}", source_system=255, source_component=190
+        )
         hb = veh.wait(lambda m: m.get_type() == "HEARTBEAT", 5, "HEARTBEAT after the GCS came back")
-        assert _mode(hb) == LAND and not hb.base_mode & 128 and hb.system_status == M.MAV_STATE_STANDBY
+        assert (
+            _mode(hb) == LAND and not hb.base_mode & 128 and hb.system_status == M.MAV_STATE_STANDBY
+        )
     finally:
         rc, err = veh.stop()
         veh.gcs.close()
@@ -191,13 +243,17 @@ def test_vehicle_restarted_under_the_controller_client_stops_without_commanding(
     c = None
     veh2 = None
     try:
-        c = _client(veh.api_port, "--mission", "helix", "--controller", "paper", "--report-json", "-")
+        c = _client(
+            veh.api_port, "--mission", "helix", "--controller", "paper", "--report-json", "-"
+        )
         veh.wait(lambda m: _mode(m) == OFFBOARD and m.base_mode & 128, 30, "armed OFFBOARD")
         veh.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.z < -0.8, 30, "the climb")
         t_old = veh.t
         veh.kill()  # the vehicle dies mid-flight ...
         # ... and a new one boots on the same ports (clock from 0, disarmed, Hold)
-        veh2 = Vehicle(gcs_local=veh.gcs_local, api_local=veh.api_local, gcs=veh.gcs, api_port=veh.api_port)
+        veh2 = Vehicle(
+            gcs_local=veh.gcs_local, api_local=veh.api_local, gcs=veh.gcs, api_port=veh.api_port
+        )
         seen = set()  # (mode, armed) of every HEARTBEAT of the new vehicle while the client lives
         end = time.monotonic() + 30
         while c.poll() is None and time.monotonic() < end:
@@ -208,8 +264,13 @@ def test_vehicle_restarted_under_the_controller_client_stops_without_commanding(
                 veh2.t = m.time_boot_ms / 1e3
         out, err = c.communicate(timeout=5)
         t_exit = veh2.t
-        assert c.returncode == 3 and "vehicle rebooted" in err and "not commanding the new boot" in err, err
-        assert t_exit < t_old, (t_old, t_exit)  # noticed at the new boot, not when its clock caught up
+        assert (
+            c.returncode == 3 and "vehicle rebooted" in err and "not commanding the new boot" in err
+        ), err
+        assert t_exit < t_old, (
+            t_old,
+            t_exit,
+        )  # noticed at the new boot, not when its clock caught up
         r = json.loads(out)
         assert r["link"]["vehicle_reboots"] == 1 and not r["completed"], r["link"]
         # the new vehicle was never armed nor put in OFFBOARD by the old controller
@@ -230,7 +291,11 @@ def test_vehicle_restarted_under_the_controller_client_stops_without_commanding(
 # ------------------------------------------------------------------ 4. solver failure
 def _mission15(tmp_path) -> str:
     p = tmp_path / "helix15.yaml"
-    p.write_text((ROOT / "configs/missions/helix.yaml").read_text().replace("duration_s: 42.0", "duration_s: 15.0"))
+    p.write_text(
+        (ROOT / "configs/missions/helix.yaml")
+        .read_text()
+        .replace("duration_s: 42.0", "duration_s: 15.0")
+    )
     return str(p)
 
 
@@ -241,8 +306,15 @@ def _fly_tracking(mission: str, monkeypatch, inject: str):
     monkeypatch.setenv(INJECT_ENV, inject)
     ctrl = make_controller("tracking", v, "rates")
     statuses: list[str] = []
-    r = fly_inprocess(load_mission(mission), ctrl, v, make_disturbance("turbulence", v, 3), seed=3,
-                      disturbance_name="turbulence", on_step=lambda t, x, rp, cmd: statuses.append(cmd.status)).report
+    r = fly_inprocess(
+        load_mission(mission),
+        ctrl,
+        v,
+        make_disturbance("turbulence", v, 3),
+        seed=3,
+        disturbance_name="turbulence",
+        on_step=lambda t, x, rp, cmd: statuses.append(cmd.status),
+    ).report
     return r, statuses, ctrl
 
 
@@ -258,7 +330,10 @@ def test_solver_failures_fall_back_and_say_so(tmp_path, monkeypatch):
     assert r["completed"] and r["fallback_steps"] == len(bad) == ctrl.qp.injected
     assert 0.035 * n < len(bad) < 0.065 * n, (len(bad), n)
     assert {st[i] for i in bad} == {"osqp: injected failure"}
-    assert r["rmse_m"]["norm"] <= 1.05 * clean["rmse_m"]["norm"], (r["rmse_m"], clean["rmse_m"])  # measured +0.7 %
+    assert r["rmse_m"]["norm"] <= 1.05 * clean["rmse_m"]["norm"], (
+        r["rmse_m"],
+        clean["rmse_m"],
+    )  # measured +0.7 %
 
     # a burst of 10 steps (0.1 s open loop on the feedforward)
     r, st, _ = _fly_tracking(mission, monkeypatch, "burst=800+10")
@@ -267,16 +342,24 @@ def test_solver_failures_fall_back_and_say_so(tmp_path, monkeypatch):
     assert r["completed"] and r["rmse_m"]["norm"] <= 1.05 * clean["rmse_m"]["norm"]
 
     # a burst of 50 steps (0.5 s open loop in turbulence): the hook really bites, the error
-    # grows while it lasts (measured 5.8 -> 16 mm max) and the MPC brings it back (RMSE 2.9 -> 3.7 mm)
+    # grows while it lasts (measured 5.8 -> 16 mm max) and the MPC brings it back
+    # (RMSE 2.9 -> 3.7 mm)
     r, st, _ = _fly_tracking(mission, monkeypatch, "burst=800+50")
     assert r["fallback_steps"] == 50 and r["completed"]
     assert r["max_error_m"] > 2.0 * clean["max_error_m"], (r["max_error_m"], clean["max_error_m"])
-    assert r["max_error_m"] < 0.03 and r["rmse_m"]["norm"] < 1.5 * clean["rmse_m"]["norm"], r["rmse_m"]
+    assert r["max_error_m"] < 0.03 and r["rmse_m"]["norm"] < 1.5 * clean["rmse_m"]["norm"], r[
+        "rmse_m"
+    ]
 
 
 def test_injection_is_off_by_default_and_bad_values_are_refused(monkeypatch):
-    from offboard.controllers.faults import (FailingSolver, FailureSchedule, Injection,
-                                             parse_injection, with_environment)
+    from offboard.controllers.faults import (
+        FailingSolver,
+        FailureSchedule,
+        Injection,
+        parse_injection,
+        with_environment,
+    )
     from simbridge.model.vehicle import load_vehicle
 
     monkeypatch.delenv(INJECT_ENV, raising=False)
@@ -286,8 +369,11 @@ def test_injection_is_off_by_default_and_bad_values_are_refused(monkeypatch):
     assert not isinstance(ctrl.qp, FailingSolver)  # off: the solver is not even wrapped
     off = FailureSchedule(Injection())
     assert not any(off.hit() for _ in range(1000))
-    assert parse_injection("fraction=0.1,burst=5+3") == {"fraction": 0.1, "burst_start_step": 5,
-                                                          "burst_steps": 3}
+    assert parse_injection("fraction=0.1,burst=5+3") == {
+        "fraction": 0.1,
+        "burst_start_step": 5,
+        "burst_steps": 3,
+    }
     for bad in ("fraction=2", "burst=5", "nope=1"):
         with pytest.raises(ValueError, match=INJECT_ENV):
             parse_injection(bad)
@@ -305,8 +391,10 @@ def test_injection_from_the_config_and_the_schedule(tmp_path, monkeypatch):
 
     monkeypatch.delenv(INJECT_ENV, raising=False)
     cfg = tmp_path / "faulty.yaml"
-    cfg.write_text((ROOT / "configs/controllers/tracking.yaml").read_text()
-                   + "inject_failure: {burst_start_step: 3, burst_steps: 2}\n")
+    cfg.write_text(
+        (ROOT / "configs/controllers/tracking.yaml").read_text()
+        + "inject_failure: {burst_start_step: 3, burst_steps: 2}\n"
+    )
     ctrl = make_controller(str(cfg), load_vehicle("paper_quad"), "rates")
     assert isinstance(ctrl.qp, FailingSolver)
     s = FailureSchedule(Injection(burst_start_step=3, burst_steps=2))
@@ -323,15 +411,27 @@ def test_injection_from_the_config_and_the_schedule(tmp_path, monkeypatch):
 def test_short_soak_memory_and_solve_time_stay_flat():
     """tools/soak.py for 2.5 min of vehicle time (3 helix flights in lockstep, one simbridge,
     one client process). The hour-long run is in the README; here generous bounds."""
-    p = subprocess.run([sys.executable, "-m", "tools.soak", "--sim-minutes", "2.5", "--json", "-"], cwd=ROOT,
-                       env=_env(), capture_output=True, text=True, timeout=120)
+    p = subprocess.run(
+        [sys.executable, "-m", "tools.soak", "--sim-minutes", "2.5", "--json", "-"],
+        cwd=ROOT,
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert p.returncode == 0, p.stderr
     r = json.loads(p.stdout)
     flights = r["flights"][1:]
     assert len(flights) == 3 and r["sim_s"] >= 150.0, r["sim_s"]
-    assert all(f["exit_code"] == 0 and f["completed"] and f["landed_disarmed"] for f in flights), flights
-    assert all(f["rmse_mm"] < 1.0 and f["fallback_steps"] == 0 and f["lost"] == 0 for f in flights), flights
-    assert r["simbridge_exit"] == 0 and "rejections: none" in r["simbridge_summary"], r["simbridge_summary"]
+    assert all(f["exit_code"] == 0 and f["completed"] and f["landed_disarmed"] for f in flights), (
+        flights
+    )
+    assert all(
+        f["rmse_mm"] < 1.0 and f["fallback_steps"] == 0 and f["lost"] == 0 for f in flights
+    ), flights
+    assert r["simbridge_exit"] == 0 and "rejections: none" in r["simbridge_summary"], r[
+        "simbridge_summary"
+    ]
     sim, cli = r["rss_sim_mb"], r["rss_client_mb"]
     assert sim["end"] - sim["after_first"] < 5.0, sim  # measured +0.1 MB
     assert cli["end"] - cli["after_first"] < 25.0, cli  # measured +13.5 MB (flight 2), then flat

@@ -30,7 +30,9 @@ FLOOD_DATAGRAMS = 150_000
 def short_helix(tmp_path_factory) -> str:
     """The helix mission, first 6 s (the same trajectory; the whole one is for tools/flood.py)."""
     text = (ROOT / "configs" / "missions" / "helix.yaml").read_text()
-    text = text.replace("duration_s: 42.0", "duration_s: 6.0").replace("name: helix", "name: helix6")
+    text = text.replace("duration_s: 42.0", "duration_s: 6.0").replace(
+        "name: helix", "name: helix6"
+    )
     assert "duration_s: 6.0" in text
     p = tmp_path_factory.mktemp("missions") / "helix6.yaml"
     p.write_text(text)
@@ -49,19 +51,38 @@ def test_flight_completes_under_a_flood_with_the_clean_rmse_and_bounded_memory(s
     assert clean["resends"] == 0 and _rejections(clean["simbridge_summary"]) == {}
 
     hit = flood.fly(short_helix, seed=0, flood_count=FLOOD_DATAGRAMS)
-    assert hit["completed"] and hit["exit_code"] == 0, hit.get("flight_error", hit.get("abort_reason"))
+    assert hit["completed"] and hit["exit_code"] == 0, hit.get(
+        "flight_error", hit.get("abort_reason")
+    )
     assert hit["vehicle_landed_disarmed"] is True
     fl = hit["flood"]
     assert fl["sent"] >= 100_000 and len(fl["ports"]) == 2 and fl["ports"] == hit["simbridge_ports"]
     rej = _rejections(hit["simbridge_summary"])
     # it really arrived, on both links, and every kind in the pool was refused as what it is
-    for kind in ("garbage", "bad_crc", "truncated", "unknown_id", "wrong_target", "nan_setpoint",
-                 "out_of_range", "bad_command_param", "unknown_mode", "param_rejected"):
+    for kind in (
+        "garbage",
+        "bad_crc",
+        "truncated",
+        "unknown_id",
+        "wrong_target",
+        "nan_setpoint",
+        "out_of_range",
+        "bad_command_param",
+        "unknown_mode",
+        "param_rejected",
+    ):
         assert rej.get(kind, 0) > 0, (kind, rej)
-    assert sum(rej.values()) >= 200, rej  # typically ~8 k (the rest the kernel drops); 200 on a starved CPU
+    assert sum(rej.values()) >= 200, (
+        rej
+    )  # typically ~8 k (the rest the kernel drops); 200 on a starved CPU
     # the flight: what the client saw is what it sees in a clean run
     a, b = clean["rmse_m"]["norm"], hit["rmse_m"]["norm"]
     assert abs(b - a) <= 0.1 * a, (a, b)
-    assert hit["link"]["vehicle_reboots"] == 0 and hit["link"]["bad_frames"] == 0  # nothing leaked to the client
+    assert (
+        hit["link"]["vehicle_reboots"] == 0 and hit["link"]["bad_frames"] == 0
+    )  # nothing leaked to the client
     # memory: simbridge's RSS from the mission start (flood on) to the landing within 4 MiB
-    assert hit["rss_kb_after"] - hit["rss_kb_before"] < 4096, (hit["rss_kb_before"], hit["rss_kb_after"])
+    assert hit["rss_kb_after"] - hit["rss_kb_before"] < 4096, (
+        hit["rss_kb_before"],
+        hit["rss_kb_after"],
+    )

@@ -23,18 +23,25 @@ from pymavlink.dialects.v10 import common as M1
 from pymavlink.dialects.v20 import common as M
 
 from offboard.link import ClientLink
-from simbridge.protocol.codec import BAD_KINDS, LinkCodec
 from simbridge.core import API, GCS, REJECT_TEXT_INTERVAL_US, TEXT_BURST, Events
+from simbridge.protocol.codec import BAD_KINDS, LinkCodec
 from simbridge.protocol.px4 import Mode
 from simbridge_helpers import Client, acks, arm_offboard_hover, make_core, of_type, texts
 
-FUZZ = settings(max_examples=80, deadline=None, derandomize=True, database=None,
-                suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+FUZZ = settings(
+    max_examples=80,
+    deadline=None,
+    derandomize=True,
+    database=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
 NAN, INF = float("nan"), float("inf")
 HOVER_Z = -2.0
 
 f32 = st.floats(width=32, allow_nan=True, allow_infinity=True)
-f32_wild = st.one_of(f32, st.sampled_from([NAN, INF, -INF, 0.0, -0.0, 1e-45, 3.4e38, -3.4e38, 1.0, 21196.0]))
+f32_wild = st.one_of(
+    f32, st.sampled_from([NAN, INF, -INF, 0.0, -0.0, 1e-45, 3.4e38, -3.4e38, 1.0, 21196.0])
+)
 u8 = st.integers(0, 255)
 
 
@@ -108,27 +115,40 @@ def _wrong_crc_extra(msg) -> bytes:
     return bytes(b)
 
 
-@pytest.mark.parametrize("name, make, kind", [
-    ("crc byte flipped", lambda g: g[:-1] + bytes([g[-1] ^ 0x01]), "bad_crc"),
-    ("payload bit flipped", lambda g: g[:12] + bytes([g[12] ^ 0x10]) + g[13:], "bad_crc"),
-    ("magic flipped", lambda g: bytes([g[0] ^ 0x02]) + g[1:], "garbage"),
-    ("truncated", lambda g: g[:-5], "truncated"),
-    ("length too long", lambda g: g[:1] + bytes([g[1] + 7]) + g[2:], "truncated"),
-    ("length too short", lambda g: g[:1] + bytes([g[1] - 3]) + g[2:], "bad_crc"),
-    ("wrong CRC_EXTRA", lambda g: _wrong_crc_extra(GOOD), "bad_crc"),
-    ("unknown id", lambda g: g[:7] + (54321).to_bytes(3, "little") + g[10:], "unknown_id"),
-    ("random bytes", lambda g: bytes(np.random.default_rng(7).integers(0, 0xFD, 64, dtype=np.uint8)), "garbage"),
-])
+@pytest.mark.parametrize(
+    "name, make, kind",
+    [
+        ("crc byte flipped", lambda g: g[:-1] + bytes([g[-1] ^ 0x01]), "bad_crc"),
+        ("payload bit flipped", lambda g: g[:12] + bytes([g[12] ^ 0x10]) + g[13:], "bad_crc"),
+        ("magic flipped", lambda g: bytes([g[0] ^ 0x02]) + g[1:], "garbage"),
+        ("truncated", lambda g: g[:-5], "truncated"),
+        ("length too long", lambda g: g[:1] + bytes([g[1] + 7]) + g[2:], "truncated"),
+        ("length too short", lambda g: g[:1] + bytes([g[1] - 3]) + g[2:], "bad_crc"),
+        ("wrong CRC_EXTRA", lambda g: _wrong_crc_extra(GOOD), "bad_crc"),
+        ("unknown id", lambda g: g[:7] + (54321).to_bytes(3, "little") + g[10:], "unknown_id"),
+        (
+            "random bytes",
+            lambda g: bytes(np.random.default_rng(7).integers(0, 0xFD, 64, dtype=np.uint8)),
+            "garbage",
+        ),
+    ],
+)
 def test_each_broken_frame_gives_its_kind_and_the_next_datagram_still_parses(name, make, kind):
     good = frame(GOOD)
     codec = LinkCodec(1, 1)
     dec = codec.decode(make(good))
     assert dec.messages == [] and dec.errors and dec.errors[0] == kind, (name, dec.errors)
-    assert codec.decode(good).messages[0].get_type() == "SET_ATTITUDE_TARGET"  # no state carried over
+    assert (
+        codec.decode(good).messages[0].get_type() == "SET_ATTITUDE_TARGET"
+    )  # no state carried over
 
 
 @FUZZ
-@given(data=st.binary(min_size=1, max_size=600).map(lambda b: b.replace(b"\xfd", b"\x00").replace(b"\xfe", b"\x01")))
+@given(
+    data=st.binary(min_size=1, max_size=600).map(
+        lambda b: b.replace(b"\xfd", b"\x00").replace(b"\xfe", b"\x01")
+    )
+)
 def test_the_no_magic_fast_path_agrees_with_pymavlink(data):
     ref = M.MAVLink(None, 0, 0)
     ref.robust_parsing = True
@@ -139,7 +159,9 @@ def test_the_no_magic_fast_path_agrees_with_pymavlink(data):
 
 
 def test_a_mavlink1_frame_is_decoded_like_mavlink2():
-    m1 = M1.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(M1.MAVLink(None, 255, 190))
+    m1 = M1.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(
+        M1.MAVLink(None, 255, 190)
+    )
     dec = LinkCodec(1, 1).decode(bytes(m1))
     assert dec.errors == [] and dec.messages[0].command == 400  # PX4 accepts MAVLink 1 too
 
@@ -147,7 +169,9 @@ def test_a_mavlink1_frame_is_decoded_like_mavlink2():
 # ------------------------------------------------------------------ VehicleCore: random / mutated
 TEMPLATES = [
     GOOD,
-    M.MAVLink_set_position_target_local_ned_message(0, 1, 1, 1, 0x9F8, 0, 0, HOVER_Z, 0, 0, 0, 0, 0, 0, 0, 0),
+    M.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, 1, 0x9F8, 0, 0, HOVER_Z, 0, 0, 0, 0, 0, 0, 0, 0
+    ),
     M.MAVLink_set_actuator_control_target_message(0, 0, 1, 1, [0.5] * 8),
     M.MAVLink_command_long_message(1, 1, 400, 0, 0, 21196, 0, 0, 0, 0, 0),  # forced disarm
     M.MAVLink_command_long_message(1, 1, 176, 0, 1, 4, 6, 0, 0, 0, 0),  # Land
@@ -187,9 +211,14 @@ def mutated_frame(draw):
 
 
 @FUZZ
-@given(datagrams=st.lists(st.tuples(st.one_of(st.binary(max_size=300), mutated_frame()), st.integers(0, 30)),
-                          min_size=1, max_size=12),
-       link=st.sampled_from([GCS, API]))
+@given(
+    datagrams=st.lists(
+        st.tuples(st.one_of(st.binary(max_size=300), mutated_frame()), st.integers(0, 30)),
+        min_size=1,
+        max_size=12,
+    ),
+    link=st.sampled_from([GCS, API]),
+)
 def test_random_and_mutated_datagrams_never_hurt_the_vehicle(hovering, datagrams, link):
     core, cl = fresh(hovering)
     codec = LinkCodec(1, 1)
@@ -222,15 +251,23 @@ def setpoint_message(draw):
     if kind == "att":
         v = draw(_floats(8))
         mask = draw(st.one_of(st.sampled_from([0x80, 0x07, 0x00, 0x20, 0x40, 0x87, 0xA0]), u8))
-        return M.MAVLink_set_attitude_target_message(0, tgt, 1, mask, v[0:4], v[4], v[5], v[6], v[7])
+        return M.MAVLink_set_attitude_target_message(
+            0, tgt, 1, mask, v[0:4], v[4], v[5], v[6], v[7]
+        )
     if kind == "pos":
         v = draw(_floats(11))
-        mask = draw(st.one_of(st.sampled_from([0x9F8, 0x9C7, 0x0, 0xDF8, 0x5F8, 0x238, 0xFFF]),
-                              st.integers(0, 0xFFFF)))
+        mask = draw(
+            st.one_of(
+                st.sampled_from([0x9F8, 0x9C7, 0x0, 0xDF8, 0x5F8, 0x238, 0xFFF]),
+                st.integers(0, 0xFFFF),
+            )
+        )
         fr = draw(st.one_of(st.sampled_from([1, 7, 8, 9]), u8))
         return M.MAVLink_set_position_target_local_ned_message(0, tgt, 1, fr, mask, *v)
     v = draw(_floats(8))
-    return M.MAVLink_set_actuator_control_target_message(0, draw(st.sampled_from([0, 0, 1])), tgt, 1, v)
+    return M.MAVLink_set_actuator_control_target_message(
+        0, draw(st.sampled_from([0, 0, 1])), tgt, 1, v
+    )
 
 
 def _setpoint_finite(sp) -> bool:
@@ -239,7 +276,11 @@ def _setpoint_finite(sp) -> bool:
     vals = [*sp.rates, sp.thrust, *sp.motors, *(sp.q or ())]
     if sp.pos is not None:  # NaN in a PositionSetpoint is "not set", +-inf never
         p = sp.pos
-        vals += [v for v in (*p.pos_ned_m, *p.vel_ned_m_s, *p.acc_ned_m_s2, p.yaw_rad, p.yawspeed_rad_s) if v == v]
+        vals += [
+            v
+            for v in (*p.pos_ned_m, *p.vel_ned_m_s, *p.acc_ned_m_s2, p.yaw_rad, p.yawspeed_rad_s)
+            if v == v
+        ]
     return all(math.isfinite(v) for v in vals)
 
 
@@ -271,10 +312,17 @@ def test_setpoints_with_extreme_or_non_finite_fields(hovering, msgs):
 # (NaN/inf in a parameter the command does not read changes nothing; NAV_TAKEOFF's altitude
 # NaN is MAVLink's "default", inf is out of range -> MIS_TAKEOFF_ALT)
 COMMANDS = {
-    400: M.MAV_RESULT_DENIED, 176: M.MAV_RESULT_DENIED, 511: M.MAV_RESULT_DENIED,
-    510: M.MAV_RESULT_DENIED, 512: M.MAV_RESULT_DENIED, 520: M.MAV_RESULT_ACCEPTED,
-    410: M.MAV_RESULT_ACCEPTED, 22: M.MAV_RESULT_ACCEPTED, 21: M.MAV_RESULT_ACCEPTED,
-    20: M.MAV_RESULT_ACCEPTED, 31000: M.MAV_RESULT_UNSUPPORTED,
+    400: M.MAV_RESULT_DENIED,
+    176: M.MAV_RESULT_DENIED,
+    511: M.MAV_RESULT_DENIED,
+    510: M.MAV_RESULT_DENIED,
+    512: M.MAV_RESULT_DENIED,
+    520: M.MAV_RESULT_ACCEPTED,
+    410: M.MAV_RESULT_ACCEPTED,
+    22: M.MAV_RESULT_ACCEPTED,
+    21: M.MAV_RESULT_ACCEPTED,
+    20: M.MAV_RESULT_ACCEPTED,
+    31000: M.MAV_RESULT_UNSUPPORTED,
 }
 
 
@@ -284,8 +332,9 @@ def test_every_command_with_every_param_non_finite(hovering, bad, as_int):
     for cmd, expected in COMMANDS.items():
         core, cl = fresh(hovering)
         if as_int:  # x and y are int32 there: the extremes instead
-            msg = M.MAVLink_command_int_message(1, 1, 0, cmd, 0, 0, bad, bad, bad, bad,
-                                                2**31 - 1, -(2**31), bad)
+            msg = M.MAVLink_command_int_message(
+                1, 1, 0, cmd, 0, 0, bad, bad, bad, bad, 2**31 - 1, -(2**31), bad
+            )
         else:
             msg = M.MAVLink_command_long_message(1, 1, cmd, 0, *([bad] * 7))
         n_before = sum(core.rejections.values())
@@ -302,8 +351,18 @@ def test_every_command_with_every_param_non_finite(hovering, bad, as_int):
 
 
 @FUZZ
-@given(cmds=st.lists(st.tuples(st.sampled_from(sorted(COMMANDS)), _floats(7), st.booleans(),
-                               st.integers(-(2**31), 2**31 - 1)), min_size=1, max_size=6))
+@given(
+    cmds=st.lists(
+        st.tuples(
+            st.sampled_from(sorted(COMMANDS)),
+            _floats(7),
+            st.booleans(),
+            st.integers(-(2**31), 2**31 - 1),
+        ),
+        min_size=1,
+        max_size=6,
+    )
+)
 def test_commands_with_arbitrary_params_are_answered_once_and_fly_on(hovering, cmds):
     core, cl = fresh(hovering)
     codec = LinkCodec(1, 1)
@@ -320,7 +379,9 @@ def test_commands_with_arbitrary_params_are_answered_once_and_fly_on(hovering, c
 
 
 @pytest.mark.parametrize("bad", [NAN, INF, -INF, 3.4e38], ids=["nan", "inf", "-inf", "huge"])
-@pytest.mark.parametrize("ptype", [M.MAV_PARAM_TYPE_REAL32, M.MAV_PARAM_TYPE_INT32], ids=["real32", "int32"])
+@pytest.mark.parametrize(
+    "ptype", [M.MAV_PARAM_TYPE_REAL32, M.MAV_PARAM_TYPE_INT32], ids=["real32", "int32"]
+)
 def test_param_set_non_finite_is_refused_for_every_param(hovering, bad, ptype):
     core, cl = fresh(hovering)
     codec = LinkCodec(1, 1)
@@ -347,7 +408,9 @@ def test_set_mode_garbage(hovering, base, custom, tgt):
         assert a == [] and core.rejections["wrong_target"] == 1 and core.mode is Mode.OFFBOARD
         return assert_sane(core, out)
     assert len(a) == 1 and a[0].command == M.MAV_CMD_DO_SET_MODE
-    wanted = Mode.from_custom_mode(custom) if base & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED else Mode.MANUAL
+    wanted = (
+        Mode.from_custom_mode(custom) if base & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED else Mode.MANUAL
+    )
     if a[0].result == M.MAV_RESULT_ACCEPTED:
         assert core.mode is wanted
     else:
@@ -365,7 +428,9 @@ def test_messages_for_other_systems_change_nothing(hovering, tgt, comp, which):
         M.MAVLink_command_long_message(tgt, comp, 400, 0, 0, 21196, 0, 0, 0, 0, 0),
         M.MAVLink_command_int_message(tgt, comp, 0, 21, 0, 0, 0, 0, 0, 0, 0, 0, 0),
         M.MAVLink_set_attitude_target_message(0, tgt, comp, 0x80, [1, 0, 0, 0], 3, 3, 3, 1.0),
-        M.MAVLink_set_position_target_local_ned_message(0, tgt, comp, 1, 0x9F8, 50, 0, -40, 0, 0, 0, 0, 0, 0, 0, 0),
+        M.MAVLink_set_position_target_local_ned_message(
+            0, tgt, comp, 1, 0x9F8, 50, 0, -40, 0, 0, 0, 0, 0, 0, 0, 0
+        ),
         M.MAVLink_set_actuator_control_target_message(0, 0, tgt, comp, [1, 0, 1, 0, 0, 0, 0, 0]),
         M.MAVLink_param_set_message(tgt, comp, b"COM_OF_LOSS_T", 0.0, M.MAV_PARAM_TYPE_REAL32),
         M.MAVLink_set_mode_message(tgt, 1, Mode.AUTO_LAND.custom_mode),
@@ -382,13 +447,18 @@ def test_messages_for_other_systems_change_nothing(hovering, tgt, comp, which):
 def test_ten_thousand_bad_setpoints_give_a_bounded_number_of_statustexts(hovering):
     core, cl = fresh(hovering)
     codec = LinkCodec(1, 1)
-    bad = [frame(M.MAVLink_set_attitude_target_message(0, 1, 1, 0x80, [1, 0, 0, 0], NAN, 0, 0, 0.5)),
-           frame(M.MAVLink_set_attitude_target_message(0, 1, 1, 0x80, [1, 0, 0, 0], 0, 0, 0, 7.0)),
-           frame(M.MAVLink_set_attitude_target_message(0, 9, 1, 0x80, [1, 0, 0, 0], 0, 0, 0, 0.5)),
-           frame(GOOD)[:-3]]
+    bad = [
+        frame(M.MAVLink_set_attitude_target_message(0, 1, 1, 0x80, [1, 0, 0, 0], NAN, 0, 0, 0.5)),
+        frame(M.MAVLink_set_attitude_target_message(0, 1, 1, 0x80, [1, 0, 0, 0], 0, 0, 0, 7.0)),
+        frame(M.MAVLink_set_attitude_target_message(0, 9, 1, 0x80, [1, 0, 0, 0], 0, 0, 0, 0.5)),
+        frame(GOOD)[:-3],
+    ]
     kinds = ["nan_setpoint", "out_of_range", "wrong_target", "truncated"]
-    good = frame(M.MAVLink_set_position_target_local_ned_message(0, 1, 1, 1, 0x9F8, 0, 0, HOVER_Z,
-                                                                 0, 0, 0, 0, 0, 0, 0, 0))
+    good = frame(
+        M.MAVLink_set_position_target_local_ned_message(
+            0, 1, 1, 1, 0x9F8, 0, 0, HOVER_Z, 0, 0, 0, 0, 0, 0, 0, 0
+        )
+    )
     out = []
     n = 10_000
     for i in range(n):  # 10 k bad ones at 1 kHz (10 s), the good stream at 50 Hz
@@ -415,10 +485,14 @@ def test_a_burst_in_frozen_lockstep_time_gives_one_statustext_per_kind(hovering)
     out = []
     for _ in range(3000):  # the clock does not move: lockstep waits for the next setpoint
         out += feed(core, codec, rng.bytes(int(rng.integers(1, 200))))
-        out += feed(core, codec, frame(M.MAVLink_command_long_message(1, 1, 400, 0, NAN, 0, 0, 0, 0, 0, 0)))
+        out += feed(
+            core, codec, frame(M.MAVLink_command_long_message(1, 1, 400, 0, NAN, 0, 0, 0, 0, 0, 0))
+        )
     t = texts(out)
     assert len(t) == len(set(k for k in core.rejections)), (t, core.rejections)
-    assert core.rejections["bad_command_param"] == 3000 and len(acks(out)) == 3000  # every command answered
+    assert (
+        core.rejections["bad_command_param"] == 3000 and len(acks(out)) == 3000
+    )  # every command answered
 
 
 def test_refused_requests_are_reported_in_a_short_burst_then_once_a_second():
@@ -430,7 +504,9 @@ def test_refused_requests_are_reported_in_a_short_burst_then_once_a_second():
         out += cl.command(400, 1)
         out += core.advance(2)
     denied = [t for t in texts(out) if t.startswith("Arming denied")]
-    assert len(acks(out)) == 1000 and all(a.result == M.MAV_RESULT_TEMPORARILY_REJECTED for a in acks(out))
+    assert len(acks(out)) == 1000 and all(
+        a.result == M.MAV_RESULT_TEMPORARILY_REJECTED for a in acks(out)
+    )
     assert core.rejections["arming_denied"] == 1000
     assert TEXT_BURST <= len(denied) <= TEXT_BURST + 3, len(denied)
 
@@ -473,7 +549,11 @@ def state_ok(link: ClientLink) -> None:
     t, x = s
     assert math.isfinite(t) and np.all(np.isfinite(x))
     assert abs(np.linalg.norm(x[6:10]) - 1.0) < 1e-9
-    assert np.all(np.abs(x[0:3]) <= 1e6) and np.all(np.abs(x[3:6]) <= 1e3) and np.all(np.abs(x[10:13]) <= 1e3)
+    assert (
+        np.all(np.abs(x[0:3]) <= 1e6)
+        and np.all(np.abs(x[3:6]) <= 1e3)
+        and np.all(np.abs(x[10:13]) <= 1e3)
+    )
     assert all(math.isfinite(v) for v in link.params.values())
 
 
@@ -486,18 +566,34 @@ def telemetry(draw):
     if which == 1:
         return lpos(t_ms, draw(_floats(3)), draw(_floats(3)))
     if which == 2:
-        return M.MAVLink_param_value_message(b"MPC_THR_HOVER", draw(f32_wild), draw(st.sampled_from([6, 9])), 22, 0)
+        return M.MAVLink_param_value_message(
+            b"MPC_THR_HOVER", draw(f32_wild), draw(st.sampled_from([6, 9])), 22, 0
+        )
     if which == 3:
-        return M.MAVLink_command_ack_message(draw(st.sampled_from([400, 176])), draw(u8), 0, 0,
-                                             draw(st.sampled_from([245, 0, 66])), draw(st.sampled_from([190, 0, 1])))
+        return M.MAVLink_command_ack_message(
+            draw(st.sampled_from([400, 176])),
+            draw(u8),
+            0,
+            0,
+            draw(st.sampled_from([245, 0, 66])),
+            draw(st.sampled_from([190, 0, 1])),
+        )
     if which == 4:
         return M.MAVLink_statustext_message(draw(u8), draw(st.binary(max_size=50)), 0, 0)
     return heartbeat(draw(st.integers(0, 2**32 - 1)), draw(u8))
 
 
 @FUZZ
-@given(items=st.lists(st.tuples(st.one_of(telemetry(), st.binary(max_size=200)),
-                                st.sampled_from(["vehicle", "foreign", "flip", "cut"])), min_size=1, max_size=15))
+@given(
+    items=st.lists(
+        st.tuples(
+            st.one_of(telemetry(), st.binary(max_size=200)),
+            st.sampled_from(["vehicle", "foreign", "flip", "cut"]),
+        ),
+        min_size=1,
+        max_size=15,
+    )
+)
 def test_client_link_survives_broken_and_non_finite_telemetry(items):
     link = bound_link()
     for what, how in items:
@@ -542,8 +638,13 @@ def test_client_link_counts_each_kind_and_ignores_foreign_sources():
     link.receive(vframe(M.MAVLink_param_value_message(b"MPC_THR_HOVER", NAN, 9, 22, 0)), 1.0)
     s = link.stats
     assert s.bad_by_kind == {"truncated": 1, "bad_crc": 1} and s.bad_frames == 2
-    assert s.rejected == {"non_finite": 4, "non_unit_quaternion": 1, "out_of_range": 1, "foreign_source": 3,
-                          "wrong_target": 1}, s.rejected
+    assert s.rejected == {
+        "non_finite": 4,
+        "non_unit_quaternion": 1,
+        "out_of_range": 1,
+        "foreign_source": 3,
+        "wrong_target": 1,
+    }, s.rejected
     assert link.vehicle.sysid == 1 and link.vehicle.mode == "OFFBOARD" and link.acks == {}
     assert "MPC_THR_HOVER" not in link.params
     x = link.state()[1]

@@ -15,11 +15,20 @@ import time
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as M
-from simbridge_helpers import ROOT, Simbridge, recv, udp_client
 
 from simbridge.cli import main
-from simbridge.impair import (MAX_HOLD_S, RX, TX, DeliveryQueue, ImpairSpec, LinkImpairment, impair_rng,
-                              parse_pair, specs_from_flags)
+from simbridge.impair import (
+    MAX_HOLD_S,
+    RX,
+    TX,
+    DeliveryQueue,
+    ImpairSpec,
+    LinkImpairment,
+    impair_rng,
+    parse_pair,
+    specs_from_flags,
+)
+from simbridge_helpers import ROOT, Simbridge, recv, udp_client
 
 N = 20000
 
@@ -108,21 +117,26 @@ def test_same_seed_same_output_other_seed_other_output():
     c = _run(spec, n=3000, seed=8)[1]
     assert a == b and a != c
     # per link and direction its own stream
-    assert impair_rng(7, 0, RX).random() != impair_rng(7, 1, RX).random() != impair_rng(7, 1, TX).random()
+    assert (
+        impair_rng(7, 0, RX).random()
+        != impair_rng(7, 1, RX).random()
+        != impair_rng(7, 1, TX).random()
+    )
 
 
 def test_draws_do_not_depend_on_which_impairments_are_on():
     lost_a = {d for d in range(N)} - {d for _, d in _run(ImpairSpec(loss=0.1))[1]}
-    lost_b = {d for d in range(N)} - {d for _, d in _run(ImpairSpec(loss=0.1, latency_s=0.03, jitter_s=0.01,
-                                                                  duplicate=0.1))[1]}
+    lost_b = {d for d in range(N)} - {
+        d for _, d in _run(ImpairSpec(loss=0.1, latency_s=0.03, jitter_s=0.01, duplicate=0.1))[1]
+    }
     assert lost_a == lost_b
 
 
 def test_impairments_leave_the_vehicle_random_stream_alone():
     from simbridge.core import CoreConfig, VehicleCore
+    from simbridge.model.vehicle import load_vehicle
     from simbridge.simconfig import load_sim_config
     from simbridge.udp import UdpBridge
-    from simbridge.model.vehicle import load_vehicle
 
     def core():
         v = load_vehicle("paper_quad")
@@ -153,15 +167,18 @@ def test_flag_values_per_direction():
     assert not ImpairSpec().active and ImpairSpec(jitter_s=0.001).active
 
 
-@pytest.mark.parametrize("argv, needle", [
-    (["--link-loss", "1.5"], "--link-loss '1.5': each value must be in [0, 1]"),
-    (["--link-loss", "0.1,0.2,0.3"], "--link-loss '0.1,0.2,0.3': expected V or RECEIVE,SEND"),
-    (["--link-latency", "abc"], "--link-latency 'abc'"),
-    (["--link-jitter", "-1"], "--link-jitter '-1'"),
-    (["--link-duplicate", "nan"], "--link-duplicate 'nan'"),
-    (["--link-reorder", "0,2"], "--link-reorder '0,2'"),
-    (["--lockstep", "--link-latency", "20"], "--link-latency cannot be used with --lockstep"),
-])
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["--link-loss", "1.5"], "--link-loss '1.5': each value must be in [0, 1]"),
+        (["--link-loss", "0.1,0.2,0.3"], "--link-loss '0.1,0.2,0.3': expected V or RECEIVE,SEND"),
+        (["--link-latency", "abc"], "--link-latency 'abc'"),
+        (["--link-jitter", "-1"], "--link-jitter '-1'"),
+        (["--link-duplicate", "nan"], "--link-duplicate 'nan'"),
+        (["--link-reorder", "0,2"], "--link-reorder '0,2'"),
+        (["--lockstep", "--link-latency", "20"], "--link-latency cannot be used with --lockstep"),
+    ],
+)
 def test_bad_link_flags_one_line_exit_2(argv, needle, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err
@@ -174,11 +191,23 @@ def _env():
 
 
 LOSSY = ("--link-loss", "0.1", "--link-latency", "20")
-MESSY = ("--link-loss", "0.05", "--link-latency", "10", "--link-jitter", "5", "--link-duplicate", "0.05",
-         "--link-reorder", "0.05")
+MESSY = (
+    "--link-loss",
+    "0.05",
+    "--link-latency",
+    "10",
+    "--link-jitter",
+    "5",
+    "--link-duplicate",
+    "0.05",
+    "--link-reorder",
+    "0.05",
+)
 
 
-@pytest.mark.parametrize("link, delay_ms", [(LOSSY, (40.0, 50.0)), (MESSY, (18.0, 30.0))], ids=["lossy", "messy"])
+@pytest.mark.parametrize(
+    "link, delay_ms", [(LOSSY, (40.0, 50.0)), (MESSY, (18.0, 30.0))], ids=["lossy", "messy"]
+)
 def test_client_flies_through_an_impaired_link(hover_mission, link, delay_ms):
     gcs, gport = udp_client()
     api, aport = udp_client()
@@ -186,9 +215,25 @@ def test_client_flies_through_an_impaired_link(hover_mission, link, delay_ms):
     sb = Simbridge("--speed-factor", "2", *link, "--seed", "3", gcs_port=gport, api_port=aport)
     try:
         assert f"vehicle-receive loss {link[1]} latency {link[3]} ms" in sb.ready_line
-        p = subprocess.run([sys.executable, "-m", "offboard", "--connect", f"udpin:127.0.0.1:{aport}",
-                            "--mission", hover_mission, "--quiet", "--report-json", "-"],
-                           cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=120)
+        p = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "offboard",
+                "--connect",
+                f"udpin:127.0.0.1:{aport}",
+                "--mission",
+                hover_mission,
+                "--quiet",
+                "--report-json",
+                "-",
+            ],
+            cwd=ROOT,
+            env=_env(),
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         assert p.returncode == 0, p.stderr
         r = json.loads(p.stdout)
     finally:
@@ -202,11 +247,16 @@ def test_client_flies_through_an_impaired_link(hover_mission, link, delay_ms):
     assert delay_ms[0] <= lk["loop_delay_ms"]["median"] <= delay_ms[1], lk
     assert lk["delay_compensated_ms"] == pytest.approx(2 * float(link[3]), abs=10.0), lk
     assert r["rmse_m"]["norm"] < 0.02, r["rmse_m"]
-    m = re.search(r"vehicle-receive (\d+) offered, (\d+) lost, (\d+) duplicated, (\d+) reordered.*"
-                  r"vehicle-send (\d+) offered, (\d+) lost, (\d+) duplicated, (\d+) reordered", err)
+    m = re.search(
+        r"vehicle-receive (\d+) offered, (\d+) lost, (\d+) duplicated, (\d+) reordered.*"
+        r"vehicle-send (\d+) offered, (\d+) lost, (\d+) duplicated, (\d+) reordered",
+        err,
+    )
     assert m, err
     rx_off, rx_lost, rx_dup, rx_reo, tx_off, tx_lost, tx_dup, tx_reo = map(int, m.groups())
-    assert abs(rx_lost / rx_off - loss) < 0.04 and abs(tx_lost / tx_off - loss) < 0.02, err  # >= 4 sigma
+    assert abs(rx_lost / rx_off - loss) < 0.04 and abs(tx_lost / tx_off - loss) < 0.02, (
+        err
+    )  # >= 4 sigma
     if link is LOSSY:
         # 10 % of the vehicle's messages really went missing (sequence gaps seen by the client)
         frac = lk["messages_lost"] / (lk["messages_lost"] + lk["messages_received"])
@@ -229,21 +279,51 @@ def test_cut_link_mid_flight_failsafe_on_time_then_restored():
     api, aport = udp_client()
     api.close()
     # lossy and slow towards the vehicle, slow but whole from it (GCS timing stays exact)
-    sb = Simbridge("--speed-factor", "2", "--link-loss", "0.05,0", "--link-latency", "20", "--seed", "4",
-                   gcs_port=gport, api_port=aport)
+    sb = Simbridge(
+        "--speed-factor",
+        "2",
+        "--link-loss",
+        "0.05,0",
+        "--link-latency",
+        "20",
+        "--seed",
+        "4",
+        gcs_port=gport,
+        api_port=aport,
+    )
     client = None
     try:
         assert recv(gcs, "HEARTBEAT") is not None
         for _ in range(3):  # we are a ground station (full GCS streams); the link is lossy
             gcs.mav.heartbeat_send(6, 8, 0, 0, 4)
-        client = subprocess.Popen([sys.executable, "-m", "offboard", "--connect", f"udpin:127.0.0.1:{aport}",
-                                   "--mission", "helix", "--quiet"], cwd=ROOT, env=_env(),
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-        assert recv(gcs, "HEARTBEAT", 30, cond=lambda m: _is_mode(m, 6) and m.base_mode & 128) is not None
+        client = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "offboard",
+                "--connect",
+                f"udpin:127.0.0.1:{aport}",
+                "--mission",
+                "helix",
+                "--quiet",
+            ],
+            cwd=ROOT,
+            env=_env(),
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        assert (
+            recv(gcs, "HEARTBEAT", 30, cond=lambda m: _is_mode(m, 6) and m.base_mode & 128)
+            is not None
+        )
         assert recv(gcs, "LOCAL_POSITION_NED", 30, cond=lambda m: m.z < -0.8) is not None
         sb.proc.send_signal(signal.SIGUSR1)
         line = sb.proc.stderr.readline()
-        m = re.search(r"link cut: the vehicle receives nothing \(t=([\d.]+) s, last setpoint t=([\d.]+) s\)", line)
+        m = re.search(
+            r"link cut: the vehicle receives nothing \(t=([\d.]+) s, last setpoint t=([\d.]+) s\)",
+            line,
+        )
         assert m, line
         t_cut, t_sp = float(m.group(1)), float(m.group(2))
         assert 0.0 <= t_cut - t_sp < 0.1  # the client was streaming until the cut
@@ -266,7 +346,12 @@ def test_cut_link_mid_flight_failsafe_on_time_then_restored():
         assert t_prev is not None and t_next is not None, texts
         # the failsafe fired between two GCS ATTITUDE samples (50 Hz), both within 50 ms of
         # the expected instant
-        assert abs(t_prev - expected) <= 0.05 and abs(t_next - expected) <= 0.05, (t_sp, t_prev, t_next, texts)
+        assert abs(t_prev - expected) <= 0.05 and abs(t_next - expected) <= 0.05, (
+            t_sp,
+            t_prev,
+            t_next,
+            texts,
+        )
         hb = recv(gcs, "HEARTBEAT", 3, cond=lambda m: _is_mode(m, 4, 3))
         assert hb is not None and hb.system_status == M.MAV_STATE_CRITICAL
         # the client sees its vehicle leave OFFBOARD (what the vehicle sends still arrives)
@@ -303,8 +388,12 @@ def test_client_carries_the_older_sample_forward_over_a_lost_one(paper_quad):
     from offboard.missions import load_mission
     from simbridge.model import quat
 
-    fl = FlightSequence(load_mission("helix"), make_controller("tracking", paper_quad, "rates"), paper_quad,
-                        lockstep=False)  # sans-IO: no socket needed
+    fl = FlightSequence(
+        load_mission("helix"),
+        make_controller("tracking", paper_quad, "rates"),
+        paper_quad,
+        lockstep=False,
+    )  # sans-IO: no socket needed
     lk = fl.link
     lk.pos, lk.vel = np.array([1.0, 2.0, -3.0]), np.array([0.5, -1.0, 0.2])
     lk.q, lk.rates = quat.from_euler(0.1, 0.0, 0.3), np.array([0.0, 0.0, 2.0])
@@ -313,12 +402,18 @@ def test_client_carries_the_older_sample_forward_over_a_lost_one(paper_quad):
     assert t == 1.0 and np.array_equal(x[0:3], lk.pos)
     lk.att_ms = 1020  # the position sample of 1010 and 1020 lost: carried forward by its velocity
     t, x = fl._state()
-    assert t == 1.02 and np.allclose(x[0:3], lk.pos + 0.02 * lk.vel) and np.array_equal(x[6:10], lk.q)
+    assert (
+        t == 1.02 and np.allclose(x[0:3], lk.pos + 0.02 * lk.vel) and np.array_equal(x[6:10], lk.q)
+    )
     lk.att_ms, lk.pos_ms = 1000, 1010  # the attitude one lost: turned on by its body rates
     t, x = fl._state()
     yaw = quat.to_euler(x[6:10])[2]
     # body z rate r at roll phi turns the heading at r cos(phi) (Euler kinematics, pitch 0)
-    assert t == 1.01 and abs(yaw - (0.3 + 0.01 * 2.0 * np.cos(0.1))) < 1e-5 and np.array_equal(x[0:3], lk.pos)
+    assert (
+        t == 1.01
+        and abs(yaw - (0.3 + 0.01 * 2.0 * np.cos(0.1))) < 1e-5
+        and np.array_equal(x[0:3], lk.pos)
+    )
     lk.att_ms = 1010 + 60  # beyond MAX_CARRY_S: the older stamp, nothing invented
     assert fl._state()[0] == 1.01
     fl.lockstep = True  # lockstep: exactly the link's state
@@ -331,15 +426,23 @@ def test_client_loop_delay_from_timesync_answers(paper_quad):
     from offboard.flight.sequence import FlightSequence
     from offboard.missions import load_mission
 
-    fl = FlightSequence(load_mission("helix"), make_controller("tracking", paper_quad, "rates"), paper_quad,
-                        lockstep=False)
+    fl = FlightSequence(
+        load_mission("helix"),
+        make_controller("tracking", paper_quad, "rates"),
+        paper_quad,
+        lockstep=False,
+    )
     fl.delay.request(5.0)  # asked with the state stamped 5.000 s
     veh = M.MAVLink(None, 1, 1)
-    for m in (M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 0, 0, 3, 3),
-              M.MAVLink_timesync_message(0, 5_000_000_000),  # the vehicle's own request: not an answer
-              M.MAVLink_timesync_message(5_042_000_000, 4_000_000_000),  # an answer to nobody we asked
-              M.MAVLink_timesync_message(5_042_000_000, 5_000_000_000),  # ours: arrived 42 ms after the stamp
-              M.MAVLink_timesync_message(5_042_000_000, 5_000_000_000)):  # its duplicate
+    for m in (
+        M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 0, 0, 3, 3),
+        M.MAVLink_timesync_message(0, 5_000_000_000),  # the vehicle's own request: not an answer
+        M.MAVLink_timesync_message(5_042_000_000, 4_000_000_000),  # an answer to nobody we asked
+        M.MAVLink_timesync_message(
+            5_042_000_000, 5_000_000_000
+        ),  # ours: arrived 42 ms after the stamp
+        M.MAVLink_timesync_message(5_042_000_000, 5_000_000_000),
+    ):  # its duplicate
         fl.feed(bytes(m.pack(veh)), 0.0)
     assert fl.link.stats.rx_by_type["TIMESYNC"] == 4
     assert fl.delay.samples_ms == [42.0] and fl.delay.measured() == pytest.approx(0.042)

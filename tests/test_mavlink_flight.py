@@ -17,8 +17,8 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as M
 
 from offboard.controllers import make_controller
-from offboard.missions import load_mission
 from offboard.flight.inprocess import fly_inprocess
+from offboard.missions import load_mission
 from simbridge.disturbances import make_disturbance
 from simbridge.model.vehicle import load_vehicle
 from simbridge.spawn import spawn
@@ -35,8 +35,15 @@ def _env(**extra):
 
 
 def client(*args, timeout=180, env=None, **kw):
-    return subprocess.run([sys.executable, "-m", "offboard", *args], cwd=ROOT, capture_output=True, text=True,
-                          timeout=timeout, env=env or _env(), **kw)
+    return subprocess.run(
+        [sys.executable, "-m", "offboard", *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=env or _env(),
+        **kw,
+    )
 
 
 def mav_report(tmp_path, *args):
@@ -48,32 +55,53 @@ def mav_report(tmp_path, *args):
 
 def inproc_report(mission, controller, control, disturbance="none", seed=0):
     v = load_vehicle("paper_quad")
-    return fly_inprocess(load_mission(mission), make_controller(controller, v, control), v,
-                         make_disturbance(disturbance, v, seed), seed=seed, disturbance_name=disturbance).report
+    return fly_inprocess(
+        load_mission(mission),
+        make_controller(controller, v, control),
+        v,
+        make_disturbance(disturbance, v, seed),
+        seed=seed,
+        disturbance_name=disturbance,
+    ).report
 
 
-@pytest.mark.parametrize("mission, controller, control", [
-    ("step", "paper", "motors"),
-    ("helix", "paper", "rates"),
-    ("lissajous", "tracking", "motors"),
-    ("helix", "tracking", "rates"),
-    # every mission in both control modes
-    ("step", "tracking", "rates"),
-    ("helix", "tracking", "motors"),
-    ("lissajous", "tracking", "rates"),
-])
+@pytest.mark.parametrize(
+    "mission, controller, control",
+    [
+        ("step", "paper", "motors"),
+        ("helix", "paper", "rates"),
+        ("lissajous", "tracking", "motors"),
+        ("helix", "tracking", "rates"),
+        # every mission in both control modes
+        ("step", "tracking", "rates"),
+        ("helix", "tracking", "motors"),
+        ("lissajous", "tracking", "rates"),
+    ],
+)
 def test_flies_over_mavlink_as_well_as_in_process(tmp_path, mission, controller, control):
-    r, p = mav_report(tmp_path, "--mission", mission, "--controller", controller, "--control", control)
+    r, p = mav_report(
+        tmp_path, "--mission", mission, "--controller", controller, "--control", control
+    )
     assert p.returncode == 0, p.stderr
     assert r["completed"] and r["transport"] == "mavlink" and r["control"] == control
     assert r["vehicle_landed_disarmed"] is True
-    assert r["link"]["lockstep"] is True and r["link"]["messages_lost"] == 0 and r["link"]["bad_frames"] == 0
+    assert (
+        r["link"]["lockstep"] is True
+        and r["link"]["messages_lost"] == 0
+        and r["link"]["bad_frames"] == 0
+    )
     ref = inproc_report(mission, controller, control)
     # as good as in-process: RMSE norm within 10 % (or 0.5 mm); per axis within 10 % or 1 cm
     # (the vehicle's rate loop runs at 500 Hz in simbridge, at 1 kHz in the in-process runner)
-    assert abs(r["rmse_m"]["norm"] - ref["rmse_m"]["norm"]) <= max(0.1 * ref["rmse_m"]["norm"], 5e-4), (r, ref)
+    assert abs(r["rmse_m"]["norm"] - ref["rmse_m"]["norm"]) <= max(
+        0.1 * ref["rmse_m"]["norm"], 5e-4
+    ), (r, ref)
     for a in "xyz":
-        assert abs(r["rmse_m"][a] - ref["rmse_m"][a]) <= max(0.1 * ref["rmse_m"][a], 0.01), (a, r["rmse_m"], ref["rmse_m"])
+        assert abs(r["rmse_m"][a] - ref["rmse_m"][a]) <= max(0.1 * ref["rmse_m"][a], 0.01), (
+            a,
+            r["rmse_m"],
+            ref["rmse_m"],
+        )
     if mission == "step":
         for a in "xyz":
             assert r["step"][a]["settling_time_s"] < 5.0
@@ -90,7 +118,16 @@ def _deterministic(r: dict) -> str:
 
 
 def test_two_lockstep_runs_give_identical_reports(tmp_path):
-    args = ("--mission", "helix", "--controller", "paper", "--disturbance", "turbulence", "--seed", "3")
+    args = (
+        "--mission",
+        "helix",
+        "--controller",
+        "paper",
+        "--disturbance",
+        "turbulence",
+        "--seed",
+        "3",
+    )
     a, pa = mav_report(tmp_path, *args)
     b, pb = mav_report(tmp_path, *args)
     assert pa.returncode == 0 and pb.returncode == 0
@@ -103,12 +140,23 @@ def test_lockstep_over_udp_20_of_20_runs_are_identical(tmp_path, hover_mission):
     20 short flights, 2 at a time, all equal to the tick."""
     from concurrent.futures import ThreadPoolExecutor
 
-    args = ("--mission", hover_mission, "--controller", "paper", "--control", "rates", "--seed", "1")
+    args = (
+        "--mission",
+        hover_mission,
+        "--controller",
+        "paper",
+        "--control",
+        "rates",
+        "--seed",
+        "1",
+    )
     with ThreadPoolExecutor(2) as ex:
         runs = list(ex.map(lambda _: mav_report(tmp_path, *args), range(20)))
     assert all(p.returncode == 0 for _, p in runs), [p.stderr for _, p in runs if p.returncode]
     reports = [_deterministic(r) for r, _ in runs]
-    assert reports.count(reports[0]) == 20, sorted({json.loads(r)["link"]["ticks"] for r in reports})
+    assert reports.count(reports[0]) == 20, sorted(
+        {json.loads(r)["link"]["ticks"] for r in reports}
+    )
 
 
 def _processes_with(marker: str) -> list[int]:
@@ -127,8 +175,16 @@ def _processes_with(marker: str) -> list[int]:
 def test_embedded_default_completes_and_leaves_no_process(tmp_path):
     marker = f"QUATMPC_TEST_{uuid.uuid4().hex}"
     out = tmp_path / "r.json"
-    p = client("--mission", "helix", "--controller", "paper", "--quiet", "--report-json", str(out),
-               env=_env(**{marker: "1"}))
+    p = client(
+        "--mission",
+        "helix",
+        "--controller",
+        "paper",
+        "--quiet",
+        "--report-json",
+        str(out),
+        env=_env(**{marker: "1"}),
+    )
     assert p.returncode == 0, p.stderr
     r = json.loads(out.read_text())
     assert r["completed"] and r["embedded_sim"] is True and r["transport"] == "mavlink"
@@ -137,8 +193,17 @@ def test_embedded_default_completes_and_leaves_no_process(tmp_path):
 
 
 def test_logs_csv_and_tlog(tmp_path):
-    r, p = mav_report(tmp_path, "--mission", "step", "--controller", "paper", "--control", "motors",
-                      "--log", str(tmp_path / "logs"))
+    r, p = mav_report(
+        tmp_path,
+        "--mission",
+        "step",
+        "--controller",
+        "paper",
+        "--control",
+        "motors",
+        "--log",
+        str(tmp_path / "logs"),
+    )
     assert p.returncode == 0, p.stderr
     from offboard.logs import read_csv
 
@@ -148,8 +213,13 @@ def test_logs_csv_and_tlog(tmp_path):
     kinds = set()
     while (msg := m.recv_match()) is not None:
         kinds.add(msg.get_type())
-    assert {"HEARTBEAT", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "SET_ACTUATOR_CONTROL_TARGET",
-            "COMMAND_ACK"} <= kinds
+    assert {
+        "HEARTBEAT",
+        "ATTITUDE_QUATERNION",
+        "LOCAL_POSITION_NED",
+        "SET_ACTUATOR_CONTROL_TARGET",
+        "COMMAND_ACK",
+    } <= kinds
 
 
 # ------------------------------------------------------------------ external vehicle
@@ -160,7 +230,9 @@ class Vehicle:
     """A simbridge process whose GCS link we watch with pymavlink."""
 
     def __init__(self, *args):
-        self.gcs = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
+        self.gcs = mavutil.mavlink_connection(
+            "udpin:127.0.0.1:0", source_system=255, source_component=190
+        )
         self.sim = spawn(*args, gcs_port=self.gcs.port.getsockname()[1], cwd=ROOT)
         self.api_port = self.sim.api_port
         hb = self.gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=5)
@@ -186,7 +258,10 @@ class Vehicle:
 
 
 def _mode_is(m, main, sub=0):
-    return m.get_type() == "HEARTBEAT" and ((m.custom_mode >> 16) & 0xFF, (m.custom_mode >> 24) & 0xFF) == (main, sub)
+    return m.get_type() == "HEARTBEAT" and (
+        (m.custom_mode >> 16) & 0xFF,
+        (m.custom_mode >> 24) & 0xFF,
+    ) == (main, sub)
 
 
 @pytest.fixture
@@ -198,24 +273,54 @@ def test_failsafe_when_the_controller_dies_then_a_new_one_takes_over(short_missi
     veh = Vehicle("--speed-factor", "4")
     try:
         url = f"udpin:127.0.0.1:{veh.api_port}"
-        c1 = subprocess.Popen([sys.executable, "-m", "offboard", "--connect", url, "--mission", "helix",
-                               "--controller", "paper", "--quiet"], cwd=ROOT, env=_env(),
-                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        c1 = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "offboard",
+                "--connect",
+                url,
+                "--mission",
+                "helix",
+                "--controller",
+                "paper",
+                "--quiet",
+            ],
+            cwd=ROOT,
+            env=_env(),
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         veh.wait(lambda m: _mode_is(m, 6) and m.base_mode & 128, 30, "armed OFFBOARD")
         veh.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.z < -0.8, 30, "the climb")
         c1.send_signal(signal.SIGKILL)  # the controller dies without a word
         c1.wait(5)
-        t_kill = veh.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED", 5, "position").time_boot_ms
+        t_kill = veh.wait(
+            lambda m: m.get_type() == "LOCAL_POSITION_NED", 5, "position"
+        ).time_boot_ms
         hold = veh.wait(lambda m: _mode_is(m, 4, 3), 10, "failsafe Hold")
         assert hold.system_status == M.MAV_STATE_CRITICAL
         assert any("ailsafe" in t for t in veh.texts)
         lp = veh.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED", 5, "position")
-        assert lp.time_boot_ms - t_kill < 1500  # COM_OF_LOSS_T = 1 s of vehicle time (+ one stream period)
+        assert (
+            lp.time_boot_ms - t_kill < 1500
+        )  # COM_OF_LOSS_T = 1 s of vehicle time (+ one stream period)
         # after COM_FAIL_ACT_T: Return (no RC: NAV_RCL_ACT) or Land, never a crash
         veh.wait(lambda m: _mode_is(m, 4, 5) or _mode_is(m, 4, 6), 15, "Return or Land")
         # a restarted controller takes over (from wherever the vehicle is) and flies its mission
-        p = client("--connect", url, "--mission", short_mission, "--controller", "tracking", "--quiet",
-                   "--report-json", "-", timeout=120)
+        p = client(
+            "--connect",
+            url,
+            "--mission",
+            short_mission,
+            "--controller",
+            "tracking",
+            "--quiet",
+            "--report-json",
+            "-",
+            timeout=120,
+        )
         assert p.returncode == 0, p.stderr
         r = json.loads(p.stdout)
         assert r["completed"] and r["rmse_m"]["norm"] < 0.05 and r["vehicle_landed_disarmed"]
@@ -227,11 +332,29 @@ def test_operator_mode_change_stops_the_client(short_mission):
     veh = Vehicle("--lockstep")
     try:
         url = f"udpin:127.0.0.1:{veh.api_port}"
-        c = subprocess.Popen([sys.executable, "-m", "offboard", "--connect", url, "--mission", "helix",
-                              "--controller", "paper", "--quiet"], cwd=ROOT, env=_env(),
-                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        c = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "offboard",
+                "--connect",
+                url,
+                "--mission",
+                "helix",
+                "--controller",
+                "paper",
+                "--quiet",
+            ],
+            cwd=ROOT,
+            env=_env(),
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         veh.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.z < -0.5, 30, "the climb")
-        veh.gcs.mav.command_long_send(1, 1, M.MAV_CMD_DO_SET_MODE, 0, 1 | 128, 4, 3, 0, 0, 0, 0)  # Hold
+        veh.gcs.mav.command_long_send(
+            1, 1, M.MAV_CMD_DO_SET_MODE, 0, 1 | 128, 4, 3, 0, 0, 0, 0
+        )  # Hold
         _, err = c.communicate(timeout=30)
         assert c.returncode == 3, err
         assert "left OFFBOARD" in err and "AUTO_LOITER" in err
@@ -241,9 +364,17 @@ def test_operator_mode_change_stops_the_client(short_mission):
 
 def test_refuses_a_vehicle_that_is_not_a_px4_quadrotor():
     port = _free_port()
-    fake = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
-    c = subprocess.Popen([sys.executable, "-m", "offboard", "--connect", f"udpin:127.0.0.1:{port}", "--quiet"],
-                         cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    fake = mavutil.mavlink_connection(
+        f"udpout:127.0.0.1:{port}", source_system=1, source_component=1
+    )
+    c = subprocess.Popen(
+        [sys.executable, "-m", "offboard", "--connect", f"udpin:127.0.0.1:{port}", "--quiet"],
+        cwd=ROOT,
+        env=_env(),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         end = time.monotonic() + 20
         while c.poll() is None and time.monotonic() < end:
@@ -265,10 +396,23 @@ def test_two_missions_back_to_back_on_one_vehicle(short_mission):
     try:
         url = f"udpin:127.0.0.1:{v.api_port}"
         for k in range(2):
-            p = client("--connect", url, "--mission", short_mission, "--quiet", "--report-json", "-", timeout=120)
+            p = client(
+                "--connect",
+                url,
+                "--mission",
+                short_mission,
+                "--quiet",
+                "--report-json",
+                "-",
+                timeout=120,
+            )
             assert p.returncode == 0, (k, p.stderr)
             r = json.loads(p.stdout)
             assert r["completed"] and r["vehicle_landed_disarmed"], (k, r)
-        v.wait(lambda m: _mode_is(m, 4, 6) and not m.base_mode & 128, 10, "disarmed in Land after the second flight")
+        v.wait(
+            lambda m: _mode_is(m, 4, 6) and not m.base_mode & 128,
+            10,
+            "disarmed in Land after the second flight",
+        )
     finally:
         v.stop()

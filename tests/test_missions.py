@@ -56,12 +56,37 @@ def test_all_shipped_missions_load():
     [
         ({"name": "a", "duration_s": 0, "trajectory": {"type": "steps"}}, "duration_s"),
         ({"name": "a", "duration_s": 5, "trajectory": {"type": "spiral"}}, "trajectory.type"),
-        ({"name": "a", "duration_s": 5, "trajectory": {"type": "harmonic", "x": {"terms": [{"amplitude_m": "big", "frequency_hz": 1}]}}},
-         "trajectory.x.terms[0].amplitude_m"),
-        ({"name": "a", "duration_s": 5, "trajectory": {"type": "steps", "start_ned_m": [0, 0, -1], "steps": [{"time_s": 1, "axis": "w", "delta_m": 1}]}},
-         "trajectory.steps[0].axis"),
-        ({"name": "a", "duration_s": 5, "trajectory": {"type": "steps", "start_ned_m": [0, 0, float("nan")], "steps": []}},
-         "trajectory.start_ned_m[2]"),
+        (
+            {
+                "name": "a",
+                "duration_s": 5,
+                "trajectory": {
+                    "type": "harmonic",
+                    "x": {"terms": [{"amplitude_m": "big", "frequency_hz": 1}]},
+                },
+            },
+            "trajectory.x.terms[0].amplitude_m",
+        ),
+        (
+            {
+                "name": "a",
+                "duration_s": 5,
+                "trajectory": {
+                    "type": "steps",
+                    "start_ned_m": [0, 0, -1],
+                    "steps": [{"time_s": 1, "axis": "w", "delta_m": 1}],
+                },
+            },
+            "trajectory.steps[0].axis",
+        ),
+        (
+            {
+                "name": "a",
+                "duration_s": 5,
+                "trajectory": {"type": "steps", "start_ned_m": [0, 0, float("nan")], "steps": []},
+            },
+            "trajectory.start_ned_m[2]",
+        ),
     ],
 )
 def test_bad_mission_names_the_key(data, key):

@@ -14,9 +14,23 @@ def test_monitor_shows_the_vehicle_on_the_gcs_link():
     gcs = _free_port()
     sim = Simbridge("--speed-factor", "2", gcs_port=gcs, api_port=_free_port())
     try:
-        p = subprocess.run([sys.executable, "-m", "offboard", "monitor", "--connect", f"udpin:127.0.0.1:{gcs}",
-                            "--duration", "3"], cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)),
-                           capture_output=True, text=True, timeout=30)
+        p = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "offboard",
+                "monitor",
+                "--connect",
+                f"udpin:127.0.0.1:{gcs}",
+                "--duration",
+                "3",
+            ],
+            cwd=ROOT,
+            env=dict(os.environ, PYTHONPATH=str(ROOT)),
+            capture_output=True,
+            text=True,
+            timeout=30,
+        )
     finally:
         rc, summary = sim.stop()
     assert p.returncode == 0, p.stderr

@@ -6,8 +6,8 @@ import pytest
 from offboard.controllers import make_controller
 from offboard.controllers.config import parse_paper
 from offboard.controllers.paper import PaperMPC
-from offboard.model import hover_model, paper_to_wrench, zoh
 from offboard.flight.plan import MinJerk
+from offboard.model import hover_model, paper_to_wrench, zoh
 from simbridge.model import quat
 from simbridge.model.config import Reader
 from simbridge.physics import State, derivative
@@ -42,8 +42,18 @@ def test_linear_model_matches_finite_difference_jacobians(paper_quad):
     f0 = _truth_reduced(p, z0, u0)
     assert np.allclose(f0, 0.0, atol=1e-12), "trim is an equilibrium of the truth model"
     h = 1e-6
-    A = np.column_stack([(_truth_reduced(p, z0 + h * e, u0) - _truth_reduced(p, z0 - h * e, u0)) / (2 * h) for e in np.eye(12)])
-    B = np.column_stack([(_truth_reduced(p, z0, u0 + h * e) - _truth_reduced(p, z0, u0 - h * e)) / (2 * h) for e in np.eye(4)])
+    A = np.column_stack(
+        [
+            (_truth_reduced(p, z0 + h * e, u0) - _truth_reduced(p, z0 - h * e, u0)) / (2 * h)
+            for e in np.eye(12)
+        ]
+    )
+    B = np.column_stack(
+        [
+            (_truth_reduced(p, z0, u0 + h * e) - _truth_reduced(p, z0, u0 - h * e)) / (2 * h)
+            for e in np.eye(4)
+        ]
+    )
     assert np.allclose(A, m.A, atol=1e-5)
     assert np.allclose(B, m.B, atol=1e-5)
 
@@ -57,7 +67,10 @@ def test_zoh_discretization_is_exact(paper_quad):
     dt = 0.25 / n
     f = lambda x: m.A @ x + m.B @ u  # noqa: E731
     for _ in range(n):
-        k1 = f(x); k2 = f(x + dt / 2 * k1); k3 = f(x + dt / 2 * k2); k4 = f(x + dt * k3)  # noqa: E702
+        k1 = f(x)
+        k2 = f(x + dt / 2 * k1)
+        k3 = f(x + dt / 2 * k2)
+        k4 = f(x + dt * k3)  # noqa: E702
         x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
     assert np.allclose(m.Ad @ x0 + m.Bd @ u, x, atol=1e-10)
     Ad, Bd = zoh(m.A, m.B, 0.25)
@@ -98,7 +111,9 @@ def test_constraints_hold_on_an_aggressive_request(paper_quad):
         cmd = c.update(k * 0.25, x, ref)
         assert cmd.status == "ok"
         assert np.all(cmd.u >= c.u_lb - 1e-6) and np.all(cmd.u <= c.u_ub + 1e-6)
-        active += int(np.any(np.isclose(cmd.u, c.u_lb, atol=1e-4) | np.isclose(cmd.u, c.u_ub, atol=1e-4)))
+        active += int(
+            np.any(np.isclose(cmd.u, c.u_lb, atol=1e-4) | np.isclose(cmd.u, c.u_ub, atol=1e-4))
+        )
         assert np.all(np.isfinite(cmd.omega_cmd_rad_s))
         assert np.all((cmd.omega_cmd_rad_s >= 0) & (cmd.omega_cmd_rad_s <= 600.0))
     assert active > 0, "the request must push the QP onto its bounds"
@@ -106,9 +121,19 @@ def test_constraints_hold_on_an_aggressive_request(paper_quad):
 
 def test_solver_failure_falls_back_explicitly(paper_quad):
     cfg = Reader(
-        {"name": "paper", "weights": {"position": [1] * 3, "velocity": [0.3] * 3, "attitude": [0, 0, 1],
-                                      "rates": [0] * 3, "input": [0.1, 0.3, 0.3, 1]},
-         "osqp": {"max_iter": 1}}, "test.yaml")
+        {
+            "name": "paper",
+            "weights": {
+                "position": [1] * 3,
+                "velocity": [0.3] * 3,
+                "attitude": [0, 0, 1],
+                "rates": [0] * 3,
+                "input": [0.1, 0.3, 0.3, 1],
+            },
+            "osqp": {"max_iter": 1},
+        },
+        "test.yaml",
+    )
     c = PaperMPC(paper_quad, parse_paper(cfg))
     target = np.array([3.0, 0.0, -1.0])
     cmd = c.update(0.0, _hover_x(paper_quad), MinJerk(target, target, 1.0, 0.0))

@@ -16,9 +16,9 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from simbridge.physics import QUAT, RATES, ROTORS, VEL, Plant, State, derivative
 from simbridge.model.quat import from_euler, tilt_deg, to_dcm, to_euler
 from simbridge.model.vehicle import VehicleParams, load_vehicle
+from simbridge.physics import QUAT, RATES, ROTORS, VEL, Plant, State, derivative
 
 DT_S = 1e-3
 VEHICLES = ("paper_quad", "iris_x")

@@ -89,8 +89,11 @@ def png_size(path: Path) -> tuple[int, int]:
 
 
 def bound_lines(ax) -> dict[str, float]:
-    return {ln.get_gid(): float(ln.get_ydata()[0]) for ln in ax.get_lines()
-            if (ln.get_gid() or "").startswith("bound:")}
+    return {
+        ln.get_gid(): float(ln.get_ydata()[0])
+        for ln in ax.get_lines()
+        if (ln.get_gid() or "").startswith("bound:")
+    }
 
 
 @pytest.fixture(scope="module")
@@ -102,8 +105,10 @@ def vehicle():
 
 @pytest.fixture(scope="module")
 def wrench_log(tmp_path_factory, vehicle):
-    p = write_log(tmp_path_factory.mktemp("logs") / "circ-tracking-motors-wind-s0.csv",
-                  synthetic_log(vehicle, "wrench"))
+    p = write_log(
+        tmp_path_factory.mktemp("logs") / "circ-tracking-motors-wind-s0.csv",
+        synthetic_log(vehicle, "wrench"),
+    )
     return logs.read_csv(p)
 
 
@@ -205,8 +210,11 @@ def test_columns_from_records_match_the_csv(tmp_path):
         x = np.zeros(17)
         x[0:3], x[6] = (2.0, 0.0, -1.0 - k), 1.0
         ref = RefPoint(np.array([2.0, 0.0, -1.0]), z, z, z, z)
-        cmd = (Command(thrust_norm=0.14, rates_frd_rad_s=np.array([0.1, 0, 0]), u=np.arange(4.0))
-               if k % 2 else Command(omega_cmd_rad_s=np.full(4, 225.0 + k), u=np.ones(4)))
+        cmd = (
+            Command(thrust_norm=0.14, rates_frd_rad_s=np.array([0.1, 0, 0]), u=np.arange(4.0))
+            if k % 2
+            else Command(omega_cmd_rad_s=np.full(4, 225.0 + k), u=np.ones(4))
+        )
         recs.append(SimpleNamespace(t_s=t, x=x, ref=ref, cmd=cmd))
     logs.write_flight_csv(tmp_path / "f.csv", SimpleNamespace(records=recs))
     want = logs.read_csv(tmp_path / "f.csv")
@@ -236,9 +244,18 @@ def write_campaign(path: Path) -> Path:
                 for s in (0, 1, 2):
                     done = not (c == "paper" and d == "wind" and s == 2)  # one abort
                     rmse = base * (2 if d == "wind" else 1) * (1 + 0.1 * s) if done else 9.0
-                    rows.append({"mission": m, "controller": c, "control": "motors",
-                                 "disturbance": d, "seed": s, "completed": done,
-                                 "rmse_m.x": rmse, "rmse_m.norm": rmse})
+                    rows.append(
+                        {
+                            "mission": m,
+                            "controller": c,
+                            "control": "motors",
+                            "disturbance": d,
+                            "seed": s,
+                            "completed": done,
+                            "rmse_m.x": rmse,
+                            "rmse_m.norm": rmse,
+                        }
+                    )
     with open(path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
@@ -270,7 +287,9 @@ def test_campaign_figure_one_panel_per_disturbance(tmp_path):
 
 def test_campaign_without_disturbance_column(tmp_path):
     p = tmp_path / "c.csv"
-    p.write_text("mission,controller,rmse_m.norm\nhelix,paper,0.04\nhelix,paper,0.06\nhelix,tracking,0.03\n")
+    p.write_text(
+        "mission,controller,rmse_m.norm\nhelix,paper,0.04\nhelix,paper,0.06\nhelix,tracking,0.03\n"
+    )
     out = plots.plot_campaign(p, tmp_path / "c.png")
     assert png_size(out)[0] > 300
     fig = plots.campaign_figure(plots.read_campaign(p))
@@ -290,11 +309,18 @@ def test_campaign_bad_csv(tmp_path):
 def test_cli_flight_and_campaign(tmp_path, vehicle, capsys):
     log = write_log(tmp_path / "circ-paper-motors-none-s0.csv", synthetic_log(vehicle, "paper"))
     camp = write_campaign(tmp_path / "camp.csv")
-    rc = plot_flight.main([str(log), "--out", str(tmp_path / "o"), "--campaign", str(camp), "--dpi", "60"])
+    rc = plot_flight.main(
+        [str(log), "--out", str(tmp_path / "o"), "--campaign", str(camp), "--dpi", "60"]
+    )
     out = capsys.readouterr().out.split()
     assert rc == 0
-    assert [Path(p).name for p in out] == ["path3d.png", "error.png", "effort.png", "motors.png",
-                                           "campaign.png"]
+    assert [Path(p).name for p in out] == [
+        "path3d.png",
+        "error.png",
+        "effort.png",
+        "motors.png",
+        "campaign.png",
+    ]
     assert all(Path(p).exists() for p in out)
     assert plot_flight.controller_from_name(log) == "paper"
     # the tool reads the rates-interface limits from the config as the controller does
@@ -308,11 +334,21 @@ def test_cli_flight_and_campaign(tmp_path, vehicle, capsys):
 def test_cli_bad_file_one_line_exit_2(tmp_path):
     bad = tmp_path / "junk.csv"
     bad.write_text("a,b\n1,2\n")
-    p = subprocess.run([sys.executable, "-m", "tools.plot_flight", str(bad)], cwd=ROOT,
-                       capture_output=True, text=True, timeout=60, check=False)
+    p = subprocess.run(
+        [sys.executable, "-m", "tools.plot_flight", str(bad)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
     assert p.returncode == 2
     line = p.stderr.strip()
-    assert "\n" not in line and line.startswith("plot_flight.py: error: junk.csv:") and "pos_n_m" in line
+    assert (
+        "\n" not in line
+        and line.startswith("plot_flight.py: error: junk.csv:")
+        and "pos_n_m" in line
+    )
     assert p.stdout == ""
     missing = plot_flight.main([str(tmp_path / "nope.csv")])
     assert missing == 2
@@ -322,7 +358,15 @@ def test_campaign_figure_with_identical_seeds():
     """Seeds that fly the same flight (no disturbance): mean == min == max up to rounding."""
     v = 0.007566899017869498  # the mean of three of these rounds below v
     assert float(np.mean([v, v, v])) < v
-    rows = [{"mission": "helix", "controller": "tracking", "disturbance": "none", "completed": "True",
-             "rmse_m.norm": repr(v)} for _ in range(3)]
+    rows = [
+        {
+            "mission": "helix",
+            "controller": "tracking",
+            "disturbance": "none",
+            "completed": "True",
+            "rmse_m.norm": repr(v),
+        }
+        for _ in range(3)
+    ]
     fig = plots.campaign_figure(rows)
     assert len(fig.axes) == 1

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from offboard.controllers import make_controller
-from offboard.missions import load_mission
 from offboard.flight.inprocess import fly_inprocess
+from offboard.missions import load_mission
 from simbridge.disturbances import make_disturbance
 from simbridge.model.vehicle import load_vehicle
 
@@ -20,8 +20,13 @@ from simbridge.model.vehicle import load_vehicle
 def fly(mission, controller="paper", disturbance="none", seed=0, vehicle="paper_quad", **kw):
     v = load_vehicle(vehicle)
     return fly_inprocess(
-        load_mission(mission), make_controller(controller, v), v,
-        make_disturbance(disturbance, v, seed), seed=seed, disturbance_name=disturbance, **kw,
+        load_mission(mission),
+        make_controller(controller, v),
+        v,
+        make_disturbance(disturbance, v, seed),
+        seed=seed,
+        disturbance_name=disturbance,
+        **kw,
     )
 
 
@@ -79,9 +84,25 @@ def test_x_layout_vehicle_flies_the_helix():
 
 def test_report_has_the_schema_keys():
     r = fly("step").report
-    for k in ("mission", "controller", "control", "transport", "disturbance", "seed", "completed",
-              "sim_time_s", "wall_time_s", "realtime_factor", "rmse_m", "rmse_pct", "max_error_m",
-              "step", "solve_time_ms", "control_rate_hz", "saturated_steps"):
+    for k in (
+        "mission",
+        "controller",
+        "control",
+        "transport",
+        "disturbance",
+        "seed",
+        "completed",
+        "sim_time_s",
+        "wall_time_s",
+        "realtime_factor",
+        "rmse_m",
+        "rmse_pct",
+        "max_error_m",
+        "step",
+        "solve_time_ms",
+        "control_rate_hz",
+        "saturated_steps",
+    ):
         assert k in r
     assert set(r["rmse_m"]) == {"x", "y", "z", "norm"} and set(r["rmse_pct"]) == {"x", "y", "z"}
     assert set(r["solve_time_ms"]) == {"median", "p99", "max"}
@@ -99,8 +120,12 @@ def test_runs_faster_than_real_time():
 def test_diverging_flight_is_reported_not_completed():
     v = load_vehicle("paper_quad")
     weak = v.with_changes(mass_kg=8 * v.mass_kg)  # heavier than its rotors can lift
-    fl = fly_inprocess(load_mission("lissajous"), make_controller("paper", v), weak,
-                       make_disturbance("none", weak, 0))
+    fl = fly_inprocess(
+        load_mission("lissajous"),
+        make_controller("paper", v),
+        weak,
+        make_disturbance("none", weak, 0),
+    )
     assert not fl.report["completed"]
     assert "did not settle" in fl.report["abort_reason"]
     assert math.isfinite(fl.report["sim_time_s"])

@@ -52,7 +52,9 @@ class Vehicle:
     def __init__(self, key: bytes | None = KEY, clock: Clock | None = None):
         self.core = make_core()
         self.clock = clock or Clock()
-        self.codecs = [LinkCodec(1, 1, Signing(key, link, self.clock) if key else None) for link in (GCS, API)]
+        self.codecs = [
+            LinkCodec(1, 1, Signing(key, link, self.clock) if key else None) for link in (GCS, API)
+        ]
 
     def datagram(self, data: bytes, link: int = API) -> Events:
         dec = self.codecs[link].decode(data)
@@ -70,8 +72,14 @@ class Vehicle:
 class Sender:
     """A client that packs (and with a key signs) from sysid/compid."""
 
-    def __init__(self, key: bytes | None = KEY, sysid: int = 255, compid: int = 190, clock: Clock | None = None,
-                 link_id: int = 0):
+    def __init__(
+        self,
+        key: bytes | None = KEY,
+        sysid: int = 255,
+        compid: int = 190,
+        clock: Clock | None = None,
+        link_id: int = 0,
+    ):
         self.clock = clock or Clock()
         self.codec = LinkCodec(sysid, compid, Signing(key, link_id, self.clock) if key else None)
 
@@ -79,7 +87,9 @@ class Sender:
         return self.codec.encode(M.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))
 
     def rates_setpoint(self) -> bytes:
-        return self.codec.encode(M.MAVLink_set_attitude_target_message(0, 1, 1, 0x80, [1, 0, 0, 0], 0, 0, 0, 0.3))
+        return self.codec.encode(
+            M.MAVLink_set_attitude_target_message(0, 1, 1, 0x80, [1, 0, 0, 0], 0, 0, 0, 0.3)
+        )
 
     def heartbeat(self) -> bytes:
         return self.codec.encode(M.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))
@@ -90,7 +100,11 @@ def accepted_acks(out: list) -> list:
 
 
 def rejections(v: Vehicle) -> dict:
-    return {k: n for k, n in v.core.rejections.items() if k in ("unsigned", "bad_signature", "replay", "old_timestamp")}
+    return {
+        k: n
+        for k, n in v.core.rejections.items()
+        if k in ("unsigned", "bad_signature", "replay", "old_timestamp")
+    }
 
 
 # ------------------------------------------------------------------ keys
@@ -102,12 +116,19 @@ def test_key_from_file_raw_or_hex_and_from_env(tmp_path):
     assert load_key(str(raw), environ={}) == KEY
     assert load_key(str(hexf), environ={}) == KEY
     assert load_key(environ={"QUATMPC_SIGNING_KEY": KEY.hex()}) == KEY
-    assert load_key(env_name="MY_KEY", environ={"MY_KEY": OTHER_KEY.hex(), "QUATMPC_SIGNING_KEY": KEY.hex()}) == OTHER_KEY
+    assert (
+        load_key(
+            env_name="MY_KEY", environ={"MY_KEY": OTHER_KEY.hex(), "QUATMPC_SIGNING_KEY": KEY.hex()}
+        )
+        == OTHER_KEY
+    )
     assert load_key(environ={}) is None  # no key: signing off
 
 
-@pytest.mark.parametrize("content, fragment", [(b"short", "got 5 bytes"), (b"z" * 64, "got 64 bytes"),
-                                               (KEY + b"x", "got 33 bytes")])
+@pytest.mark.parametrize(
+    "content, fragment",
+    [(b"short", "got 5 bytes"), (b"z" * 64, "got 64 bytes"), (KEY + b"x", "got 33 bytes")],
+)
 def test_bad_key_file_names_the_file(tmp_path, content, fragment):
     p = tmp_path / "k"
     p.write_bytes(content)
@@ -130,7 +151,9 @@ def test_signature_block_is_the_spec_one_and_pymavlink_accepts_it():
     frame = s.heartbeat()
     assert frame[2] & M.MAVLINK_IFLAG_SIGNED
     assert frame[-13] == 7
-    assert frame_timestamp(frame) == int((T0 - EPOCH_2015_UNIX_S) * UNITS_PER_S)  # 10 us units since 2015
+    assert frame_timestamp(frame) == int(
+        (T0 - EPOCH_2015_UNIX_S) * UNITS_PER_S
+    )  # 10 us units since 2015
     assert frame_timestamp(frame) == 4018 * 86400 * 100_000  # 2015 -> 2026: 11 years, 3 leap days
     assert frame[-6:] == hashlib.sha256(KEY + frame[:-6]).digest()[:6]
     # pymavlink's own verifier (another implementation) takes it
@@ -140,7 +163,11 @@ def test_signature_block_is_the_spec_one_and_pymavlink_accepts_it():
     assert [m.get_type() for m in msgs] == ["HEARTBEAT"] and msgs[0]._signed
     # strictly increasing even with a frozen clock
     ts = [frame_timestamp(s.heartbeat()) for _ in range(3)]
-    assert ts == [frame_timestamp(frame) + 1, frame_timestamp(frame) + 2, frame_timestamp(frame) + 3]
+    assert ts == [
+        frame_timestamp(frame) + 1,
+        frame_timestamp(frame) + 2,
+        frame_timestamp(frame) + 3,
+    ]
     assert timestamp_of_unix(EPOCH_2015_UNIX_S - 5) == 0
 
 
@@ -160,7 +187,9 @@ def test_unsigned_rejected_and_counted():
     out += v.datagram(c.arm())
     assert acks(out) == [] and not v.core.armed
     assert rejections(v) == {"unsigned": 2}
-    assert [m.text for m in of_type(out, "STATUSTEXT", API)] == ["ignored unsigned frame"]  # once per kind
+    assert [m.text for m in of_type(out, "STATUSTEXT", API)] == [
+        "ignored unsigned frame"
+    ]  # once per kind
 
 
 def test_unsigned_heartbeat_is_rejected_too():
@@ -263,7 +292,9 @@ def test_vehicle_signs_what_it_sends_per_link():
     out = v.datagram(c.arm()) + v.core.advance(50)
     frames = v.wire(out)
     assert frames and all(f[2] & M.MAVLINK_IFLAG_SIGNED for f in frames)
-    link_ids = {link: {f[-13] for (l2, _), f in zip(out, frames) if l2 == link} for link in (GCS, API)}
+    link_ids = {
+        link: {f[-13] for (l2, _), f in zip(out, frames) if l2 == link} for link in (GCS, API)
+    }
     assert link_ids == {GCS: {0}, API: {1}}
     for link in (GCS, API):
         ts = [frame_timestamp(f) for (l2, _), f in zip(out, frames) if l2 == link]
@@ -281,9 +312,14 @@ def test_client_rejects_unsigned_and_wrong_telemetry_and_takes_signed():
     frame = good.encode(hb)
     assert [m.get_type() for m in cl.receive(frame, 0.0)] == ["HEARTBEAT"] and cl.vehicle.sysid == 1
     assert cl.receive(frame, 0.1) == []  # replayed telemetry
-    assert cl.stats.bad_by_kind == {"unsigned": 1, "bad_signature": 1, "replay": 1} and cl.stats.bad_frames == 3
+    assert (
+        cl.stats.bad_by_kind == {"unsigned": 1, "bad_signature": 1, "replay": 1}
+        and cl.stats.bad_frames == 3
+    )
     out = cl.command_long(400, 1)
-    assert out[2] & M.MAVLINK_IFLAG_SIGNED and out[-6:] == hashlib.sha256(KEY + out[:-6]).digest()[:6]
+    assert (
+        out[2] & M.MAVLINK_IFLAG_SIGNED and out[-6:] == hashlib.sha256(KEY + out[:-6]).digest()[:6]
+    )
 
 
 def test_client_without_key_sees_that_the_vehicle_signs():
@@ -315,20 +351,42 @@ def key_file(tmp_path):
 @pytest.fixture
 def short_mission(tmp_path):
     p = tmp_path / "hover2.yaml"
-    p.write_text("name: hover2\nduration_s: 2.0\ntrajectory:\n  type: steps\n  start_ned_m: [0.0, 0.0, -1.5]\n"
-                 "  steps: []\n")
+    p.write_text(
+        "name: hover2\nduration_s: 2.0\ntrajectory:\n  type: steps\n"
+        "  start_ned_m: [0.0, 0.0, -1.5]\n"
+        "  steps: []\n"
+    )
     return str(p)
 
 
 def _fly(tmp_path, *args, env=None):
     out = tmp_path / f"r{time.monotonic_ns()}.json"
-    p = subprocess.run([sys.executable, "-m", "offboard", "--sim", "embedded", "--quiet", "--report-json", str(out),
-                        *args], cwd=ROOT, capture_output=True, text=True, timeout=120, env=env or _env(), check=False)
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "offboard",
+            "--sim",
+            "embedded",
+            "--quiet",
+            "--report-json",
+            str(out),
+            *args,
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=env or _env(),
+        check=False,
+    )
     assert p.returncode == 0, p.stderr
     return json.loads(out.read_text())
 
 
-def test_lockstep_flight_signed_on_both_sides_matches_the_unsigned_one(tmp_path, key_file, short_mission):
+def test_lockstep_flight_signed_on_both_sides_matches_the_unsigned_one(
+    tmp_path, key_file, short_mission
+):
     args = ("--mission", short_mission, "--controller", "tracking")
     signed = _fly(tmp_path, *args, "--signing-key-file", key_file)
     assert signed["completed"] and signed["vehicle_landed_disarmed"]
@@ -337,12 +395,19 @@ def test_lockstep_flight_signed_on_both_sides_matches_the_unsigned_one(tmp_path,
     assert signed["link"]["signing"] is True and signed["link"]["bad_frames"] == 0
     plain = _fly(tmp_path, *args)
     assert plain["link"]["signing"] is False
+
     # signing timestamps are wall clock but live only in the framing: the flight is the same
     def flight(r: dict) -> str:
         r = json.loads(json.dumps(r))
         for k in ("wall_time_s", "realtime_factor", "solve_time_ms"):
             r.pop(k, None)
-        for k in ("messages_received", "messages_sent", "loop_jitter_p99_ms", "loop_period_median_ms", "signing"):
+        for k in (
+            "messages_received",
+            "messages_sent",
+            "loop_jitter_p99_ms",
+            "loop_period_median_ms",
+            "signing",
+        ):
             r["link"].pop(k)
         return json.dumps(r, sort_keys=True)
 
@@ -353,12 +418,31 @@ def test_key_only_on_the_vehicle_refuses_the_client_clearly(short_mission):
     sb = spawn(lockstep=True, signing_key=KEY, cwd=ROOT)
     try:
         assert "signing on" in sb.ready_line
-        p = subprocess.run([sys.executable, "-m", "offboard", "--connect", sb.connect_url, "--quiet",
-                            "--mission", short_mission], cwd=ROOT, capture_output=True, text=True, timeout=60, check=False,
-                           env=_env())
+        p = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "offboard",
+                "--connect",
+                sb.connect_url,
+                "--quiet",
+                "--mission",
+                short_mission,
+            ],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=60,
+            check=False,
+            env=_env(),
+        )
         assert p.returncode == 1, p.stderr
         lines = p.stderr.strip().splitlines()
-        assert len(lines) == 1 and "the vehicle signs its messages" in lines[0] and "--signing-key-file" in lines[0]
+        assert (
+            len(lines) == 1
+            and "the vehicle signs its messages" in lines[0]
+            and "--signing-key-file" in lines[0]
+        )
         assert "ignored unsigned frame" in lines[0]  # the vehicle's own STATUSTEXT
     finally:
         rc, err = sb.stop()
@@ -367,16 +451,30 @@ def test_key_only_on_the_vehicle_refuses_the_client_clearly(short_mission):
 
 
 def _simbridge(*args, env=None, timeout=10):
-    return subprocess.run(simbridge_command("--gcs-local-port", "0", "--api-local-port", "0", *args), cwd=ROOT, capture_output=True, text=True, timeout=timeout, env=env or _env(),
-                          check=False)
+    return subprocess.run(
+        simbridge_command("--gcs-local-port", "0", "--api-local-port", "0", *args),
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=env or _env(),
+        check=False,
+    )
 
 
-@pytest.mark.parametrize("args, env, fragment", [
-    (("--signing-key", "00" * 32), {}, "--signing-key: a key on the command line"),
-    (("--signing-key-file", "/nonexistent/k"), {}, "--signing-key-file /nonexistent/k: cannot read"),
-    (("--signing-key-env", "NO_SUCH_VAR_QM"), {}, "$NO_SUCH_VAR_QM: environment variable"),
-    ((), {"QUATMPC_SIGNING_KEY": "abc"}, "$QUATMPC_SIGNING_KEY: a signing key must be"),
-])
+@pytest.mark.parametrize(
+    "args, env, fragment",
+    [
+        (("--signing-key", "00" * 32), {}, "--signing-key: a key on the command line"),
+        (
+            ("--signing-key-file", "/nonexistent/k"),
+            {},
+            "--signing-key-file /nonexistent/k: cannot read",
+        ),
+        (("--signing-key-env", "NO_SUCH_VAR_QM"), {}, "$NO_SUCH_VAR_QM: environment variable"),
+        ((), {"QUATMPC_SIGNING_KEY": "abc"}, "$QUATMPC_SIGNING_KEY: a signing key must be"),
+    ],
+)
 def test_simbridge_key_errors_are_one_line_exit_2(args, env, fragment):
     p = _simbridge(*args, env=_env(**env))
     assert p.returncode == 2 and p.stderr.count("\n") == 1 and fragment in p.stderr, p.stderr
@@ -385,10 +483,19 @@ def test_simbridge_key_errors_are_one_line_exit_2(args, env, fragment):
 def test_offboard_key_errors_are_one_line_exit_2(tmp_path):
     bad = tmp_path / "bad.key"
     bad.write_bytes(b"1234")
-    p = subprocess.run([sys.executable, "-m", "offboard", "--sim", "embedded", "--signing-key-file", str(bad)],
-                       cwd=ROOT, capture_output=True, text=True, timeout=30, env=_env(), check=False)
+    p = subprocess.run(
+        [sys.executable, "-m", "offboard", "--sim", "embedded", "--signing-key-file", str(bad)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=30,
+        env=_env(),
+        check=False,
+    )
     assert p.returncode == 2 and p.stderr.count("\n") == 1, p.stderr
-    assert f"--signing-key-file {bad}: a signing key must be 32 raw bytes or 64 hex digits" in p.stderr
+    assert (
+        f"--signing-key-file {bad}: a signing key must be 32 raw bytes or 64 hex digits" in p.stderr
+    )
 
 
 def test_non_loopback_bind_warns_when_signing_is_off(key_file):
@@ -408,8 +515,15 @@ def test_only_an_authentic_datagram_teaches_the_partner_address():
     from simbridge.udp import UdpBridge
 
     async def run():
-        br = UdpBridge(make_core(), gcs_local_port=0, api_local_port=0, gcs_remote_port=_free_port(),
-                       api_remote_port=_free_port(), lockstep=True, signing_key=KEY)
+        br = UdpBridge(
+            make_core(),
+            gcs_local_port=0,
+            api_local_port=0,
+            gcs_remote_port=_free_port(),
+            api_remote_port=_free_port(),
+            lockstep=True,
+            signing_key=KEY,
+        )
         await br.open()
         intruder, owner = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
         try:
@@ -420,7 +534,9 @@ def test_only_an_authentic_datagram_teaches_the_partner_address():
             intruder.sendto(Sender(key=OTHER_KEY).heartbeat(), dest)
             await asyncio.sleep(0.1)
             assert not br.endpoints[API].partner_learned
-            owner.sendto(Sender(clock=time.time).heartbeat(), dest)  # the vehicle's clock is the wall
+            owner.sendto(
+                Sender(clock=time.time).heartbeat(), dest
+            )  # the vehicle's clock is the wall
             await asyncio.sleep(0.1)
             assert br.endpoints[API].remote == owner.getsockname()
             intruder.sendto(Sender(key=None, sysid=9).heartbeat(), dest)  # too late to take over
@@ -459,8 +575,13 @@ class _FakeTransport:
         self.locked = True
 
 
-@pytest.mark.parametrize("vehicle_key, why", [(None, r"\d+ unsigned\): it does not sign; is its signing key set\?"),
-                                              (OTHER_KEY, r"\d+ bad_signature\): not our signing key\?")])
+@pytest.mark.parametrize(
+    "vehicle_key, why",
+    [
+        (None, r"\d+ unsigned\): it does not sign; is its signing key set\?"),
+        (OTHER_KEY, r"\d+ bad_signature\): not our signing key\?"),
+    ],
+)
 def test_client_with_a_key_says_why_the_vehicle_is_not_heard(vehicle_key, why):
     from offboard.controllers import make_controller
     from offboard.mavclient import FlightError, MavlinkFlight
@@ -469,9 +590,19 @@ def test_client_with_a_key_says_why_the_vehicle_is_not_heard(vehicle_key, why):
 
     v = load_vehicle("paper_quad")
     tr = _FakeTransport(LinkCodec(1, 1, Signing(vehicle_key, 1) if vehicle_key else None))
-    fl = MavlinkFlight(tr, load_mission("step"), make_controller("paper", v, "rates"), v, lockstep=True,
-                       heartbeat_timeout_s=0.3, signing_key=KEY)
-    with pytest.raises(FlightError, match=r"^timed out after 0.3 s waiting for a HEARTBEAT; refused the vehicle's "
-                                          r"frames \(" + why + "$"):
+    fl = MavlinkFlight(
+        tr,
+        load_mission("step"),
+        make_controller("paper", v, "rates"),
+        v,
+        lockstep=True,
+        heartbeat_timeout_s=0.3,
+        signing_key=KEY,
+    )
+    with pytest.raises(
+        FlightError,
+        match=r"^timed out after 0.3 s waiting for a HEARTBEAT; refused the vehicle's "
+        r"frames \(" + why + "$",
+    ):
         fl.run()
     assert tr.sent == []  # nothing went out to a vehicle it cannot trust

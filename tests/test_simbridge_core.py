@@ -8,6 +8,9 @@ import struct
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as M
+
+from simbridge.core import API, API_RATES_HZ, GCS, GCS_RATES_HZ, STREAM_IDS
+from simbridge.protocol.px4 import Mode
 from simbridge_helpers import (
     MASK_POS,
     MASK_VEL,
@@ -19,9 +22,6 @@ from simbridge_helpers import (
     of_type,
     texts,
 )
-
-from simbridge.core import API, API_RATES_HZ, GCS, GCS_RATES_HZ, STREAM_IDS
-from simbridge.protocol.px4 import Mode
 
 HOLD = 0x03040000
 OFFBOARD = 0x00060000
@@ -94,7 +94,9 @@ def test_command_int_and_set_mode_message_are_acked_like_do_set_mode():
     assert [a.result for a in acks(out)] == [M.MAV_RESULT_ACCEPTED] and core.mode is Mode.POSCTL
     out = cl.send(M.MAVLink_set_mode_message(1, 1, HOLD))
     a = acks(out)
-    assert len(a) == 1 and a[0].command == 176 and a[0].result == 0 and core.mode is Mode.AUTO_LOITER
+    assert (
+        len(a) == 1 and a[0].command == 176 and a[0].result == 0 and core.mode is Mode.AUTO_LOITER
+    )
 
 
 def test_requested_messages_follow_the_ack():
@@ -124,7 +126,9 @@ def test_wrong_target_is_ignored_counted_and_reported_once():
     out = cl.command(400, 1, target=(7, 1))
     assert acks(out) == [] and not core.armed
     assert core.rejections["wrong_target"] == 1 and len(texts(out)) == 1
-    out = cl.rates(thrust=0.9) + cl.send(M.MAVLink_set_attitude_target_message(0, 9, 1, 0x80, [1, 0, 0, 0], 0, 0, 0, 0.5))
+    out = cl.rates(thrust=0.9) + cl.send(
+        M.MAVLink_set_attitude_target_message(0, 9, 1, 0x80, [1, 0, 0, 0], 0, 0, 0, 0.5)
+    )
     assert core.rejections["wrong_target"] == 2 and texts(out) == []  # no flood
     assert acks(cl.command(400, 1, target=(0, 0)))[0].result == 0  # broadcast is for us
 
@@ -159,7 +163,9 @@ def test_low_battery_denies_arming_and_clears_health_bits():
     assert acks(out)[0].result == M.MAV_RESULT_TEMPORARILY_REJECTED
     assert "Arming denied: low battery" in texts(out)
     ss = of_type(core.advance(300), "SYS_STATUS", API)[-1]
-    assert not ss.onboard_control_sensors_health & (M.MAV_SYS_STATUS_SENSOR_BATTERY | M.MAV_SYS_STATUS_PREARM_CHECK)
+    assert not ss.onboard_control_sensors_health & (
+        M.MAV_SYS_STATUS_SENSOR_BATTERY | M.MAV_SYS_STATUS_PREARM_CHECK
+    )
     assert ss.battery_remaining == 5
 
 
@@ -210,7 +216,9 @@ def test_stale_stream_is_rejected_after_com_of_loss_t():
     assert acks(cl.command(176, 1, 6, 0))[0].result == M.MAV_RESULT_TEMPORARILY_REJECTED
 
 
-@pytest.mark.parametrize("action,expected", [(4, Mode.AUTO_LAND), (0, Mode.AUTO_RTL), (5, Mode.AUTO_LOITER)])
+@pytest.mark.parametrize(
+    "action,expected", [(4, Mode.AUTO_LAND), (0, Mode.AUTO_RTL), (5, Mode.AUTO_LOITER)]
+)
 def test_offboard_loss_failsafe_timing_and_action(action, expected):
     core = make_core()
     cl = Client(core)
@@ -246,9 +254,12 @@ def test_offboard_attitude_rates_then_position_for_both_vehicles():
         cl.rates(thrust=hover)
         cl.command(400, 1)
         cl.command(176, 1, 6, 0)
-        fly_offboard(core, cl, 1.0, lambda: cl.rates(thrust=min(1.0, hover * 1.3)))
+        # fly_offboard calls the setpoint within this iteration; the defaults only say so
+        fly_offboard(
+            core, cl, 1.0, lambda cl=cl, hover=hover: cl.rates(thrust=min(1.0, hover * 1.3))
+        )
         assert core.x[2] < -0.3, name
-        fly_offboard(core, cl, 8.0, lambda: cl.position(2.0, -1.0, -3.0, yaw=0.5))
+        fly_offboard(core, cl, 8.0, lambda cl=cl: cl.position(2.0, -1.0, -3.0, yaw=0.5))
         pos = core.x[0:3]
         assert np.allclose(pos, (2.0, -1.0, -3.0), atol=0.1), (name, pos)
         att = core.build("ATTITUDE")
@@ -291,7 +302,9 @@ def test_attitude_setpoint_and_thrust_body():
 def _frame_with_payload(mav, msgid: int, payload: bytes) -> bytes:
     from pymavlink.generator.mavcrc import x25crc
 
-    hdr = struct.pack("<BBBBBBBHB", 253, len(payload), 0, 0, 0, 255, 190, msgid & 0xFFFF, msgid >> 16)
+    hdr = struct.pack(
+        "<BBBBBBBHB", 253, len(payload), 0, 0, 0, 255, 190, msgid & 0xFFFF, msgid >> 16
+    )
     crc = x25crc(hdr[1:] + payload)
     crc.accumulate_str(struct.pack("B", M.mavlink_map[msgid].crc_extra))
     return hdr + payload + struct.pack("<H", crc.crc)
@@ -300,7 +313,12 @@ def _frame_with_payload(mav, msgid: int, payload: bytes) -> bytes:
 def test_actuator_control_target_drives_the_motors_through_the_thrust_curve():
     core = make_core("iris_x")
     cl = Client(core)
-    act = lambda u: cl.send(M.MAVLink_set_actuator_control_target_message(0, 0, 1, 1, list(u) + [0.0] * 4))
+
+    def act(u):
+        return cl.send(
+            M.MAVLink_set_actuator_control_target_message(0, 0, 1, 1, list(u) + [0.0] * 4)
+        )
+
     act((0.0,) * 4)
     cl.command(400, 1)
     cl.command(176, 1, 6, 0)
@@ -334,9 +352,22 @@ BAD_SETPOINTS = [
     ("out_of_range", lambda cl: cl.position(1e7, 0, -1)),
     ("unsupported_frame", lambda cl: cl.position(0, 0, -1, frame=M.MAV_FRAME_GLOBAL_INT)),
     ("empty_setpoint", lambda cl: cl.position(0, 0, -1, mask=0x1FF)),
-    ("out_of_range", lambda cl: cl.send(M.MAVLink_set_actuator_control_target_message(0, 0, 1, 1, [1.2] + [0.0] * 7))),
-    ("nan_setpoint", lambda cl: cl.send(M.MAVLink_set_actuator_control_target_message(0, 0, 1, 1, [float("nan")] * 8))),
-    ("unsupported_setpoint", lambda cl: cl.send(M.MAVLink_set_actuator_control_target_message(0, 2, 1, 1, [0.0] * 8))),
+    (
+        "out_of_range",
+        lambda cl: cl.send(
+            M.MAVLink_set_actuator_control_target_message(0, 0, 1, 1, [1.2] + [0.0] * 7)
+        ),
+    ),
+    (
+        "nan_setpoint",
+        lambda cl: cl.send(
+            M.MAVLink_set_actuator_control_target_message(0, 0, 1, 1, [float("nan")] * 8)
+        ),
+    ),
+    (
+        "unsupported_setpoint",
+        lambda cl: cl.send(M.MAVLink_set_actuator_control_target_message(0, 2, 1, 1, [0.0] * 8)),
+    ),
 ]
 
 
@@ -381,11 +412,22 @@ def test_param_list_read_set_with_int_params_bytewise():
     out = cl.send(M.MAVLink_param_request_list_message(1, 1))
     pv = of_type(out, "PARAM_VALUE")
     names = [p.param_id for p in pv]
-    for required in ("COM_OF_LOSS_T", "COM_DISARM_PRFLT", "MIS_TAKEOFF_ALT", "MPC_THR_HOVER", "THR_MDL_FAC"):
+    for required in (
+        "COM_OF_LOSS_T",
+        "COM_DISARM_PRFLT",
+        "MIS_TAKEOFF_ALT",
+        "MPC_THR_HOVER",
+        "THR_MDL_FAC",
+    ):
         assert required in names
-    assert [p.param_index for p in pv] == list(range(len(pv))) and {p.param_count for p in pv} == {len(pv)}
+    assert [p.param_index for p in pv] == list(range(len(pv))) and {p.param_count for p in pv} == {
+        len(pv)
+    }
     hover = next(p for p in pv if p.param_id == "MPC_THR_HOVER")
-    assert hover.param_value == pytest.approx(0.5206, abs=1e-4) and hover.param_type == M.MAV_PARAM_TYPE_REAL32
+    assert (
+        hover.param_value == pytest.approx(0.5206, abs=1e-4)
+        and hover.param_type == M.MAV_PARAM_TYPE_REAL32
+    )
     act = next(p for p in pv if p.param_id == "COM_OBL_RC_ACT")
     assert act.param_type == M.MAV_PARAM_TYPE_INT32
     # PX4 puts int32 bytewise into the float field

@@ -11,13 +11,19 @@ import asyncio
 import time
 
 import pytest
+
 from simbridge_helpers import Simbridge, udp_client
 
 mavsdk = pytest.importorskip("mavsdk")
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
-from mavsdk.asyncio.plugins.action import ActionAsync
-from mavsdk.asyncio.plugins.offboard import AttitudeRate, OffboardAsync, PositionNedYaw
-from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
+# below importorskip on purpose: without mavsdk the module is skipped, not an ImportError
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
+from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
+from mavsdk.asyncio.plugins.offboard import (  # noqa: E402
+    AttitudeRate,
+    OffboardAsync,
+    PositionNedYaw,
+)
+from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync  # noqa: E402
 
 
 async def _wait(pred, timeout_s: float, what: str, poll_s: float = 0.1):
@@ -45,7 +51,12 @@ async def _fly(api_port: int) -> dict:
 
         async def armable():
             h = await tel.health()
-            return h.is_armable and h.is_local_position_ok and h.is_home_position_ok and h.is_global_position_ok
+            return (
+                h.is_armable
+                and h.is_local_position_ok
+                and h.is_home_position_ok
+                and h.is_global_position_ok
+            )
 
         await _wait(armable, 10.0, "health + is_armable")
         await action.arm()
@@ -62,7 +73,11 @@ async def _fly(api_port: int) -> dict:
         async def at_target():
             pv = await tel.position_velocity_ned()
             p = pv.position
-            return abs(p.north_m - 1.0) < 0.15 and abs(p.east_m + 1.0) < 0.15 and abs(p.down_m + 2.5) < 0.15
+            return (
+                abs(p.north_m - 1.0) < 0.15
+                and abs(p.east_m + 1.0) < 0.15
+                and abs(p.down_m + 2.5) < 0.15
+            )
 
         await _wait(at_target, 15.0, "position target")
         pv = await tel.position_velocity_ned()

@@ -10,11 +10,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as M
 
-from simbridge.protocol.codec import LinkCodec
 from simbridge.autopilot.control import Mixer, RateController
-from simbridge.physics import Plant
 from simbridge.model.thrust_curve import ThrustCurve
 from simbridge.model.vehicle import load_vehicle
+from simbridge.physics import Plant
+from simbridge.protocol.codec import LinkCodec
 
 
 @pytest.mark.parametrize("name,hover", [("paper_quad", 0.1415), ("iris_x", 0.5206)])
@@ -22,9 +22,9 @@ def test_hover_thrust_per_vehicle_config(name, hover):
     p = load_vehicle(name)
     assert p.hover_thrust_normalized == pytest.approx(hover, abs=5e-4)
     # all motors at the hover thrust fraction give exactly the hover rotor speed
-    assert ThrustCurve.for_vehicle(p).speed_for_fraction(p.hover_thrust_normalized) == pytest.approx(
-        p.hover_omega_rad_s
-    )
+    assert ThrustCurve.for_vehicle(p).speed_for_fraction(
+        p.hover_thrust_normalized
+    ) == pytest.approx(p.hover_omega_rad_s)
 
 
 @given(fac=st.floats(0.0, 1.0), t=st.floats(0.0, 1.0))
@@ -136,7 +136,9 @@ def test_codec_classifies_every_kind_of_bad_datagram():
 @settings(max_examples=300, deadline=None)
 def test_codec_never_raises_on_random_bytes(data):
     d = LinkCodec(1, 1).decode(data)
-    assert all(k in ("garbage", "bad_crc", "unknown_id", "truncated", "malformed") for k in d.errors)
+    assert all(
+        k in ("garbage", "bad_crc", "unknown_id", "truncated", "malformed") for k in d.errors
+    )
 
 
 def test_codec_sequence_numbers_wrap_per_link():

@@ -13,9 +13,9 @@ import time
 
 import pytest
 from pymavlink.dialects.v20 import common as M
-from simbridge_helpers import MASK_POS, Simbridge, drain, recv, udp_client
 
 from simbridge.cli import main
+from simbridge_helpers import MASK_POS, Simbridge, drain, recv, udp_client
 
 OFFBOARD = 0x00060000
 HOLD = 0x03040000
@@ -40,7 +40,9 @@ def start():
 
 
 def _pos_sp(conn, x, y, z, yaw=0.0):
-    conn.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, MASK_POS, x, y, z, 0, 0, 0, 0, 0, 0, yaw, 0)
+    conn.mav.set_position_target_local_ned_send(
+        0, 1, 1, M.MAV_FRAME_LOCAL_NED, MASK_POS, x, y, z, 0, 0, 0, 0, 0, 0, yaw, 0
+    )
 
 
 def _ack(conn, cmd, timeout=3.0):
@@ -52,7 +54,12 @@ def test_links_heartbeat_commands_acks_and_partner_learning(start):
     for conn in (gcs, api):
         hb = recv(conn, "HEARTBEAT")
         assert hb is not None and hb.get_srcSystem() == 1 and hb.get_srcComponent() == 1
-        assert (hb.type, hb.autopilot, hb.custom_mode, hb.system_status) == (2, 12, HOLD, M.MAV_STATE_STANDBY)
+        assert (hb.type, hb.autopilot, hb.custom_mode, hb.system_status) == (
+            2,
+            12,
+            HOLD,
+            M.MAV_STATE_STANDBY,
+        )
     # the vehicle learns each partner from its first datagram; acks go back on that link
     gcs.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
     a = _ack(gcs, 400)
@@ -68,7 +75,9 @@ def test_links_heartbeat_commands_acks_and_partner_learning(start):
     assert "no setpoint stream" in got["STATUSTEXT"].text
     time.sleep(0.2)
     drain(gcs)
-    assert gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.3) is None  # exactly one, on its link
+    assert (
+        gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.3) is None
+    )  # exactly one, on its link
     api.mav.command_long_send(1, 1, 31000, 0, 0, 0, 0, 0, 0, 0, 0)
     assert _ack(api, 31000).result == M.MAV_RESULT_UNSUPPORTED
     hb = recv(gcs, "HEARTBEAT", cond=lambda m: m.base_mode & 128)
@@ -77,8 +86,17 @@ def test_links_heartbeat_commands_acks_and_partner_learning(start):
 
 def test_stream_rates_within_10_percent_of_px4_in_sim_time(start):
     sb, gcs, api = start("--speed-factor", "3")
-    expected = {"ATTITUDE": 100, "HIGHRES_IMU": 50, "ATTITUDE_QUATERNION": 50, "LOCAL_POSITION_NED": 30,
-                "ODOMETRY": 30, "SERVO_OUTPUT_RAW": 10, "SYS_STATUS": 5, "EXTENDED_SYS_STATE": 5, "HEARTBEAT": 1}
+    expected = {
+        "ATTITUDE": 100,
+        "HIGHRES_IMU": 50,
+        "ATTITUDE_QUATERNION": 50,
+        "LOCAL_POSITION_NED": 30,
+        "ODOMETRY": 30,
+        "SERVO_OUTPUT_RAW": 10,
+        "SYS_STATUS": 5,
+        "EXTENDED_SYS_STATE": 5,
+        "HEARTBEAT": 1,
+    }
     recv(api, "HEARTBEAT")
     drain(api)
     times = {k: [] for k in expected}
@@ -103,7 +121,13 @@ def test_stream_rates_within_10_percent_of_px4_in_sim_time(start):
 def test_offboard_failsafe_within_50_ms_of_sim_time(start):
     sb, gcs, api = start("--speed-factor", "2", "--vehicle", "iris_x")
     recv(api, "HEARTBEAT")
-    api.mav.param_set_send(1, 1, b"COM_OBL_RC_ACT", struct.unpack("<f", struct.pack("<i", 4))[0], M.MAV_PARAM_TYPE_INT32)
+    api.mav.param_set_send(
+        1,
+        1,
+        b"COM_OBL_RC_ACT",
+        struct.unpack("<f", struct.pack("<i", 4))[0],
+        M.MAV_PARAM_TYPE_INT32,
+    )
     assert recv(api, "PARAM_VALUE", cond=lambda m: m.param_id == "COM_OBL_RC_ACT") is not None
     _pos_sp(api, 0, 0, -2)
     api.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
@@ -145,8 +169,17 @@ def test_offboard_failsafe_within_50_ms_of_sim_time(start):
 def _lockstep_run():
     gcs, gport = udp_client()
     api, aport = udp_client()
-    sb = Simbridge("--lockstep", "--vehicle", "iris_x", "--disturbance", "turbulence", "--seed", "7",
-                   gcs_port=gport, api_port=aport)
+    sb = Simbridge(
+        "--lockstep",
+        "--vehicle",
+        "iris_x",
+        "--disturbance",
+        "turbulence",
+        "--seed",
+        "7",
+        gcs_port=gport,
+        api_port=aport,
+    )
     try:
         assert recv(api, "HEARTBEAT") is not None  # frozen-time keepalive
         api.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
@@ -157,7 +190,9 @@ def _lockstep_run():
             if i == 1:
                 api.mav.command_long_send(1, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0)
                 assert _ack(api, 176).result == 0
-            m = recv(api, "LOCAL_POSITION_NED", timeout=2.0, cond=lambda m, i=i: m.time_boot_ms == 10 * i)
+            m = recv(
+                api, "LOCAL_POSITION_NED", timeout=2.0, cond=lambda m, i=i: m.time_boot_ms == 10 * i
+            )
             assert m is not None, i
             trace.append((bytes(m.get_payload()), m.z))
         # no setpoint: time stays frozen, heartbeats keep coming
@@ -183,18 +218,29 @@ def test_bad_input_is_counted_reported_and_never_crashes(start):
     assert hb is not None
     sock = api.port
     dest = next(iter(api.clients))  # simbridge's API port, learned by the udpin socket
-    good = M.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(M.MAVLink(None, 255, 190))
+    good = M.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(
+        M.MAVLink(None, 255, 190)
+    )
     bad_crc = bytearray(good)
     bad_crc[-1] ^= 0xFF
     unknown = bytearray(good)
     unknown[7:10] = b"\x39\x30\x00"  # msg id 12345
-    datagrams = [b"\x00garbage\xff" * 20, bytes(bad_crc), good[: len(good) // 2], bytes(unknown), b"", b"\xfd"]
+    datagrams = [
+        b"\x00garbage\xff" * 20,
+        bytes(bad_crc),
+        good[: len(good) // 2],
+        bytes(unknown),
+        b"",
+        b"\xfd",
+    ]
     for d in datagrams * 3:
         sock.sendto(d, dest)
     # setpoints with NaN / inf / non-unit quaternion, and a command for another system
     api.mav.set_attitude_target_send(0, 1, 1, 0x80, [1, 0, 0, 0], float("nan"), 0, 0, 0.5)
     api.mav.set_attitude_target_send(0, 1, 1, 0x07, [2.0, 0, 0, 0], 0, 0, 0, 0.5)
-    api.mav.set_position_target_local_ned_send(0, 1, 1, 1, MASK_POS, float("inf"), 0, -1, 0, 0, 0, 0, 0, 0, 0, 0)
+    api.mav.set_position_target_local_ned_send(
+        0, 1, 1, 1, MASK_POS, float("inf"), 0, -1, 0, 0, 0, 0, 0, 0, 0, 0
+    )
     api.mav.command_long_send(9, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
     seen = set()
     end = time.monotonic() + 3.0
@@ -203,14 +249,30 @@ def test_bad_input_is_counted_reported_and_never_crashes(start):
         if m:
             seen.add(m.text.split(" (")[0])
     joined = " | ".join(sorted(seen))
-    for part in ("garbage", "bad crc", "truncated", "unknown id", "non-finite", "quaternion norm", "for 9/1"):
+    for part in (
+        "garbage",
+        "bad crc",
+        "truncated",
+        "unknown id",
+        "non-finite",
+        "quaternion norm",
+        "for 9/1",
+    ):
         assert part in joined, joined
     assert sb.alive()
     api.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)  # still serving, still unarmed
     assert _ack(api, 400).result == 0
     rc, err = sb.stop(sig=15)
     assert rc == 0
-    for kind in ("garbage", "bad_crc", "truncated", "unknown_id", "nan_setpoint", "non_unit_quaternion", "wrong_target"):
+    for kind in (
+        "garbage",
+        "bad_crc",
+        "truncated",
+        "unknown_id",
+        "nan_setpoint",
+        "non_unit_quaternion",
+        "wrong_target",
+    ):
         assert kind in err, err
 
 
@@ -221,9 +283,13 @@ def test_param_round_trip_over_udp(start):
     pv = recv(gcs, "PARAM_VALUE", cond=lambda m: m.param_id == "MPC_THR_HOVER")
     assert pv.param_value == pytest.approx(0.5206, abs=1e-4)
     gcs.mav.param_set_send(1, 1, b"MIS_TAKEOFF_ALT", 5.5, M.MAV_PARAM_TYPE_REAL32)
-    assert recv(gcs, "PARAM_VALUE", cond=lambda m: m.param_id == "MIS_TAKEOFF_ALT").param_value == 5.5
+    assert (
+        recv(gcs, "PARAM_VALUE", cond=lambda m: m.param_id == "MIS_TAKEOFF_ALT").param_value == 5.5
+    )
     gcs.mav.param_request_read_send(1, 1, b"MIS_TAKEOFF_ALT", -1)
-    assert recv(gcs, "PARAM_VALUE", cond=lambda m: m.param_id == "MIS_TAKEOFF_ALT").param_value == 5.5
+    assert (
+        recv(gcs, "PARAM_VALUE", cond=lambda m: m.param_id == "MIS_TAKEOFF_ALT").param_value == 5.5
+    )
     gcs.mav.param_request_list_send(1, 1)
     n = recv(gcs, "PARAM_VALUE").param_count
     got = {recv(gcs, "PARAM_VALUE").param_index for _ in range(n - 1)}
@@ -279,9 +345,22 @@ def test_cli_port_in_use_is_one_line():
         import sys
 
         r = subprocess.run(
-            [sys.executable, "-m", "simbridge", "--gcs-local-port", str(port), "--api-local-port", "0",
-             "--udp", "9", "--api-udp", "9"],
-            capture_output=True, text=True, timeout=20,
+            [
+                sys.executable,
+                "-m",
+                "simbridge",
+                "--gcs-local-port",
+                str(port),
+                "--api-local-port",
+                "0",
+                "--udp",
+                "9",
+                "--api-udp",
+                "9",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=20,
         )
         assert r.returncode == 1 and r.stderr.count("\n") == 1 and "cannot open UDP" in r.stderr
     finally:

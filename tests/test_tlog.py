@@ -30,8 +30,10 @@ from simbridge.model.vehicle import load_vehicle
 
 ROOT = Path(__file__).resolve().parent.parent
 # 3 s: hover at the start point, a 0.3 m step east at 1 s (so the reference moves)
-MISSION = ("name: hop\nduration_s: 3.0\ntrajectory:\n  type: steps\n  start_ned_m: [0.0, 0.0, -1.0]\n"
-           "  steps:\n    - {time_s: 1.0, axis: y, delta_m: 0.3}\n")
+MISSION = (
+    "name: hop\nduration_s: 3.0\ntrajectory:\n  type: steps\n  start_ned_m: [0.0, 0.0, -1.0]\n"
+    "  steps:\n    - {time_s: 1.0, axis: y, delta_m: 0.3}\n"
+)
 
 
 def _fly(tmp_path_factory, control: str, realtime: bool = False) -> dict:
@@ -39,17 +41,44 @@ def _fly(tmp_path_factory, control: str, realtime: bool = False) -> dict:
     mission = d / "hop.yaml"
     mission.write_text(MISSION)
     report = d / "r.json"
-    p = subprocess.run([sys.executable, "-m", "offboard", "--mission", str(mission), "--sim", "embedded",
-                        "--control", control, "--log", str(d / "log"), "--plot", str(d / "plots"),
-                        "--quiet", "--report-json", str(report), *(["--realtime"] if realtime else [])],
-                       cwd=ROOT, capture_output=True, text=True, timeout=120, check=False,
-                       env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "offboard",
+            "--mission",
+            str(mission),
+            "--sim",
+            "embedded",
+            "--control",
+            control,
+            "--log",
+            str(d / "log"),
+            "--plot",
+            str(d / "plots"),
+            "--quiet",
+            "--report-json",
+            str(report),
+            *(["--realtime"] if realtime else []),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+        env=dict(os.environ, PYTHONPATH=str(ROOT)),
+    )
     assert p.returncode == 0, p.stderr
     r = json.loads(report.read_text())
     assert r["completed"] and r["link"]["lockstep"] is not realtime
     base = f"hop-tracking-{control}-none-s0"
-    return {"dir": d, "mission": mission, "report": r, "csv": d / "log" / f"{base}.csv",
-            "tlog": d / "log" / f"{base}.tlog"}
+    return {
+        "dir": d,
+        "mission": mission,
+        "report": r,
+        "csv": d / "log" / f"{base}.csv",
+        "tlog": d / "log" / f"{base}.tlog",
+    }
 
 
 @pytest.fixture(scope="module")
@@ -80,7 +109,15 @@ def test_tlog_rebuilds_the_csv_of_the_same_flight(flight, vehicle):
     np.testing.assert_array_equal(c["phase"], csv["phase"])
     assert (csv["phase"] == "takeoff").sum() > 100 and (csv["phase"] == "mission").sum() == 300
     np.testing.assert_allclose(c["t_s"], csv["t_s"], rtol=0, atol=1e-9)
-    for k in ("ref_n_m", "ref_e_m", "ref_d_m", "ref_vn_m_s", "ref_ve_m_s", "ref_vd_m_s", "ref_yaw_rad"):
+    for k in (
+        "ref_n_m",
+        "ref_e_m",
+        "ref_d_m",
+        "ref_vn_m_s",
+        "ref_ve_m_s",
+        "ref_vd_m_s",
+        "ref_yaw_rad",
+    ):
         np.testing.assert_allclose(c[k], csv[k], rtol=0, atol=1e-9, err_msg=k)
     assert np.ptp(c["ref_e_m"][c["phase"] == "mission"]) == pytest.approx(0.3, abs=1e-6)
     # the state the client computed each command from
@@ -156,16 +193,32 @@ def test_without_the_mission_there_is_no_reference_and_no_error_figure(flight, v
 
 def test_plot_flight_tool_reads_a_tlog(flight, tmp_path):
     def run(log, *extra):
-        return subprocess.run([sys.executable, str(ROOT / "tools" / "plot_flight.py"), str(log),
-                               "--out", str(tmp_path / log.stem), *extra],
-                              cwd=ROOT, capture_output=True, text=True, timeout=60, check=False)
+        return subprocess.run(
+            [
+                sys.executable,
+                str(ROOT / "tools" / "plot_flight.py"),
+                str(log),
+                "--out",
+                str(tmp_path / log.stem),
+                *extra,
+            ],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=60,
+            check=False,
+        )
 
     # the mission name comes from the file name; hop is no shipped mission: say so, no error.png
     p = run(flight["tlog"])
     assert p.returncode == 0, p.stderr
     assert "mission 'hop' from the file name not found" in p.stderr
     assert "error.png not written: the log has no reference" in p.stderr
-    assert sorted(Path(s).name for s in p.stdout.split()) == ["effort.png", "motors.png", "path3d.png"]
+    assert sorted(Path(s).name for s in p.stdout.split()) == [
+        "effort.png",
+        "motors.png",
+        "path3d.png",
+    ]
     # with --mission: all four, the reference recomputed
     p = run(flight["tlog"], "--mission", str(flight["mission"]))
     assert p.returncode == 0, p.stderr
@@ -208,16 +261,32 @@ def write_rates_tlog(path: Path) -> None:
     ]
     for k in range(6):
         t_ms = 1000 + 10 * k
-        frames.append((veh, M.MAVLink_local_position_ned_message(t_ms, 0.1 * k, 0.0, -1.0, 0.5, 0.0, 0.0)))
-        frames.append((veh, M.MAVLink_attitude_quaternion_message(t_ms, 1.0, 0.0, 0.0, 0.0, 0.01 * k, 0.0, 0.0)))
+        frames.append(
+            (veh, M.MAVLink_local_position_ned_message(t_ms, 0.1 * k, 0.0, -1.0, 0.5, 0.0, 0.0))
+        )
+        frames.append(
+            (
+                veh,
+                M.MAVLink_attitude_quaternion_message(t_ms, 1.0, 0.0, 0.0, 0.0, 0.01 * k, 0.0, 0.0),
+            )
+        )
         if k == 2:
             frames.append((veh, M.MAVLink_heartbeat_message(2, 12, 157 | 128, OFFBOARD, 4, 3)))
         if k == 5:
             frames.append((cli, M.MAVLink_command_long_message(1, 1, 176, 0, 1, 4, 3, 0, 0, 0, 0)))
-        frames.append((cli, M.MAVLink_set_attitude_target_message(
-            t_ms, 1, 1, 0x80, [1.0, 0.0, 0.0, 0.0], 0.1 * k, -0.1 * k, 0.2, 0.3 + 0.01 * k)))
-    path.write_bytes(b"".join(_frame(1_700_000_000_000_000 + i * 1000, mav, m)
-                              for i, (mav, m) in enumerate(frames)))
+        frames.append(
+            (
+                cli,
+                M.MAVLink_set_attitude_target_message(
+                    t_ms, 1, 1, 0x80, [1.0, 0.0, 0.0, 0.0], 0.1 * k, -0.1 * k, 0.2, 0.3 + 0.01 * k
+                ),
+            )
+        )
+    path.write_bytes(
+        b"".join(
+            _frame(1_700_000_000_000_000 + i * 1000, mav, m) for i, (mav, m) in enumerate(frames)
+        )
+    )
 
 
 def test_rates_tlog_and_the_offboard_span(tmp_path, vehicle):
@@ -246,8 +315,15 @@ def test_rates_tlog_and_the_offboard_span(tmp_path, vehicle):
 def test_a_log_without_setpoints_in_offboard_is_no_flight(tmp_path, vehicle):
     veh, cli = M.MAVLink(None, 1, 1), M.MAVLink(None, 245, 190)
     q = tmp_path / "hb.tlog"
-    q.write_bytes(_frame(1, veh, M.MAVLink_heartbeat_message(2, 12, 157, POSCTL, 4, 3))
-                  + _frame(2, cli, M.MAVLink_set_attitude_target_message(
-                      0, 1, 1, 0x80, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0)))
+    q.write_bytes(
+        _frame(1, veh, M.MAVLink_heartbeat_message(2, 12, 157, POSCTL, 4, 3))
+        + _frame(
+            2,
+            cli,
+            M.MAVLink_set_attitude_target_message(
+                0, 1, 1, 0x80, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0
+            ),
+        )
+    )
     with pytest.raises(TlogError, match="no setpoints sent in OFFBOARD"):
         read_tlog(q, vehicle)

@@ -7,12 +7,12 @@ import pytest
 
 from offboard.controllers import make_controller
 from offboard.flatness import flat_reference
-from offboard.missions import Mission, Reference, RefPoint, load_mission
 from offboard.flight.inprocess import fly_inprocess
-from simbridge.model import quat
+from offboard.missions import Reference, RefPoint, load_mission
 from simbridge.disturbances import Wind, make_disturbance
-from simbridge.physics import Plant, State
+from simbridge.model import quat
 from simbridge.model.vehicle import load_vehicle
+from simbridge.physics import Plant, State
 
 
 @pytest.fixture(scope="module")
@@ -20,8 +20,13 @@ def wind_runs():
     v = load_vehicle("paper_quad")
     out = {}
     for c in ("paper", "tracking"):
-        out[c] = fly_inprocess(load_mission("helix"), make_controller(c, v), v,
-                               make_disturbance("wind", v, 0), disturbance_name="wind").report
+        out[c] = fly_inprocess(
+            load_mission("helix"),
+            make_controller(c, v),
+            v,
+            make_disturbance("wind", v, 0),
+            disturbance_name="wind",
+        ).report
     return out
 
 
@@ -38,7 +43,12 @@ def test_helix_with_wind_centimetre_and_20x_better_than_paper(wind_runs):
 def test_observer_converges_to_a_constant_disturbance():
     v = load_vehicle("paper_quad")
     c = make_controller("tracking", v)
-    wind = Wind(mean_force_ned_N=(0.25, -0.15, 0.05), gust_amplitude_N=0.0, gust_period_s=1.0, gust_phase_rad=0.0)
+    wind = Wind(
+        mean_force_ned_N=(0.25, -0.15, 0.05),
+        gust_amplitude_N=0.0,
+        gust_period_s=1.0,
+        gust_phase_rad=0.0,
+    )
     m = load_mission("step")  # hover at the start, then steps; 5 s of hover is enough
     plant = Plant(v)
     x = plant.hover_state(tuple(m.start_ned_m))
@@ -65,8 +75,12 @@ def test_flat_reference_reproduces_its_trajectory_open_loop():
     x = State.make(fr.pos[0], fr.vel[0], fr.q[0], fr.omega[0])
     for k in range(len(ts) - 1):
         # command at the middle of the step (ZOH of a smooth input: second-order accurate)
-        w2 = G_inv @ np.concatenate([[0.5 * (fr.thrust_N[k] + fr.thrust_N[k + 1])],
-                                     0.5 * (fr.torque_Nm[k] + fr.torque_Nm[k + 1])])
+        w2 = G_inv @ np.concatenate(
+            [
+                [0.5 * (fr.thrust_N[k] + fr.thrust_N[k + 1])],
+                0.5 * (fr.torque_Nm[k] + fr.torque_Nm[k + 1]),
+            ]
+        )
         x = plant.step(x, np.sqrt(np.clip(w2, 0, None)))
     assert np.linalg.norm(x[0:3] - fr.pos[-1]) < 0.02
     assert np.linalg.norm(x[3:6] - fr.vel[-1]) < 0.02
@@ -113,8 +127,14 @@ def test_flatness_is_well_defined_through_90_and_180_degrees():
 def _fly(mission, controller, disturbance="none", control="motors", **kw):
     v = load_vehicle("paper_quad")
     plant = kw.pop("plant", v)
-    return fly_inprocess(load_mission(mission), make_controller(controller, v, control), plant,
-                         make_disturbance(disturbance, plant, 0), disturbance_name=disturbance, **kw).report
+    return fly_inprocess(
+        load_mission(mission),
+        make_controller(controller, v, control),
+        plant,
+        make_disturbance(disturbance, plant, 0),
+        disturbance_name=disturbance,
+        **kw,
+    ).report
 
 
 def test_loop_inverted_tracking_completes_euler_cannot():
@@ -149,17 +169,25 @@ def test_latency_is_compensated_in_rates_mode():
 
 def _mismatched_plant(mass=1.2, inertia=0.8, lag_s=0.03):
     v = load_vehicle("paper_quad")
-    return v.with_changes(mass_kg=mass * v.mass_kg, inertia_kg_m2=tuple(inertia * i for i in v.inertia_kg_m2),
-                          motor_time_constant_s=lag_s)
+    return v.with_changes(
+        mass_kg=mass * v.mass_kg,
+        inertia_kg_m2=tuple(inertia * i for i in v.inertia_kg_m2),
+        motor_time_constant_s=lag_s,
+    )
 
 
 # measured (mm): helix 1.36 / 1.37, circle_fast 11.8 / 13.1 (motors / rates); nominal 0.03 and
 # 3.1 / 4.1; before the thrust-gain estimate and the slower torque observer: helix 8.4 mm,
 # circle_fast 67 mm in motors mode, both diverged in rates mode
-@pytest.mark.parametrize("mission, control, bound_m", [
-    ("helix", "motors", 0.003), ("helix", "rates", 0.003),
-    ("circle_fast", "motors", 0.02), ("circle_fast", "rates", 0.02),
-])
+@pytest.mark.parametrize(
+    "mission, control, bound_m",
+    [
+        ("helix", "motors", 0.003),
+        ("helix", "rates", 0.003),
+        ("circle_fast", "motors", 0.02),
+        ("circle_fast", "rates", 0.02),
+    ],
+)
 def test_model_mismatch_mass_inertia_motor_lag_latency(mission, control, bound_m):
     r = _fly(mission, "tracking", control=control, plant=_mismatched_plant(), latency_s=0.02)
     assert r["completed"] and r["rmse_m"]["norm"] < bound_m, r["rmse_m"]
@@ -171,7 +199,13 @@ def test_motor_lag_with_latency_does_not_limit_cycle(control):
     (45 mm, hundreds of saturated steps) until the torque observer was slowed down and the
     rates-mode thrust weighted like motors mode (measured 5.2 / 5.8 mm; before 45 mm and
     574 saturated steps in motors mode, a divergence in rates mode)."""
-    r = _fly("circle_fast", "tracking", control=control, plant=_mismatched_plant(1.0, 1.0), latency_s=0.02)
+    r = _fly(
+        "circle_fast",
+        "tracking",
+        control=control,
+        plant=_mismatched_plant(1.0, 1.0),
+        latency_s=0.02,
+    )
     assert r["completed"] and r["rmse_m"]["norm"] < 0.01 and r["saturated_steps"] < 150, r
 
 
@@ -181,7 +215,9 @@ def test_thrust_gain_estimate_finds_a_mass_error():
     v = load_vehicle("paper_quad")
     plant = v.with_changes(mass_kg=1.2 * v.mass_kg)
     c = make_controller("tracking", v)
-    r = fly_inprocess(load_mission("circle_fast"), c, plant, make_disturbance("none", plant, 0)).report
+    r = fly_inprocess(
+        load_mission("circle_fast"), c, plant, make_disturbance("none", plant, 0)
+    ).report
     assert c.thrust_gain == pytest.approx(1 / 1.2, abs=0.01)
     assert np.linalg.norm(c.d_force) < 0.05  # the rest is not mistaken for a force
     assert r["completed"] and r["rmse_m"]["norm"] < 0.012  # measured 7.9 mm (22.7 without)

@@ -17,8 +17,8 @@ from rich.console import Console
 from rich.table import Table
 
 from offboard.controllers import make_controller
-from offboard.missions import load_mission
 from offboard.flight.inprocess import fly_inprocess
+from offboard.missions import load_mission
 from simbridge.disturbances import make_disturbance
 from simbridge.model.vehicle import load_vehicle
 from simbridge.physics import Plant
@@ -42,20 +42,48 @@ def main() -> int:
     con = Console()
     v = load_vehicle("paper_quad")
     rows = []
-    rows.append(("physics RK4 step, paper_quad (no lag)", f"{statistics.median(physics_us('paper_quad') for _ in range(3)):.1f} µs", "1 kHz default"))
-    rows.append(("physics RK4 step, iris_x (motor lag)", f"{statistics.median(physics_us('iris_x') for _ in range(3)):.1f} µs", ""))
+    rows.append(
+        (
+            "physics RK4 step, paper_quad (no lag)",
+            f"{statistics.median(physics_us('paper_quad') for _ in range(3)):.1f} µs",
+            "1 kHz default",
+        )
+    )
+    rows.append(
+        (
+            "physics RK4 step, iris_x (motor lag)",
+            f"{statistics.median(physics_us('iris_x') for _ in range(3)):.1f} µs",
+            "",
+        )
+    )
     rtf, med, p99, wall = [], [], [], []
     for k in range(args.repeats):
-        fl = fly_inprocess(load_mission("helix"), make_controller("paper", v), v, make_disturbance("none", v, 0))
+        fl = fly_inprocess(
+            load_mission("helix"), make_controller("paper", v), v, make_disturbance("none", v, 0)
+        )
         r = fl.report
         rtf.append(r["realtime_factor"])
         wall.append(r["wall_time_s"])
         med.append(r["solve_time_ms"]["median"])
         p99.append(r["solve_time_ms"]["p99"])
-        con.print(f"  helix run {k + 1}/{args.repeats}: RTF {r['realtime_factor']:.1f}", style="dim")
-    rows.append(("in-process helix (43 s sim), real-time factor", f"{statistics.median(rtf):.1f}x", "target >= 20"))
+        con.print(
+            f"  helix run {k + 1}/{args.repeats}: RTF {r['realtime_factor']:.1f}", style="dim"
+        )
+    rows.append(
+        (
+            "in-process helix (43 s sim), real-time factor",
+            f"{statistics.median(rtf):.1f}x",
+            "target >= 20",
+        )
+    )
     rows.append(("in-process helix, wall time", f"{statistics.median(wall):.2f} s", ""))
-    rows.append(("paper MPC step (state in -> motor cmd out), median", f"{statistics.median(med):.3f} ms", "target <= 0.2 ms"))
+    rows.append(
+        (
+            "paper MPC step (state in -> motor cmd out), median",
+            f"{statistics.median(med):.3f} ms",
+            "target <= 0.2 ms",
+        )
+    )
     rows.append(("paper MPC step, p99", f"{statistics.median(p99):.3f} ms", ""))
     # isolated controller timing on a moving reference (no physics in between)
     c = make_controller("paper", v)
@@ -68,7 +96,13 @@ def main() -> int:
         c.update(k * 0.25, x, m)
         ts.append(time.perf_counter() - t0)
     a = np.array(ts) * 1e3
-    rows.append(("paper MPC step, isolated x2000: median / p99", f"{np.median(a):.3f} / {np.percentile(a, 99):.3f} ms", ""))
+    rows.append(
+        (
+            "paper MPC step, isolated x2000: median / p99",
+            f"{np.median(a):.3f} / {np.percentile(a, 99):.3f} ms",
+            "",
+        )
+    )
     t = Table(title="python -m tools.bench (medians on this machine)")
     t.add_column("figure")
     t.add_column("value", justify="right")

@@ -49,17 +49,38 @@ def fly(mission: str, control: str, dashboard: bool, extra: list[str], timeout_s
     """One real-time flight in a pty; the report plus what the terminal received."""
     with tempfile.TemporaryDirectory() as d:
         report = Path(d) / "r.json"
-        cmd = [sys.executable, "-m", "offboard", "--mission", mission, "--control", control,
-               "--sim", "embedded", "--realtime", "--quiet", "--report-json", str(report), *extra]
+        cmd = [
+            sys.executable,
+            "-m",
+            "offboard",
+            "--mission",
+            mission,
+            "--control",
+            control,
+            "--sim",
+            "embedded",
+            "--realtime",
+            "--quiet",
+            "--report-json",
+            str(report),
+            *extra,
+        ]
         if dashboard:
             cmd.append("--dashboard")
         master, slave = pty.openpty()
         fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", ROWS, COLS, 0, 0))
-        env = dict(os.environ, PYTHONPATH=str(ROOT), COLUMNS=str(COLS), LINES=str(ROWS), TERM="xterm-256color")
+        env = dict(
+            os.environ,
+            PYTHONPATH=str(ROOT),
+            COLUMNS=str(COLS),
+            LINES=str(ROWS),
+            TERM="xterm-256color",
+        )
         t0 = time.perf_counter()
         ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-        proc = subprocess.Popen(cmd, cwd=ROOT, stdin=slave, stdout=slave, stderr=slave, env=env,
-                                close_fds=True)
+        proc = subprocess.Popen(
+            cmd, cwd=ROOT, stdin=slave, stdout=slave, stderr=slave, env=env, close_fds=True
+        )
         os.close(slave)
         received = 0
         frames = 0
@@ -90,8 +111,15 @@ def fly(mission: str, control: str, dashboard: bool, extra: list[str], timeout_s
         if not report.exists():
             raise RuntimeError(f"no report (exit {proc.returncode}): {' '.join(cmd)}")
         rep = json.loads(report.read_text())
-    return {"dashboard": dashboard, "exit": proc.returncode, "wall_s": wall, "cpu_s": cpu, "tty_bytes": received,
-            "panel_tops": frames, "report": rep}
+    return {
+        "dashboard": dashboard,
+        "exit": proc.returncode,
+        "wall_s": wall,
+        "cpu_s": cpu,
+        "tty_bytes": received,
+        "panel_tops": frames,
+        "report": rep,
+    }
 
 
 def row(run: dict) -> dict:
@@ -113,10 +141,16 @@ def row(run: dict) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="bench_dashboard.py", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--mission", default="helix", help="mission name or YAML path (default %(default)s)")
-    ap.add_argument("--control", choices=("rates", "motors"), default="rates", help="default %(default)s")
+    ap.add_argument(
+        "--mission", default="helix", help="mission name or YAML path (default %(default)s)"
+    )
+    ap.add_argument(
+        "--control", choices=("rates", "motors"), default="rates", help="default %(default)s"
+    )
     ap.add_argument("--repeat", type=int, default=1, help="pairs of runs (default %(default)s)")
-    ap.add_argument("--timeout", type=float, default=600.0, help="per flight, s (default %(default)s)")
+    ap.add_argument(
+        "--timeout", type=float, default=600.0, help="per flight, s (default %(default)s)"
+    )
     ap.add_argument("--json", metavar="PATH", help="also write the rows as JSON")
     ap.add_argument("extra", nargs="*", help="more offboard-mpc arguments (after --)")
     args = ap.parse_args(argv)
@@ -125,9 +159,11 @@ def main(argv: list[str] | None = None) -> int:
     con = Console() if sys.stdout.isatty() else Console(width=150)
     rows = []
     for i in range(args.repeat):
-        for dash in ((False, True) if i % 2 == 0 else (True, False)):
-            con.print(f"[dim]run {len(rows) + 1}/{2 * args.repeat}: {args.mission} {args.control} "
-                      f"real time, dashboard {'on' if dash else 'off'}[/dim]")
+        for dash in (False, True) if i % 2 == 0 else (True, False):
+            con.print(
+                f"[dim]run {len(rows) + 1}/{2 * args.repeat}: {args.mission} {args.control} "
+                f"real time, dashboard {'on' if dash else 'off'}[/dim]"
+            )
             try:
                 rows.append(row(fly(args.mission, args.control, dash, args.extra, args.timeout)))
             except RuntimeError as e:
@@ -135,23 +171,57 @@ def main(argv: list[str] | None = None) -> int:
                 return 1
     cpus = os.cpu_count()
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    t = Table(title=f"control loop with and without the live dashboard: {args.mission}, {args.control}, "
-                    f"real time over MAVLink ({cpus} CPUs, load {load:.1f})")
-    for c in ("dashboard", "deadline miss %", "loop jitter p99 ms", "solve median ms", "solve p99 ms",
-              "RMSE mm", "ticks", "tty KiB", "wall s", "CPU s"):
+    t = Table(
+        title=f"control loop with and without the live dashboard: {args.mission}, {args.control}, "
+        f"real time over MAVLink ({cpus} CPUs, load {load:.1f})"
+    )
+    for c in (
+        "dashboard",
+        "deadline miss %",
+        "loop jitter p99 ms",
+        "solve median ms",
+        "solve p99 ms",
+        "RMSE mm",
+        "ticks",
+        "tty KiB",
+        "wall s",
+        "CPU s",
+    ):
         t.add_column(c, justify="right")
     for r in rows:
-        t.add_row("on" if r["dashboard"] else "off", f"{r['deadline_miss_pct']:.2f}",
-                  f"{r['loop_jitter_p99_ms']:.2f}", f"{r['solve_median_ms']:.2f}", f"{r['solve_p99_ms']:.2f}",
-                  f"{r['rmse_mm']:.2f}" + ("" if r["completed"] else " (aborted)"), str(r["ticks"]),
-                  f"{r['tty_kib']:.0f}", f"{r['wall_s']:.1f}", f"{r['cpu_s']:.1f}")
+        t.add_row(
+            "on" if r["dashboard"] else "off",
+            f"{r['deadline_miss_pct']:.2f}",
+            f"{r['loop_jitter_p99_ms']:.2f}",
+            f"{r['solve_median_ms']:.2f}",
+            f"{r['solve_p99_ms']:.2f}",
+            f"{r['rmse_mm']:.2f}" + ("" if r["completed"] else " (aborted)"),
+            str(r["ticks"]),
+            f"{r['tty_kib']:.0f}",
+            f"{r['wall_s']:.1f}",
+            f"{r['cpu_s']:.1f}",
+        )
     if args.repeat > 1:
         for dash in (False, True):
             sel = [r for r in rows if r["dashboard"] == dash]
-            t.add_row(f"median {'on' if dash else 'off'}",
-                      *(f"{statistics.median(r[k] for r in sel):.2f}" for k in
-                        ("deadline_miss_pct", "loop_jitter_p99_ms", "solve_median_ms", "solve_p99_ms", "rmse_mm")),
-                      "", "", "", f"{statistics.median(r['cpu_s'] for r in sel):.1f}", style="bold")
+            t.add_row(
+                f"median {'on' if dash else 'off'}",
+                *(
+                    f"{statistics.median(r[k] for r in sel):.2f}"
+                    for k in (
+                        "deadline_miss_pct",
+                        "loop_jitter_p99_ms",
+                        "solve_median_ms",
+                        "solve_p99_ms",
+                        "rmse_mm",
+                    )
+                ),
+                "",
+                "",
+                "",
+                f"{statistics.median(r['cpu_s'] for r in sel):.1f}",
+                style="bold",
+            )
     con.print(t)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=2) + "\n", encoding="utf-8")

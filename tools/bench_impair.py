@@ -22,9 +22,18 @@ from rich.table import Table
 from simbridge.spawn import SpawnError, spawn
 
 
-def fly(mission_name: str, speed: float, disturbance: str, seed: int, link_args: list[str],
-        compensate: bool) -> tuple[dict, str]:
-    """One flight: a simbridge child process, the client in this process. (report, simbridge summary)"""
+def fly(
+    mission_name: str,
+    speed: float,
+    disturbance: str,
+    seed: int,
+    link_args: list[str],
+    compensate: bool,
+) -> tuple[dict, str]:
+    """One flight: a simbridge child process, the client in this process.
+
+    Returns (report, simbridge summary).
+    """
     from offboard.controllers import make_controller
     from offboard.mavclient import MavlinkFlight, UdpTransport
     from offboard.missions import load_mission
@@ -33,15 +42,28 @@ def fly(mission_name: str, speed: float, disturbance: str, seed: int, link_args:
     vehicle = load_vehicle("paper_quad")
     transport = UdpTransport("udpin:127.0.0.1:0")
     try:
-        sim = spawn(*link_args, api_port=transport.port, speed_factor=speed, disturbance=disturbance,
-                    seed=seed)
+        sim = spawn(
+            *link_args,
+            api_port=transport.port,
+            speed_factor=speed,
+            disturbance=disturbance,
+            seed=seed,
+        )
     except SpawnError as e:
         transport.close()
         raise SystemExit(str(e)) from None
     try:
         ctrl = make_controller("tracking", vehicle, "rates")
-        flight, _ = MavlinkFlight(transport, load_mission(mission_name), ctrl, vehicle, lockstep=False,
-                                  disturbance_name=disturbance, seed=seed, compensate_delay=compensate).run()
+        flight, _ = MavlinkFlight(
+            transport,
+            load_mission(mission_name),
+            ctrl,
+            vehicle,
+            lockstep=False,
+            disturbance_name=disturbance,
+            seed=seed,
+            compensate_delay=compensate,
+        ).run()
     finally:
         transport.close()
         _, err = sim.stop(timeout_s=20)
@@ -56,19 +78,44 @@ def main() -> int:
     ap.add_argument("--loss", default="0.1", help="simbridge --link-loss (default 0.1)")
     ap.add_argument("--latency-ms", default="20", help="simbridge --link-latency (default 20)")
     ap.add_argument("--jitter-ms", default="0", help="simbridge --link-jitter (default 0)")
-    ap.add_argument("--disturbance", default="none,wind", help="comma-separated (default none,wind)")
+    ap.add_argument(
+        "--disturbance", default="none,wind", help="comma-separated (default none,wind)"
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--repeats", type=int, default=1)
-    ap.add_argument("--no-uncompensated", action="store_true", help="skip the run without delay compensation")
+    ap.add_argument(
+        "--no-uncompensated", action="store_true", help="skip the run without delay compensation"
+    )
     args = ap.parse_args()
     con = Console(width=150)
-    impaired = ["--link-loss", args.loss, "--link-latency", args.latency_ms, "--link-jitter", args.jitter_ms]
-    label = f"loss {args.loss}, latency {args.latency_ms} ms" + (f", jitter {args.jitter_ms} ms"
-                                                                  if args.jitter_ms != "0" else "")
-    t = Table(title=f"{args.mission}, tracking/rates, simbridge real time x{args.speed:g} "
-                    f"(medians of {args.repeats})")
-    for c in ("disturbance", "link", "completed", "RMSE norm mm", "runs mm", "ratio to clean", "max err mm",
-              "loop delay ms", "compensated ms", "lost %", "deadline misses %"):
+    impaired = [
+        "--link-loss",
+        args.loss,
+        "--link-latency",
+        args.latency_ms,
+        "--link-jitter",
+        args.jitter_ms,
+    ]
+    label = f"loss {args.loss}, latency {args.latency_ms} ms" + (
+        f", jitter {args.jitter_ms} ms" if args.jitter_ms != "0" else ""
+    )
+    t = Table(
+        title=f"{args.mission}, tracking/rates, simbridge real time x{args.speed:g} "
+        f"(medians of {args.repeats})"
+    )
+    for c in (
+        "disturbance",
+        "link",
+        "completed",
+        "RMSE norm mm",
+        "runs mm",
+        "ratio to clean",
+        "max err mm",
+        "loop delay ms",
+        "compensated ms",
+        "lost %",
+        "deadline misses %",
+    ):
         t.add_column(c, justify="left" if c in ("disturbance", "link") else "right")
     for dist in args.disturbance.split(","):
         runs = [("clean", [], True), (label, impaired, True)]
@@ -94,16 +141,31 @@ def main() -> int:
                 clean_rmse = rmse
             ratio = (rmse / clean_rmse) if (rmse is not None and clean_rmse) else None
             delay = med(lambda r: (r["link"]["loop_delay_ms"] or {}).get("median"))
-            lost = med(lambda r: 100 * r["link"]["messages_lost"] / max(1, r["link"]["messages_lost"]
-                                                                        + r["link"]["messages_received"]))
+            lost = med(
+                lambda r: (
+                    100
+                    * r["link"]["messages_lost"]
+                    / max(1, r["link"]["messages_lost"] + r["link"]["messages_received"])
+                )
+            )
             fmt = lambda v, f: "-" if v is None else f.format(v)  # noqa: E731
-            runs_mm = " ".join("-" if r["rmse_m"]["norm"] is None else f"{r['rmse_m']['norm'] * 1e3:.2f}"
-                               for r in reps)
-            t.add_row(dist, name, "yes" if done else "NO", fmt(rmse and rmse * 1e3, "{:.3f}"), runs_mm,
-                      fmt(ratio, "{:.1f}"), fmt(med(lambda r: r.get("max_error_m") and r["max_error_m"] * 1e3),
-                                                "{:.2f}"),
-                      fmt(delay, "{:.1f}"), fmt(med(lambda r: r["link"]["delay_compensated_ms"]), "{:.0f}"),
-                      fmt(lost, "{:.1f}"), fmt(med(lambda r: r["link"]["deadline_miss_pct"]), "{:.1f}"))
+            runs_mm = " ".join(
+                "-" if r["rmse_m"]["norm"] is None else f"{r['rmse_m']['norm'] * 1e3:.2f}"
+                for r in reps
+            )
+            t.add_row(
+                dist,
+                name,
+                "yes" if done else "NO",
+                fmt(rmse and rmse * 1e3, "{:.3f}"),
+                runs_mm,
+                fmt(ratio, "{:.1f}"),
+                fmt(med(lambda r: r.get("max_error_m") and r["max_error_m"] * 1e3), "{:.2f}"),
+                fmt(delay, "{:.1f}"),
+                fmt(med(lambda r: r["link"]["delay_compensated_ms"]), "{:.0f}"),
+                fmt(lost, "{:.1f}"),
+                fmt(med(lambda r: r["link"]["deadline_miss_pct"]), "{:.1f}"),
+            )
     con.print(t)
     return 0
 

@@ -21,8 +21,8 @@ from rich.console import Console
 from rich.table import Table
 
 from offboard.controllers import make_controller
-from offboard.missions import load_mission
 from offboard.flight.inprocess import fly_inprocess
+from offboard.missions import load_mission
 from simbridge.disturbances import make_disturbance
 from simbridge.model.vehicle import load_vehicle
 
@@ -43,7 +43,9 @@ def build_cvxpy(N: int, nx: int, nu: int, qd: np.ndarray, rd: np.ndarray, termin
     for k in range(N):
         cons += [X[k + 1] == A[k] @ X[k] + B[k] @ U[k] + c[k], U[k] >= lb[k], U[k] <= ub[k]]
         w = qd * (terminal if k == N - 1 else 1.0)
-        cost += cp.sum(cp.multiply(w, cp.square(X[k + 1]))) + cp.sum(cp.multiply(rd, cp.square(U[k])))
+        cost += cp.sum(cp.multiply(w, cp.square(X[k + 1]))) + cp.sum(
+            cp.multiply(rd, cp.square(U[k]))
+        )
     prob = cp.Problem(cp.Minimize(cost), cons)
     return prob, dict(A=A, B=B, c=c, x0=x0, lb=lb, ub=ub), U
 
@@ -57,7 +59,9 @@ def main() -> int:
     v = load_vehicle("paper_quad")
     m = load_mission("helix")
     con.print("flying the helix (wind) in-process to record states ...", style="dim")
-    fl = fly_inprocess(m, make_controller("tracking", v), v, make_disturbance("wind", v, 0), keep_records=True)
+    fl = fly_inprocess(
+        m, make_controller("tracking", v), v, make_disturbance("wind", v, 0), keep_records=True
+    )
     recs = [r for r in fl.records if r.t_s >= 0][: args.steps]
     # replay: a fresh controller sees the recorded states at the recorded times
     c = make_controller("tracking", v)
@@ -73,11 +77,21 @@ def main() -> int:
             qps.append(c.last_qp)
             sols.append(c.last_inputs[:4].copy())
     a = np.array(times) * 1e3
-    rows = [(f"ours: OSQP, {c.qp_form} form, values updated", f"{np.median(a):.3f}", f"{np.percentile(a, 99):.3f}", f"{a.max():.3f}", str(len(a)))]
+    rows = [
+        (
+            f"ours: OSQP, {c.qp_form} form, values updated",
+            f"{np.median(a):.3f}",
+            f"{np.percentile(a, 99):.3f}",
+            f"{a.max():.3f}",
+            str(len(a)),
+        )
+    ]
     try:
         import cvxpy as cp
     except ImportError:
-        con.print("cvxpy not installed (pip install -e '.[bench]'): CVXPY column skipped", style="yellow")
+        con.print(
+            "cvxpy not installed (pip install -e '.[bench]'): CVXPY column skipped", style="yellow"
+        )
         cp = None
     ratio_note = ""
     if cp is not None:
@@ -94,9 +108,20 @@ def main() -> int:
             ct.append(time.perf_counter() - t0)
             diffs.append(float(np.max(np.abs(U.value[0] - ours))))
         b = np.array(ct[1:]) * 1e3  # the first solve compiles the problem
-        rows.append(("CVXPY (DPP parameters, OSQP), same QP", f"{np.median(b):.3f}", f"{np.percentile(b, 99):.3f}", f"{b.max():.3f}", str(len(b))))
-        ratio_note = (f"ours is {np.median(b) / np.median(a):.1f}x faster (median); first input of both "
-                      f"agrees to {np.median(diffs):.1e} (median |du|, normalized W^2), max {np.max(diffs):.1e}")
+        rows.append(
+            (
+                "CVXPY (DPP parameters, OSQP), same QP",
+                f"{np.median(b):.3f}",
+                f"{np.percentile(b, 99):.3f}",
+                f"{b.max():.3f}",
+                str(len(b)),
+            )
+        )
+        ratio_note = (
+            f"ours is {np.median(b) / np.median(a):.1f}x faster (median); first input of both "
+            f"agrees to {np.median(diffs):.1e} (median |du|, normalized W^2), "
+            f"max {np.max(diffs):.1e}"
+        )
     t = Table(title="tracking MPC step, N = 20, 100 Hz (ms)")
     for col in ("formulation", "median", "p99", "max", "steps"):
         t.add_column(col, justify="right" if col != "formulation" else "left")

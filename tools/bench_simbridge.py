@@ -33,12 +33,18 @@ def _cpu_ticks(pid: int) -> int:
 def run(speed: float, seconds: float, vehicle: str) -> dict:
     gcs = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255)
     api = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255)
-    sim = spawn(vehicle=vehicle, speed_factor=speed, gcs_port=gcs.port.getsockname()[1],
-                api_port=api.port.getsockname()[1])
+    sim = spawn(
+        vehicle=vehicle,
+        speed_factor=speed,
+        gcs_port=gcs.port.getsockname()[1],
+        api_port=api.port.getsockname()[1],
+    )
     api.wait_heartbeat(timeout=10)
 
     def setpoint():
-        api.mav.set_position_target_local_ned_send(0, 1, 1, 1, 0x9F8, 0, 0, -2.0, 0, 0, 0, 0, 0, 0, 0, 0)
+        api.mav.set_position_target_local_ned_send(
+            0, 1, 1, 1, 0x9F8, 0, 0, -2.0, 0, 0, 0, 0, 0, 0, 0, 0
+        )
 
     setpoint()
     api.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
@@ -72,14 +78,20 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=8.0)
     ap.add_argument("--vehicle", default="iris_x")
-    ap.add_argument("--speed", type=float, default=10.0, help="the fast run's speed factor (default 10)")
+    ap.add_argument(
+        "--speed", type=float, default=10.0, help="the fast run's speed factor (default 10)"
+    )
     a = ap.parse_args()
     fast = run(a.speed, a.seconds, a.vehicle)
     rt = run(1.0, a.seconds, a.vehicle)
-    print(f"simbridge bench ({a.vehicle}, offboard position hold, {os.cpu_count()} cores, {a.seconds:g} s each)")
+    print(
+        f"simbridge bench ({a.vehicle}, offboard position hold, {os.cpu_count()} cores, "
+        f"{a.seconds:g} s each)"
+    )
     print(
         f"  --speed-factor {a.speed:g}: {fast['late_pct']:.2f} % late steps of {fast['steps']} "
-        f"(target < 1 %), CPU {fast['cpu_pct']:.0f} % of one core, {fast['rx_per_s']:.0f} msgs/s received"
+        f"(target < 1 %), CPU {fast['cpu_pct']:.0f} % of one core, "
+        f"{fast['rx_per_s']:.0f} msgs/s received"
     )
     print("  " + fast["summary"].splitlines()[-1])
     print(

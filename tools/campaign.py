@@ -135,8 +135,11 @@ def split_control(spec: str) -> tuple[str, str | None]:
     if not sep:
         return spec, None
     if control not in CONTROLS:
-        raise ConfigError("--controllers", "", f"{spec}: unknown control interface {control!r}; "
-                          f"valid: {', '.join(CONTROLS)}")
+        raise ConfigError(
+            "--controllers",
+            "",
+            f"{spec}: unknown control interface {control!r}; valid: {', '.join(CONTROLS)}",
+        )
     return name, control
 
 
@@ -166,15 +169,17 @@ def prepare(campaign: Campaign) -> tuple[Campaign, dict[tuple[str, str], str]]:
 
     vehicle = load_vehicle(campaign.vehicle)
     vehicle_spec = _portable("vehicles", campaign.vehicle)
+
     def disturbance_label(s: str) -> str:
         make_disturbance(s, vehicle, 0)  # only to check the config
         return Path(s).stem  # the report's disturbance name, as offboard-mpc gives it
 
     build: dict[str, Callable[[str], str]] = {
         "missions": lambda s: load_mission(s).name,
-        "controllers": lambda s: _controller_label(make_controller(split_control(s)[0], vehicle,
-                                                                   split_control(s)[1] or "motors").name,
-                                                   split_control(s)[1]),
+        "controllers": lambda s: _controller_label(
+            make_controller(split_control(s)[0], vehicle, split_control(s)[1] or "motors").name,
+            split_control(s)[1],
+        ),
         "disturbances": disturbance_label,
     }
     labels: dict[tuple[str, str], str] = {}
@@ -186,21 +191,27 @@ def prepare(campaign: Campaign) -> tuple[Campaign, dict[tuple[str, str], str]]:
             p = _portable(kind, s)
             label = build[kind](s)
             if label in seen:
-                raise ConfigError(f"--{kind}", "", f"{seen[label]} and {s} are both named {label!r}")
+                raise ConfigError(
+                    f"--{kind}", "", f"{seen[label]} and {s} are both named {label!r}"
+                )
             seen[label] = s
             labels[(kind, p)] = label
             portable[kind].append(p)
     if not campaign.seeds:
         raise ConfigError("--seeds", "", "no seeds")
-    ready = Campaign(tuple(portable["missions"]), tuple(portable["controllers"]),
-                     tuple(portable["disturbances"]), campaign.seeds, vehicle_spec)
+    ready = Campaign(
+        tuple(portable["missions"]),
+        tuple(portable["controllers"]),
+        tuple(portable["disturbances"]),
+        campaign.seeds,
+        vehicle_spec,
+    )
     return ready, labels
 
 
 # ---------------------------------------------------------------------------- running
 def _controller_label(name: str, control: str | None) -> str:
     return name if control is None else f"{name}@{control}"
-
 
 
 def run_one(mission: str, controller: str, disturbance: str, seed: int, vehicle: str) -> dict:
@@ -211,16 +222,19 @@ def run_one(mission: str, controller: str, disturbance: str, seed: int, vehicle:
     """
     try:
         from offboard.controllers import make_controller
-        from offboard.missions import load_mission
         from offboard.flight.inprocess import fly_inprocess
+        from offboard.missions import load_mission
         from simbridge.disturbances import make_disturbance
         from simbridge.model.vehicle import load_vehicle
 
         v = load_vehicle(vehicle)
         name, control = split_control(controller)
         flight = fly_inprocess(
-            load_mission(mission), make_controller(name, v, control or "motors"), v,
-            make_disturbance(disturbance, v, seed), seed=seed,
+            load_mission(mission),
+            make_controller(name, v, control or "motors"),
+            v,
+            make_disturbance(disturbance, v, seed),
+            seed=seed,
             disturbance_name=Path(disturbance).stem,
         )
         r = flight.report
@@ -229,14 +243,21 @@ def run_one(mission: str, controller: str, disturbance: str, seed: int, vehicle:
     except Exception as e:  # noqa: BLE001 - recorded in the row, counted by the CLI
         where = traceback.extract_tb(e.__traceback__)[-1]
         return {
-            "mission": mission, "controller": controller, "disturbance": disturbance,
-            "seed": int(seed), "completed": False,
-            "abort_reason": f"error: {type(e).__name__}: {e} ({Path(where.filename).name}:{where.lineno})",
+            "mission": mission,
+            "controller": controller,
+            "disturbance": disturbance,
+            "seed": int(seed),
+            "completed": False,
+            "abort_reason": (
+                f"error: {type(e).__name__}: {e} ({Path(where.filename).name}:{where.lineno})"
+            ),
             "error": True,
         }
 
 
-def _relabel(specs: Sequence[RunSpec], reports: list[dict], labels: dict[tuple[str, str], str]) -> None:
+def _relabel(
+    specs: Sequence[RunSpec], reports: list[dict], labels: dict[tuple[str, str], str]
+) -> None:
     """An error report carries the specs it was given; give it the group labels instead."""
     for spec, r in zip(specs, reports):
         if r.get("error"):
@@ -245,8 +266,9 @@ def _relabel(specs: Sequence[RunSpec], reports: list[dict], labels: dict[tuple[s
             r["disturbance"] = labels.get(("disturbances", spec.disturbance), spec.disturbance)
 
 
-def run_pool(specs: Sequence[RunSpec], workers: int,
-             on_done: Callable[[dict], None] | None = None) -> list[dict]:
+def run_pool(
+    specs: Sequence[RunSpec], workers: int, on_done: Callable[[dict], None] | None = None
+) -> list[dict]:
     """Every run in a pool of ``workers`` processes; reports in the order of ``specs``."""
     import multiprocessing
 
@@ -266,8 +288,9 @@ def run_pool(specs: Sequence[RunSpec], workers: int,
     return out  # type: ignore[return-value]
 
 
-def run_dask(specs: Sequence[RunSpec], client: Any,
-             on_done: Callable[[dict], None] | None = None) -> list[dict]:
+def run_dask(
+    specs: Sequence[RunSpec], client: Any, on_done: Callable[[dict], None] | None = None
+) -> list[dict]:
     """Every run on a Dask cluster (``distributed.Client``); reports in the order of ``specs``.
 
     The workers need this project installed (``pip install -e '.[campaign]'``) and, for
@@ -318,7 +341,10 @@ def columns(rows: Iterable[dict]) -> list[str]:
 
 
 def write_csv(rows: Sequence[dict], path: Path) -> None:
-    """One row per run. Floats as Python's shortest round-trip repr; a field a row lacks is empty."""
+    """One row per run.
+
+    Floats as Python's shortest round-trip repr; a field a row lacks is empty.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     cols = columns(rows)
@@ -359,7 +385,9 @@ def summarize(rows: Sequence[dict]) -> list[GroupSummary]:
     """
     groups: dict[tuple[str, str, str], list[dict]] = {}
     for r in rows:
-        groups.setdefault((str(r["mission"]), str(r["controller"]), str(r["disturbance"])), []).append(r)
+        groups.setdefault(
+            (str(r["mission"]), str(r["controller"]), str(r["disturbance"])), []
+        ).append(r)
     out = []
     for (m, c, d), rs in groups.items():
         done = [r for r in rs if r["completed"] is True]
@@ -376,15 +404,25 @@ def _mm(v: float) -> str:
     return "-" if not math.isfinite(v) else f"{v * 1e3:.2f}"
 
 
-HEADERS = ("mission", "controller", "disturbance", "completed",
-           *(f"{a} {s}" for a in AXES for s in ("mean", "p95")))
+HEADERS = (
+    "mission",
+    "controller",
+    "disturbance",
+    "completed",
+    *(f"{a} {s}" for a in AXES for s in ("mean", "p95")),
+)
 
 
 def summary_cells(groups: Sequence[GroupSummary]) -> list[list[str]]:
     """The summary as strings, one list per group, in the order of ``HEADERS``; RMSE in mm."""
     return [
-        [g.mission, g.controller, g.disturbance, f"{g.completed}/{g.runs}",
-         *(_mm(x) for a in AXES for x in (g.mean_m[a], g.p95_m[a]))]
+        [
+            g.mission,
+            g.controller,
+            g.disturbance,
+            f"{g.completed}/{g.runs}",
+            *(_mm(x) for a in AXES for x in (g.mean_m[a], g.p95_m[a])),
+        ]
         for g in groups
     ]
 
@@ -392,8 +430,12 @@ def summary_cells(groups: Sequence[GroupSummary]) -> list[list[str]]:
 def render(groups: Sequence[GroupSummary], title: str = "") -> Table:
     """The summary table (pure: groups in, renderable out): per group a mean and a p95 row,
     so that it fits 80 columns."""
-    t = Table(title=title or "RMSE (mm) over the completed runs", header_style="bold",
-              box=box.SIMPLE_HEAD, padding=0)
+    t = Table(
+        title=title or "RMSE (mm) over the completed runs",
+        header_style="bold",
+        box=box.SIMPLE_HEAD,
+        padding=0,
+    )
     for h in ("mission", "controller", "disturbance"):
         t.add_column(h)
     t.add_column("done", justify="right", no_wrap=True)
@@ -401,8 +443,14 @@ def render(groups: Sequence[GroupSummary], title: str = "") -> Table:
     for a in AXES:
         t.add_column(a, justify="right", no_wrap=True)
     for g in groups:
-        t.add_row(g.mission, g.controller, g.disturbance, f"{g.completed}/{g.runs}", "mean",
-                  *(_mm(g.mean_m[a]) for a in AXES))
+        t.add_row(
+            g.mission,
+            g.controller,
+            g.disturbance,
+            f"{g.completed}/{g.runs}",
+            "mean",
+            *(_mm(g.mean_m[a]) for a in AXES),
+        )
         t.add_row("", "", "", "", "p95", *(_mm(g.p95_m[a]) for a in AXES), end_section=True)
     return t
 
@@ -432,24 +480,56 @@ def build_parser() -> argparse.ArgumentParser:
         description="Fly missions x controllers x disturbances x seeds in parallel; "
         "summarize RMSE per group and write one CSV row per run.",
     )
-    ap.add_argument("--missions", default="helix,lissajous",
-                    help=f"comma-separated names or YAML paths ({', '.join(available('missions'))})")
-    ap.add_argument("--controllers", default="paper,tracking",
-                    help=f"comma-separated names or YAML paths ({', '.join(available('controllers'))}); "
-                    "NAME@rates flies it through the rates interface (thrust + body rates to the "
-                    "vehicle's rate loop), NAME@motors or plain NAME per motor")
-    ap.add_argument("--disturbances", default="none,wind,turbulence",
-                    help=f"comma-separated names or YAML paths ({', '.join(available('disturbances'))})")
-    ap.add_argument("--seeds", default="0-2", help="seeds: a range 0-4, a list 0,3,7 or both (default 0-2)")
-    ap.add_argument("--vehicle", default="paper_quad",
-                    help=f"vehicle (controller model and plant) ({', '.join(available('vehicles'))})")
-    ap.add_argument("--workers", type=int, default=_cpus(),
-                    help="worker processes (default: the CPUs available); with --dask local, Dask workers")
-    ap.add_argument("--dask", metavar="ADDR|local", default=None,
-                    help="run on a Dask cluster at ADDR (tcp://host:8786) instead of a process pool; "
-                    "'local' starts a LocalCluster on 127.0.0.1")
-    ap.add_argument("--csv", metavar="PATH", default="out/campaign.csv", help="one row per run (default %(default)s)")
-    ap.add_argument("--markdown", metavar="PATH", default=None, help="also write the summary as a Markdown table")
+    ap.add_argument(
+        "--missions",
+        default="helix,lissajous",
+        help=f"comma-separated names or YAML paths ({', '.join(available('missions'))})",
+    )
+    ap.add_argument(
+        "--controllers",
+        default="paper,tracking",
+        help=f"comma-separated names or YAML paths ({', '.join(available('controllers'))}); "
+        "NAME@rates flies it through the rates interface (thrust + body rates to the "
+        "vehicle's rate loop), NAME@motors or plain NAME per motor",
+    )
+    ap.add_argument(
+        "--disturbances",
+        default="none,wind,turbulence",
+        help=f"comma-separated names or YAML paths ({', '.join(available('disturbances'))})",
+    )
+    ap.add_argument(
+        "--seeds", default="0-2", help="seeds: a range 0-4, a list 0,3,7 or both (default 0-2)"
+    )
+    ap.add_argument(
+        "--vehicle",
+        default="paper_quad",
+        help=f"vehicle (controller model and plant) ({', '.join(available('vehicles'))})",
+    )
+    ap.add_argument(
+        "--workers",
+        type=int,
+        default=_cpus(),
+        help="worker processes (default: the CPUs available); with --dask local, Dask workers",
+    )
+    ap.add_argument(
+        "--dask",
+        metavar="ADDR|local",
+        default=None,
+        help="run on a Dask cluster at ADDR (tcp://host:8786) instead of a process pool; "
+        "'local' starts a LocalCluster on 127.0.0.1",
+    )
+    ap.add_argument(
+        "--csv",
+        metavar="PATH",
+        default="out/campaign.csv",
+        help="one row per run (default %(default)s)",
+    )
+    ap.add_argument(
+        "--markdown",
+        metavar="PATH",
+        default=None,
+        help="also write the summary as a Markdown table",
+    )
     ap.add_argument("--quiet", action="store_true", help="no progress bar, no table")
     return ap
 
@@ -472,26 +552,43 @@ def _run(args: argparse.Namespace) -> int:
 
     if args.workers < 1:
         raise ConfigError("--workers", "", "must be >= 1")
-    campaign, labels = prepare(Campaign(
-        parse_list("--missions", args.missions), parse_list("--controllers", args.controllers),
-        parse_list("--disturbances", args.disturbances), parse_seeds(args.seeds), args.vehicle,
-    ))
+    campaign, labels = prepare(
+        Campaign(
+            parse_list("--missions", args.missions),
+            parse_list("--controllers", args.controllers),
+            parse_list("--disturbances", args.disturbances),
+            parse_seeds(args.seeds),
+            args.vehicle,
+        )
+    )
     specs = campaign.runs()
     out, err = Console(), Console(stderr=True)
-    where = f"Dask {args.dask}" if args.dask else f"{min(args.workers, len(specs))} worker processes"
+    where = (
+        f"Dask {args.dask}" if args.dask else f"{min(args.workers, len(specs))} worker processes"
+    )
     if not args.quiet:
         err.print(f"campaign: {len(specs)} runs on {where}", markup=False, highlight=False)
 
     wall0 = time.perf_counter()
-    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                  TimeElapsedColumn(), console=err, disable=args.quiet) as bar:
+    with Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        console=err,
+        disable=args.quiet,
+    ) as bar:
         task = bar.add_task("flying", total=len(specs))
         failed = 0
 
         def done(r: dict) -> None:
             nonlocal failed
             failed += not r["completed"]
-            bar.update(task, advance=1, description=f"flying · {failed} not completed" if failed else "flying")
+            bar.update(
+                task,
+                advance=1,
+                description=f"flying · {failed} not completed" if failed else "flying",
+            )
 
         if args.dask is None:
             reports = run_pool(specs, args.workers, done)
@@ -506,21 +603,31 @@ def _run(args: argparse.Namespace) -> int:
     cpu = sum(float(r.get("wall_time_s", 0.0)) for r in reports)
     if not args.quiet:
         out.print(render(groups))
-        out.print(f"{len(specs)} runs in {wall:.1f} s wall on {where}\n"
-                  f"({cpu:.1f} s of flights, {cpu / wall:.2f}x parallel); CSV: {args.csv}",
-                  markup=False, highlight=False)
+        out.print(
+            f"{len(specs)} runs in {wall:.1f} s wall on {where}\n"
+            f"({cpu:.1f} s of flights, {cpu / wall:.2f}x parallel); CSV: {args.csv}",
+            markup=False,
+            highlight=False,
+        )
     if args.markdown:
         # what the numbers depend on; not where they ran (--workers, --dask) or went (--csv)
-        cmd = (f"python -m tools.campaign --missions {args.missions} --controllers {args.controllers} "
-               f"--disturbances {args.disturbances} --seeds {args.seeds} --vehicle {args.vehicle}")
-        caption = (f"RMSE in mm, mean and 95th percentile over the completed runs of each group "
-                   f"(seeds {args.seeds}): `{cmd}`")
+        cmd = (
+            f"python -m tools.campaign --missions {args.missions} --controllers {args.controllers} "
+            f"--disturbances {args.disturbances} --seeds {args.seeds} --vehicle {args.vehicle}"
+        )
+        caption = (
+            f"RMSE in mm, mean and 95th percentile over the completed runs of each group "
+            f"(seeds {args.seeds}): `{cmd}`"
+        )
         Path(args.markdown).parent.mkdir(parents=True, exist_ok=True)
         Path(args.markdown).write_text(render_markdown(groups, caption), encoding="utf-8")
     errors = [r for r in reports if r.get("error")]
     for r in errors:
-        print(f"campaign: run failed: {r['mission']} {r['controller']} {r['disturbance']} "
-              f"seed {r['seed']}: {r['abort_reason']}", file=sys.stderr)
+        print(
+            f"campaign: run failed: {r['mission']} {r['controller']} {r['disturbance']} "
+            f"seed {r['seed']}: {r['abort_reason']}",
+            file=sys.stderr,
+        )
     return 1 if errors else 0
 
 
@@ -529,10 +636,20 @@ def _with_dask(address: str, workers: int, job: Callable[[Any], list[dict]]) -> 
     try:
         from distributed import Client, LocalCluster
     except ImportError:
-        raise ConfigError("--dask", "", "needs dask[distributed]: pip install -e '.[campaign]'") from None
+        raise ConfigError(
+            "--dask", "", "needs dask[distributed]: pip install -e '.[campaign]'"
+        ) from None
     if address == "local":
-        with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                          host="127.0.0.1", dashboard_address=None) as cluster, Client(cluster) as client:
+        with (
+            LocalCluster(
+                n_workers=workers,
+                threads_per_worker=1,
+                processes=True,
+                host="127.0.0.1",
+                dashboard_address=None,
+            ) as cluster,
+            Client(cluster) as client,
+        ):
             return job(client)
     try:
         client = Client(address, timeout="10s")

@@ -50,8 +50,22 @@ ROOT = Path(__file__).resolve().parent.parent  # the flooder child runs `python 
 NAN, INF = float("nan"), float("inf")
 VEHICLE = 1  # the sysid under attack
 FOREIGN = 66  # the flooder's sysid
-KINDS = ("random", "v2_garbage", "bit_flip", "truncated", "bad_crc", "bad_length", "mavlink1", "unknown_id",
-         "wrong_target", "non_finite", "out_of_range", "nan_command", "bad_set_mode", "param_nan")
+KINDS = (
+    "random",
+    "v2_garbage",
+    "bit_flip",
+    "truncated",
+    "bad_crc",
+    "bad_length",
+    "mavlink1",
+    "unknown_id",
+    "wrong_target",
+    "non_finite",
+    "out_of_range",
+    "nan_command",
+    "bad_set_mode",
+    "param_nan",
+)
 
 
 # ------------------------------------------------------------------ the pool
@@ -63,37 +77,54 @@ def _wrong_target(rng) -> object:
     if c == 1:
         return M.MAVLink_command_long_message(ts, 1, M.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0, 0)
     if c == 2:
-        return M.MAVLink_set_attitude_target_message(0, ts, 1, 0x80, [1, 0, 0, 0], 3.0, -3.0, 1.0, 0.1)
+        return M.MAVLink_set_attitude_target_message(
+            0, ts, 1, 0x80, [1, 0, 0, 0], 3.0, -3.0, 1.0, 0.1
+        )
     if c == 3:
-        return M.MAVLink_set_position_target_local_ned_message(0, ts, 1, 1, 0x9F8, 50.0, -20.0, -30.0,
-                                                               0, 0, 0, 0, 0, 0, 1.0, 0)
-    return M.MAVLink_set_actuator_control_target_message(0, 0, ts, 1, [1.0, 0.0, 1.0, 0.0] + [0.0] * 4)
+        return M.MAVLink_set_position_target_local_ned_message(
+            0, ts, 1, 1, 0x9F8, 50.0, -20.0, -30.0, 0, 0, 0, 0, 0, 0, 1.0, 0
+        )
+    return M.MAVLink_set_actuator_control_target_message(
+        0, 0, ts, 1, [1.0, 0.0, 1.0, 0.0] + [0.0] * 4
+    )
 
 
 def _non_finite(rng) -> object:
     bad = [NAN, INF, -INF][int(rng.integers(0, 3))]
     c = int(rng.integers(0, 5))
     if c == 0:
-        return M.MAVLink_set_attitude_target_message(0, VEHICLE, 1, 0x80, [1, 0, 0, 0], bad, 0, 0, 0.5)
+        return M.MAVLink_set_attitude_target_message(
+            0, VEHICLE, 1, 0x80, [1, 0, 0, 0], bad, 0, 0, 0.5
+        )
     if c == 1:
-        return M.MAVLink_set_attitude_target_message(0, VEHICLE, 1, 0x80, [1, 0, 0, 0], 0, 0, 0, bad)
+        return M.MAVLink_set_attitude_target_message(
+            0, VEHICLE, 1, 0x80, [1, 0, 0, 0], 0, 0, 0, bad
+        )
     if c == 2:
-        return M.MAVLink_set_attitude_target_message(0, VEHICLE, 1, 0x07, [bad, 0, 0, 0], 0, 0, 0, 0.5)
+        return M.MAVLink_set_attitude_target_message(
+            0, VEHICLE, 1, 0x07, [bad, 0, 0, 0], 0, 0, 0, 0.5
+        )
     if c == 3:
-        return M.MAVLink_set_position_target_local_ned_message(0, VEHICLE, 1, 1, 0x9F8, bad, 0, -1,
-                                                               0, 0, 0, 0, 0, 0, 0, 0)
+        return M.MAVLink_set_position_target_local_ned_message(
+            0, VEHICLE, 1, 1, 0x9F8, bad, 0, -1, 0, 0, 0, 0, 0, 0, 0, 0
+        )
     return M.MAVLink_set_actuator_control_target_message(0, 0, VEHICLE, 1, [bad] * 8)
 
 
 def _out_of_range(rng) -> object:
     c = int(rng.integers(0, 4))
     if c == 0:
-        return M.MAVLink_set_attitude_target_message(0, VEHICLE, 1, 0x80, [1, 0, 0, 0], 0, 0, 0, 1.5)
+        return M.MAVLink_set_attitude_target_message(
+            0, VEHICLE, 1, 0x80, [1, 0, 0, 0], 0, 0, 0, 1.5
+        )
     if c == 1:
-        return M.MAVLink_set_attitude_target_message(0, VEHICLE, 1, 0x80, [1, 0, 0, 0], 0, 900.0, 0, 0.5)
+        return M.MAVLink_set_attitude_target_message(
+            0, VEHICLE, 1, 0x80, [1, 0, 0, 0], 0, 900.0, 0, 0.5
+        )
     if c == 2:
-        return M.MAVLink_set_position_target_local_ned_message(0, VEHICLE, 1, 1, 0x9F8, 1e7, 0, -1,
-                                                               0, 0, 0, 0, 0, 0, 0, 0)
+        return M.MAVLink_set_position_target_local_ned_message(
+            0, VEHICLE, 1, 1, 0x9F8, 1e7, 0, -1, 0, 0, 0, 0, 0, 0, 0, 0
+        )
     return M.MAVLink_set_actuator_control_target_message(0, 0, VEHICLE, 1, [3.0] * 8)
 
 
@@ -110,18 +141,24 @@ def _bad_set_mode(rng) -> object:
     sub = int(rng.integers(0, 256))
     base = int(rng.choice([0, 1, 129, 255]))
     if not base & 1:
-        return M.MAVLink_set_mode_message(VEHICLE, base, int(rng.integers(0, 2**32)))  # MANUAL: needs RC
+        return M.MAVLink_set_mode_message(
+            VEHICLE, base, int(rng.integers(0, 2**32))
+        )  # MANUAL: needs RC
     return M.MAVLink_set_mode_message(VEHICLE, base, (main << 16) | (sub << 24))
 
 
 def _param_nan(rng) -> object:
-    name = [b"COM_OF_LOSS_T", b"MPC_THR_HOVER", b"COM_OBL_RC_ACT", b"NOT_A_PARAM"][int(rng.integers(0, 4))]
+    name = [b"COM_OF_LOSS_T", b"MPC_THR_HOVER", b"COM_OBL_RC_ACT", b"NOT_A_PARAM"][
+        int(rng.integers(0, 4))
+    ]
     value = [NAN, INF, -INF, 1e30][int(rng.integers(0, 4))]
     return M.MAVLink_param_set_message(VEHICLE, 1, name, value, M.MAV_PARAM_TYPE_REAL32)
 
 
 def _any_valid(rng) -> object:
-    return [_wrong_target, _non_finite, _out_of_range, _nan_command, _param_nan][int(rng.integers(0, 5))](rng)
+    return [_wrong_target, _non_finite, _out_of_range, _nan_command, _param_nan][
+        int(rng.integers(0, 5))
+    ](rng)
 
 
 class PoolBuilder:
@@ -147,7 +184,11 @@ class PoolBuilder:
             if out.setpoint_accepted or (core.mode, core.armed, core.params.version) != before:
                 return False
             for _, r in out:
-                if r.get_type() == "COMMAND_ACK" and r.result == M.MAV_RESULT_ACCEPTED and r.command != 520:
+                if (
+                    r.get_type() == "COMMAND_ACK"
+                    and r.result == M.MAV_RESULT_ACCEPTED
+                    and r.command != 520
+                ):
                     return False
         return True
 
@@ -178,16 +219,27 @@ class PoolBuilder:
             elif kind == "mavlink1":
                 self.mav1.seq = int(rng.integers(0, 256))
                 ts = int(rng.integers(2, 256))
-                d = bytes(M1.MAVLink_command_long_message(ts, 1, 400, 0, 0, 21196, 0, 0, 0, 0, 0).pack(self.mav1))
+                d = bytes(
+                    M1.MAVLink_command_long_message(ts, 1, 400, 0, 0, 21196, 0, 0, 0, 0, 0).pack(
+                        self.mav1
+                    )
+                )
             elif kind == "unknown_id":
                 b = bytearray(self.frame(_any_valid(rng)))
                 mid = int(rng.integers(20000, 2**24))
                 b[7:10] = mid.to_bytes(3, "little")
                 d = bytes(b)
             else:
-                d = self.frame({"wrong_target": _wrong_target, "non_finite": _non_finite,
-                                "out_of_range": _out_of_range, "nan_command": _nan_command,
-                                "bad_set_mode": _bad_set_mode, "param_nan": _param_nan}[kind](rng))
+                d = self.frame(
+                    {
+                        "wrong_target": _wrong_target,
+                        "non_finite": _non_finite,
+                        "out_of_range": _out_of_range,
+                        "nan_command": _nan_command,
+                        "bad_set_mode": _bad_set_mode,
+                        "param_nan": _param_nan,
+                    }[kind](rng)
+                )
             if self.harmless(d):
                 return d
 
@@ -198,14 +250,20 @@ def build_pool(seed: int, size: int = 4096) -> tuple[list[bytes], list[str]]:
     return [b.make(k) for k in kinds], kinds
 
 
-def send(ports: list[int], count: int, seed: int, host: str = "127.0.0.1", pool=None, until=None) -> dict:
+def send(
+    ports: list[int], count: int, seed: int, host: str = "127.0.0.1", pool=None, until=None
+) -> dict:
     """Send ``count`` datagrams round robin to ``ports`` as fast as the socket goes; with
     ``until`` (a callable, polled every 4096 datagrams) keep going until it returns True."""
     pool, kinds = pool or build_pool(seed)
-    order = np.random.default_rng(seed + 1).integers(0, len(pool), size=max(count, 1 << 16)).tolist()
+    order = (
+        np.random.default_rng(seed + 1).integers(0, len(pool), size=max(count, 1 << 16)).tolist()
+    )
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind((host, 0))
-    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # replies (STATUSTEXT, ACKs) are dropped
+    sock.setsockopt(
+        socket.SOL_SOCKET, socket.SO_RCVBUF, 4096
+    )  # replies (STATUSTEXT, ACKs) are dropped
     dests = [(host, p) for p in ports]
     nd, no = len(dests), len(order)
     by_kind: Counter = Counter()
@@ -226,8 +284,14 @@ def send(ports: list[int], count: int, seed: int, host: str = "127.0.0.1", pool=
     for k in range(sent):
         by_kind[kinds[order[k % no]]] += 1
     sock.close()
-    return {"sent": sent - errors, "send_errors": errors, "seconds": dt, "datagrams_per_s": (sent - errors) / dt,
-            "by_kind": dict(sorted(by_kind.items())), "ports": ports}
+    return {
+        "sent": sent - errors,
+        "send_errors": errors,
+        "seconds": dt,
+        "datagrams_per_s": (sent - errors) / dt,
+        "by_kind": dict(sorted(by_kind.items())),
+        "ports": ports,
+    }
 
 
 def _stdin_has_line() -> bool:
@@ -278,8 +342,17 @@ def udp_drops(ports: list[int]) -> int:
     return n
 
 
-def fly(mission_name: str, *, flood_count: int = 0, seed: int = 0, controller_name: str = "tracking",
-        control: str = "motors", resend: bool = True, continuous: bool = False, realtime: bool = False) -> dict:
+def fly(
+    mission_name: str,
+    *,
+    flood_count: int = 0,
+    seed: int = 0,
+    controller_name: str = "tracking",
+    control: str = "motors",
+    resend: bool = True,
+    continuous: bool = False,
+    realtime: bool = False,
+) -> dict:
     """Fly ``mission_name`` through a lockstep simbridge subprocess; with ``flood_count``, a
     flooder process hits both of simbridge's links from the start of the mission phase.
     Returns the flight report plus ``flood`` (the flooder's figures) and simbridge's RSS."""
@@ -293,8 +366,13 @@ def fly(mission_name: str, *, flood_count: int = 0, seed: int = 0, controller_na
     gcs_sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     gcs_sink.bind(("127.0.0.1", 0))
     try:
-        sim = spawn(gcs_port=gcs_sink.getsockname()[1], api_port=tr.port, seed=seed,
-                    lockstep=not realtime, speed_factor=1.0 if realtime else None)
+        sim = spawn(
+            gcs_port=gcs_sink.getsockname()[1],
+            api_port=tr.port,
+            seed=seed,
+            lockstep=not realtime,
+            speed_factor=1.0 if realtime else None,
+        )
     except BaseException:
         tr.close()
         gcs_sink.close()
@@ -303,15 +381,33 @@ def fly(mission_name: str, *, flood_count: int = 0, seed: int = 0, controller_na
     out: dict = {}
     try:
         # simbridge's own (local) ports, from its ready line: the flood goes there
-        ports = [int(re.search(rf"{name} \S+:(\d+) ->", sim.ready_line).group(1)) for name in ("gcs", "api")]
+        ports = [
+            int(re.search(rf"{name} \S+:(\d+) ->", sim.ready_line).group(1))
+            for name in ("gcs", "api")
+        ]
         out["simbridge_ports"] = ports
         if flood_count:
             flooder = subprocess.Popen(
-                [sys.executable, "-m", "tools.flood", "send", "--count", str(flood_count), "--seed", str(seed),
-                 "--wait-stdin", *(["--until-stop"] if continuous else []),
-                 *sum((["--port", str(p)] for p in ports), [])],
-                cwd=ROOT, env=child_env(), stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                text=True)
+                [
+                    sys.executable,
+                    "-m",
+                    "tools.flood",
+                    "send",
+                    "--count",
+                    str(flood_count),
+                    "--seed",
+                    str(seed),
+                    "--wait-stdin",
+                    *(["--until-stop"] if continuous else []),
+                    *sum((["--port", str(p)] for p in ports), []),
+                ],
+                cwd=ROOT,
+                env=child_env(),
+                stdin=subprocess.PIPE,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+            )
             assert flooder.stdout.readline().strip() == "pool ready"
         started = []
 
@@ -324,8 +420,15 @@ def fly(mission_name: str, *, flood_count: int = 0, seed: int = 0, controller_na
                     flooder.stdin.flush()
 
         cls = resending_flight_class() if resend and not realtime else MavlinkFlight
-        flight = cls(tr, load_mission(mission_name), make_controller(controller_name, vehicle, control),
-                     vehicle, lockstep=not realtime, seed=seed, progress=progress)
+        flight = cls(
+            tr,
+            load_mission(mission_name),
+            make_controller(controller_name, vehicle, control),
+            vehicle,
+            lockstep=not realtime,
+            seed=seed,
+            progress=progress,
+        )
         try:
             f, code = flight.run()
             out.update(f.report)
@@ -355,17 +458,29 @@ def fly(mission_name: str, *, flood_count: int = 0, seed: int = 0, controller_na
 
 def _summary(r: dict) -> str:
     if "rmse_m" in r:
-        s = f"RMSE norm {r['rmse_m']['norm'] * 1e3:.4f} mm, completed {r['completed']}, wall {r['wall_time_s']:.1f} s"
+        s = (
+            f"RMSE norm {r['rmse_m']['norm'] * 1e3:.4f} mm, completed {r['completed']}, "
+            f"wall {r['wall_time_s']:.1f} s"
+        )
         if not r["completed"]:
-            s += f" ({r.get('abort_reason')}; landed and disarmed: {r.get('vehicle_landed_disarmed')})"
+            s += (
+                f" ({r.get('abort_reason')}; "
+                f"landed and disarmed: {r.get('vehicle_landed_disarmed')})"
+            )
     else:
         s = f"FAILED: {r.get('flight_error')}"
-    s += f", simbridge VmRSS {r.get('rss_kb_before', 0) / 1024:.1f} -> {r['rss_kb_after'] / 1024:.1f} MiB"
+    s += (
+        f", simbridge VmRSS {r.get('rss_kb_before', 0) / 1024:.1f} -> "
+        f"{r['rss_kb_after'] / 1024:.1f} MiB"
+    )
     s += f", setpoints re-sent {r['resends']}"
     if "flood" in r:
         fl = r["flood"]
-        s += (f"\n  flood: {fl['sent']} datagrams in {fl['seconds']:.2f} s = {fl['datagrams_per_s']:.0f}/s to ports "
-              f"{fl['ports']}; dropped by the kernel at simbridge's sockets: {fl['kernel_drops_at_simbridge']}")
+        s += (
+            f"\n  flood: {fl['sent']} datagrams in {fl['seconds']:.2f} s = "
+            f"{fl['datagrams_per_s']:.0f}/s to ports {fl['ports']}; "
+            f"dropped by the kernel at simbridge's sockets: {fl['kernel_drops_at_simbridge']}"
+        )
     last = r["simbridge_summary"].splitlines()[-1] if r["simbridge_summary"] else ""
     return s + f"\n  {last}"
 
@@ -377,14 +492,31 @@ def main(argv: list[str] | None = None) -> int:
     sp.add_argument("--port", type=int, action="append", required=True)
     sp.add_argument("--count", type=int, default=100_000)
     sp.add_argument("--seed", type=int, default=0)
-    sp.add_argument("--wait-stdin", action="store_true",
-                    help="build the pool, print 'pool ready', start on a line from stdin, stop (after --count) on the next")
-    sp.add_argument("--until-stop", action="store_true", help="with --wait-stdin: go on past --count until a 2nd line")
+    sp.add_argument(
+        "--wait-stdin",
+        action="store_true",
+        help=(
+            "build the pool, print 'pool ready', start on a line from stdin, "
+            "stop (after --count) on the next"
+        ),
+    )
+    sp.add_argument(
+        "--until-stop",
+        action="store_true",
+        help="with --wait-stdin: go on past --count until a 2nd line",
+    )
     ap.add_argument("--mission", default="helix")
-    ap.add_argument("--continuous", action="store_true", help="flood from the mission start to the landing")
-    ap.add_argument("--shipped-client", action="store_true", help="also fly the client as shipped (no re-send)")
-    ap.add_argument("--realtime", action="store_true",
-                    help="simbridge in real time (x1) and the shipped client, instead of lockstep")
+    ap.add_argument(
+        "--continuous", action="store_true", help="flood from the mission start to the landing"
+    )
+    ap.add_argument(
+        "--shipped-client", action="store_true", help="also fly the client as shipped (no re-send)"
+    )
+    ap.add_argument(
+        "--realtime",
+        action="store_true",
+        help="simbridge in real time (x1) and the shipped client, instead of lockstep",
+    )
     ap.add_argument("--count", type=int, default=200_000)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
@@ -395,25 +527,48 @@ def main(argv: list[str] | None = None) -> int:
             print("pool ready", flush=True)
             sys.stdin.readline()
             until = _stdin_has_line if args.until_stop else None
-        print(json.dumps(send(args.port, args.count, args.seed, pool=pool, until=until)), flush=True)
+        print(
+            json.dumps(send(args.port, args.count, args.seed, pool=pool, until=until)), flush=True
+        )
         return 0
     rt = args.realtime
     clean = fly(args.mission, seed=args.seed, realtime=rt)
     print(f"clean:   {_summary(clean)}", flush=True)
-    runs = [("flooded", not rt)] + ([("flooded, shipped client", False)] if args.shipped_client and not rt else [])
+    runs = [("flooded", not rt)] + (
+        [("flooded, shipped client", False)] if args.shipped_client and not rt else []
+    )
     for label, resend in runs:
-        r = fly(args.mission, flood_count=args.count, seed=args.seed, resend=resend, continuous=args.continuous,
-                realtime=rt)
+        r = fly(
+            args.mission,
+            flood_count=args.count,
+            seed=args.seed,
+            resend=resend,
+            continuous=args.continuous,
+            realtime=rt,
+        )
         print(f"{label}: {_summary(r)}", flush=True)
         if r.get("completed") and "rmse_m" in r:
             a, b = clean["rmse_m"]["norm"], r["rmse_m"]["norm"]
-            print(f"  RMSE flooded / clean = {b / a:.4f}; report identical but for wall-clock fields: "
-                  f"{_same(clean, r)}", flush=True)
+            print(
+                f"  RMSE flooded / clean = {b / a:.4f}; "
+                f"report identical but for wall-clock fields: {_same(clean, r)}",
+                flush=True,
+            )
     return 0
 
 
-WALL_FIELDS = ("wall_time_s", "realtime_factor", "solve_time_ms", "flood", "rss_kb_before", "rss_kb_after",
-               "simbridge_summary", "simbridge_ports", "link", "resends")
+WALL_FIELDS = (
+    "wall_time_s",
+    "realtime_factor",
+    "solve_time_ms",
+    "flood",
+    "rss_kb_before",
+    "rss_kb_after",
+    "simbridge_summary",
+    "simbridge_ports",
+    "link",
+    "resends",
+)
 
 
 def _same(a: dict, b: dict) -> bool:

@@ -30,7 +30,12 @@ FLIGHTS = [(m, c, u) for m in MISSIONS for c in CONTROLLERS for u in CONTROLS]
 # wall-clock figures: never part of the comparison
 WALL_FIELDS = ("wall_time_s", "realtime_factor", "solve_time_ms", "log_csv", "log_tlog", "plots")
 # the link's counters of messages include wall-clock keepalives (lockstep idle, HEARTBEAT)
-WALL_LINK_FIELDS = ("messages_received", "messages_sent", "loop_jitter_p99_ms", "loop_period_median_ms")
+WALL_LINK_FIELDS = (
+    "messages_received",
+    "messages_sent",
+    "loop_jitter_p99_ms",
+    "loop_period_median_ms",
+)
 
 
 def name(flight: tuple[str, str, str]) -> str:
@@ -52,12 +57,35 @@ def fly(flight: tuple[str, str, str], timeout_s: float = 300.0) -> dict:
     with tempfile.TemporaryDirectory() as d:
         out = Path(d) / "r.json"
         env = dict(os.environ, PYTHONPATH=str(ROOT))
-        p = subprocess.run([sys.executable, "-m", "offboard", "--sim", "embedded", "--quiet", "--seed", "0",
-                            "--mission", mission, "--controller", controller, "--control", control,
-                            "--report-json", str(out)], cwd=ROOT, capture_output=True, text=True,
-                           timeout=timeout_s, env=env)
+        p = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "offboard",
+                "--sim",
+                "embedded",
+                "--quiet",
+                "--seed",
+                "0",
+                "--mission",
+                mission,
+                "--controller",
+                controller,
+                "--control",
+                control,
+                "--report-json",
+                str(out),
+            ],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=timeout_s,
+            env=env,
+        )
         if not out.exists():
-            raise RuntimeError(f"{name(flight)}: no report (exit {p.returncode}): {p.stderr.strip()[-500:]}")
+            raise RuntimeError(
+                f"{name(flight)}: no report (exit {p.returncode}): {p.stderr.strip()[-500:]}"
+            )
         r = json.loads(out.read_text())
         r["exit_code"] = p.returncode
         return comparable(r)
@@ -84,7 +112,9 @@ def diff(a: dict, b: dict, prefix: str = "") -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     g = ap.add_mutually_exclusive_group(required=True)
     g.add_argument("--write", action="store_true", help="write tests/golden/*.json")
     g.add_argument("--check", action="store_true", help="compare with tests/golden/*.json")
@@ -98,12 +128,19 @@ def main(argv: list[str] | None = None) -> int:
         for f, r in zip(flights, ex.map(fly, flights)):
             if args.write:
                 golden_path(f).write_text(json.dumps(r, indent=1, sort_keys=True) + "\n")
-                print(f"wrote {golden_path(f).relative_to(ROOT)}  rmse {r['rmse_m']['norm']:.6g} m  "
-                      f"ticks {r['link']['ticks']}", flush=True)
+                print(
+                    f"wrote {golden_path(f).relative_to(ROOT)}  rmse {r['rmse_m']['norm']:.6g} m  "
+                    f"ticks {r['link']['ticks']}",
+                    flush=True,
+                )
             else:
                 d = diff(load(f), r)
                 bad += bool(d)
-                print(f"{'SAME' if not d else 'DIFF'} {name(f)}" + "".join(f"\n    {x}" for x in d[:8]), flush=True)
+                print(
+                    f"{'SAME' if not d else 'DIFF'} {name(f)}"
+                    + "".join(f"\n    {x}" for x in d[:8]),
+                    flush=True,
+                )
     if args.check:
         print(f"{len(flights) - bad} same, {bad} different")
     return 1 if bad else 0

@@ -29,8 +29,10 @@ from pathlib import Path
 
 from simbridge.model.config import ConfigError, open_config
 
-LOG_NAME = re.compile(r"^(?P<mission>[^-]+)-(?P<controller>.+)-(?P<control>motors|rates)-"
-                      r"(?P<disturbance>.+)-s(?P<seed>\d+)$")
+LOG_NAME = re.compile(
+    r"^(?P<mission>[^-]+)-(?P<controller>.+)-(?P<control>motors|rates)-"
+    r"(?P<disturbance>.+)-s(?P<seed>\d+)$"
+)
 
 
 def controller_from_name(path: Path) -> str | None:
@@ -47,24 +49,38 @@ def rates_limits(controller: str | None) -> tuple[float | None, float]:
         if r.string("type", "") == "paper":
             return None, 0.0
         rl = r.sub("rates_interface", {})
-        return (rl.number("rate_limit_rad_s", 6.0, gt=0.0),
-                rl.number("thrust_min", 0.02, ge=0.0, le=1.0))
+        return (
+            rl.number("rate_limit_rad_s", 6.0, gt=0.0),
+            rl.number("thrust_min", 0.02, ge=0.0, le=1.0),
+        )
     except ConfigError:
         return None, 0.0
 
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="plot_flight.py", description=__doc__.split("\n\n")[0])
-    ap.add_argument("log", nargs="?", type=Path, help="flight log .csv or .tlog (offboard-mpc --log DIR)")
-    ap.add_argument("--campaign", type=Path, metavar="CSV", help="campaign CSV (tools/campaign.py --csv)")
+    ap.add_argument(
+        "log", nargs="?", type=Path, help="flight log .csv or .tlog (offboard-mpc --log DIR)"
+    )
+    ap.add_argument(
+        "--campaign", type=Path, metavar="CSV", help="campaign CSV (tools/campaign.py --csv)"
+    )
     ap.add_argument("--out", type=Path, metavar="DIR", help="output folder")
-    ap.add_argument("--mission", default=None,
-                    help="tlog only: the mission flown, to recompute the reference (default: from the "
-                         "log's file name)")
-    ap.add_argument("--vehicle", default="paper_quad", help="vehicle for the bounds (default %(default)s)")
-    ap.add_argument("--controller", default=None,
-                    help="controller name (default: from the log's file name); 'paper' selects "
-                         "the paper's u (tau/l) units")
+    ap.add_argument(
+        "--mission",
+        default=None,
+        help="tlog only: the mission flown, to recompute the reference (default: from the "
+        "log's file name)",
+    )
+    ap.add_argument(
+        "--vehicle", default="paper_quad", help="vehicle for the bounds (default %(default)s)"
+    )
+    ap.add_argument(
+        "--controller",
+        default=None,
+        help="controller name (default: from the log's file name); 'paper' selects "
+        "the paper's u (tau/l) units",
+    )
     ap.add_argument("--dpi", type=int, default=100, help="PNG resolution (default %(default)s)")
     return ap
 
@@ -125,8 +141,12 @@ def _tlog(args, plot_flight) -> list[Path]:
         except ConfigError as e:
             if args.mission:
                 raise
-            print(f"plot_flight.py: {path.name}: mission {name!r} from the file name not found ({e}); "
-                  "give --mission NAME|PATH for the reference", file=sys.stderr)
+            print(
+                f"plot_flight.py: {path.name}: mission {name!r} from the file name "
+                f"not found ({e}); "
+                "give --mission NAME|PATH for the reference",
+                file=sys.stderr,
+            )
     try:
         flight = read_tlog(path, vehicle, mission)
     except TlogError as e:
@@ -140,9 +160,16 @@ def _tlog(args, plot_flight) -> list[Path]:
     rate_limit, thrust_min = rates_limits(controller) if flight.control == "rates" else (None, 0.0)
     out = args.out or path.with_suffix("")
     try:
-        return plot_flight(flight.columns, out, vehicle, f"{path.stem} (.tlog)",
-                           convention="rates" if flight.control == "rates" else "wrench",
-                           rate_limit_rad_s=rate_limit, thrust_min=thrust_min, dpi=args.dpi)
+        return plot_flight(
+            flight.columns,
+            out,
+            vehicle,
+            f"{path.stem} (.tlog)",
+            convention="rates" if flight.control == "rates" else "wrench",
+            rate_limit_rad_s=rate_limit,
+            thrust_min=thrust_min,
+            dpi=args.dpi,
+        )
     except PlotError as e:
         raise PlotError(f"{path.name}: {e}") from None
 
@@ -180,8 +207,16 @@ def _flight(args, plot_flight) -> list[Path]:
     out = args.out or path.with_suffix("")
     title = path.stem
     try:
-        return plot_flight(columns, out, vehicle, title, convention=convention,
-                           rate_limit_rad_s=rate_limit, thrust_min=thrust_min, dpi=args.dpi)
+        return plot_flight(
+            columns,
+            out,
+            vehicle,
+            title,
+            convention=convention,
+            rate_limit_rad_s=rate_limit,
+            thrust_min=thrust_min,
+            dpi=args.dpi,
+        )
     except PlotError as e:
         raise PlotError(f"{path.name}: {e}") from None
 

@@ -39,8 +39,9 @@ def rss_mb(pid: int | str = "self") -> float:
 
 def start_simbridge(api_port: int, speed_factor: float | None, seed: int) -> SimProcess:
     try:
-        return spawn(api_port=api_port, seed=seed, lockstep=speed_factor is None,
-                     speed_factor=speed_factor)
+        return spawn(
+            api_port=api_port, seed=seed, lockstep=speed_factor is None, speed_factor=speed_factor
+        )
     except SpawnError as e:
         raise SystemExit(str(e)) from None
 
@@ -60,15 +61,28 @@ def to_hold(tr: UdpTransport) -> None:
             link.receive(d, time.monotonic())
         if link.vehicle.sysid is None:
             continue
-        if link.acks.get(M.MAV_CMD_DO_SET_MODE, (None,))[0] == M.MAV_RESULT_ACCEPTED and link.vehicle.mode == "AUTO_LOITER":
+        if (
+            link.acks.get(M.MAV_CMD_DO_SET_MODE, (None,))[0] == M.MAV_RESULT_ACCEPTED
+            and link.vehicle.mode == "AUTO_LOITER"
+        ):
             return
         tr.send(link.set_mode(4, 3))
     raise SystemExit(f"vehicle did not switch to Hold (mode {link.vehicle.mode})")
 
 
-def soak(sim_s: float, mission: str, controller: str, control: str, speed_factor: float | None,
-         seed: int = 0, log=None) -> dict:
-    """Fly until the vehicle clock passes ``sim_s``; returns {"flights": [...], "simbridge": ...}."""
+def soak(
+    sim_s: float,
+    mission: str,
+    controller: str,
+    control: str,
+    speed_factor: float | None,
+    seed: int = 0,
+    log=None,
+) -> dict:
+    """Fly until the vehicle clock passes ``sim_s``.
+
+    Returns {"flights": [...], "simbridge": ...}.
+    """
     vehicle = load_vehicle("paper_quad")
     ctrl = make_controller(controller, vehicle, control)
     m = load_mission(mission)
@@ -78,7 +92,14 @@ def soak(sim_s: float, mission: str, controller: str, control: str, speed_factor
     clock = 0.0
     try:
         gc.collect()
-        rows.append({"flight": 0, "vehicle_clock_s": 0.0, "rss_client_mb": rss_mb(), "rss_sim_mb": rss_mb(sim.proc.pid)})
+        rows.append(
+            {
+                "flight": 0,
+                "vehicle_clock_s": 0.0,
+                "rss_client_mb": rss_mb(),
+                "rss_sim_mb": rss_mb(sim.proc.pid),
+            }
+        )
         k = 0
         while clock < sim_s:
             if k:
@@ -94,14 +115,23 @@ def soak(sim_s: float, mission: str, controller: str, control: str, speed_factor
             del flight, fl
             gc.collect()
             row = {
-                "flight": k, "exit_code": code, "completed": r["completed"],
-                "landed_disarmed": r["vehicle_landed_disarmed"], "vehicle_clock_s": clock,
-                "flight_sim_s": r["sim_time_s"], "wall_s": wall, "rmse_mm": 1e3 * r["rmse_m"]["norm"],
-                "solve_median_ms": r["solve_time_ms"]["median"], "solve_p99_ms": r["solve_time_ms"]["p99"],
+                "flight": k,
+                "exit_code": code,
+                "completed": r["completed"],
+                "landed_disarmed": r["vehicle_landed_disarmed"],
+                "vehicle_clock_s": clock,
+                "flight_sim_s": r["sim_time_s"],
+                "wall_s": wall,
+                "rmse_mm": 1e3 * r["rmse_m"]["norm"],
+                "solve_median_ms": r["solve_time_ms"]["median"],
+                "solve_p99_ms": r["solve_time_ms"]["p99"],
                 "tick_wall_median_ms": r["link"]["loop_period_median_ms"],
-                "deadline_misses": r["link"]["deadline_misses"], "fallback_steps": r["fallback_steps"],
-                "stale": r["link"]["stale_samples"], "lost": r["link"]["messages_lost"],
-                "rss_client_mb": rss_mb(), "rss_sim_mb": rss_mb(sim.proc.pid),
+                "deadline_misses": r["link"]["deadline_misses"],
+                "fallback_steps": r["fallback_steps"],
+                "stale": r["link"]["stale_samples"],
+                "lost": r["link"]["messages_lost"],
+                "rss_client_mb": rss_mb(),
+                "rss_sim_mb": rss_mb(sim.proc.pid),
             }
             rows.append(row)
             if log is not None:
@@ -113,17 +143,33 @@ def soak(sim_s: float, mission: str, controller: str, control: str, speed_factor
         rc, summary = sim.stop()
         summary = summary.strip()
     flights = rows[1:]
-    out = {"flights": rows, "simbridge_exit": rc, "simbridge_summary": summary,
-           "sim_s": clock, "wall_s": sum(f["wall_s"] for f in flights)}
+    out = {
+        "flights": rows,
+        "simbridge_exit": rc,
+        "simbridge_summary": summary,
+        "sim_s": clock,
+        "wall_s": sum(f["wall_s"] for f in flights),
+    }
     if flights:
-        out["rss_client_mb"] = {"start": rows[0]["rss_client_mb"], "after_first": flights[0]["rss_client_mb"],
-                                "end": flights[-1]["rss_client_mb"]}
-        out["rss_sim_mb"] = {"start": rows[0]["rss_sim_mb"], "after_first": flights[0]["rss_sim_mb"],
-                             "end": flights[-1]["rss_sim_mb"]}
-        out["solve_median_ms"] = {"first": flights[0]["solve_median_ms"], "last": flights[-1]["solve_median_ms"],
-                                  "max": max(f["solve_median_ms"] for f in flights)}
-        out["tick_wall_median_ms"] = {"first": flights[0]["tick_wall_median_ms"],
-                                      "last": flights[-1]["tick_wall_median_ms"]}
+        out["rss_client_mb"] = {
+            "start": rows[0]["rss_client_mb"],
+            "after_first": flights[0]["rss_client_mb"],
+            "end": flights[-1]["rss_client_mb"],
+        }
+        out["rss_sim_mb"] = {
+            "start": rows[0]["rss_sim_mb"],
+            "after_first": flights[0]["rss_sim_mb"],
+            "end": flights[-1]["rss_sim_mb"],
+        }
+        out["solve_median_ms"] = {
+            "first": flights[0]["solve_median_ms"],
+            "last": flights[-1]["solve_median_ms"],
+            "max": max(f["solve_median_ms"] for f in flights),
+        }
+        out["tick_wall_median_ms"] = {
+            "first": flights[0]["tick_wall_median_ms"],
+            "last": flights[-1]["tick_wall_median_ms"],
+        }
     return out
 
 
@@ -133,7 +179,9 @@ def main() -> int:
     ap.add_argument("--mission", default="helix")
     ap.add_argument("--controller", default="tracking")
     ap.add_argument("--control", default="rates", choices=("motors", "rates"))
-    ap.add_argument("--speed-factor", type=float, default=None, help="real time x K (default: lockstep)")
+    ap.add_argument(
+        "--speed-factor", type=float, default=None, help="real time x K (default: lockstep)"
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", default=None, help="write the figures as JSON to PATH (- = stdout)")
     args = ap.parse_args()
@@ -141,21 +189,44 @@ def main() -> int:
     from rich.table import Table
 
     con = Console(stderr=args.json == "-", width=150)
-    con.print(f"soak: {args.sim_minutes:g} min of vehicle time, {args.mission} / {args.controller} / {args.control}, "
-              + ("lockstep" if args.speed_factor is None else f"speed factor {args.speed_factor:g}"))
+    con.print(
+        f"soak: {args.sim_minutes:g} min of vehicle time, "
+        f"{args.mission} / {args.controller} / {args.control}, "
+        + ("lockstep" if args.speed_factor is None else f"speed factor {args.speed_factor:g}")
+    )
 
     def log(r):
-        con.print(f"  flight {r['flight']:3d}: clock {r['vehicle_clock_s']:7.1f} s, wall {r['wall_s']:5.1f} s, "
-                  f"RSS {r['rss_client_mb']:.1f} / {r['rss_sim_mb']:.1f} MB, solve {r['solve_median_ms']:.2f} ms")
+        con.print(
+            f"  flight {r['flight']:3d}: clock {r['vehicle_clock_s']:7.1f} s, "
+            f"wall {r['wall_s']:5.1f} s, "
+            f"RSS {r['rss_client_mb']:.1f} / {r['rss_sim_mb']:.1f} MB, "
+            f"solve {r['solve_median_ms']:.2f} ms"
+        )
 
-    res = soak(60.0 * args.sim_minutes, args.mission, args.controller, args.control, args.speed_factor,
-               args.seed, log)
+    res = soak(
+        60.0 * args.sim_minutes,
+        args.mission,
+        args.controller,
+        args.control,
+        args.speed_factor,
+        args.seed,
+        log,
+    )
     t = Table(title="soak: per flight")
-    cols = [("flight", "#", "d"), ("exit_code", "exit", "d"), ("vehicle_clock_s", "clock s", ".1f"),
-            ("wall_s", "wall s", ".1f"), ("rmse_mm", "RMSE mm", ".2f"), ("solve_median_ms", "solve med ms", ".3f"),
-            ("solve_p99_ms", "solve p99 ms", ".3f"), ("tick_wall_median_ms", "tick ms", ".2f"),
-            ("deadline_misses", "misses", "d"), ("fallback_steps", "fallbacks", "d"),
-            ("rss_client_mb", "RSS client MB", ".1f"), ("rss_sim_mb", "RSS sim MB", ".1f")]
+    cols = [
+        ("flight", "#", "d"),
+        ("exit_code", "exit", "d"),
+        ("vehicle_clock_s", "clock s", ".1f"),
+        ("wall_s", "wall s", ".1f"),
+        ("rmse_mm", "RMSE mm", ".2f"),
+        ("solve_median_ms", "solve med ms", ".3f"),
+        ("solve_p99_ms", "solve p99 ms", ".3f"),
+        ("tick_wall_median_ms", "tick ms", ".2f"),
+        ("deadline_misses", "misses", "d"),
+        ("fallback_steps", "fallbacks", "d"),
+        ("rss_client_mb", "RSS client MB", ".1f"),
+        ("rss_sim_mb", "RSS sim MB", ".1f"),
+    ]
     for _, head, _ in cols:
         t.add_column(head, justify="right")
     for r in res["flights"]:
@@ -164,12 +235,21 @@ def main() -> int:
     if "rss_client_mb" in res:
         c, s, sv = res["rss_client_mb"], res["rss_sim_mb"], res["solve_median_ms"]
         n_ok = sum(bool(r.get("completed")) for r in res["flights"][1:])
-        con.print(f"{len(res['flights']) - 1} flights ({n_ok} completed), {res['sim_s'] / 60:.1f} min of vehicle "
-                  f"time in {res['wall_s'] / 60:.1f} min of wall time")
-        con.print(f"RSS client {c['start']:.1f} -> {c['after_first']:.1f} (after flight 1) -> {c['end']:.1f} MB "
-                  f"(+{c['end'] - c['after_first']:.1f} since flight 1); simbridge {s['start']:.1f} -> "
-                  f"{s['after_first']:.1f} -> {s['end']:.1f} MB (+{s['end'] - s['after_first']:.1f})")
-        con.print(f"solve median {sv['first']:.3f} ms (flight 1) -> {sv['last']:.3f} ms (last), max {sv['max']:.3f}")
+        con.print(
+            f"{len(res['flights']) - 1} flights ({n_ok} completed), "
+            f"{res['sim_s'] / 60:.1f} min of vehicle time in "
+            f"{res['wall_s'] / 60:.1f} min of wall time"
+        )
+        con.print(
+            f"RSS client {c['start']:.1f} -> {c['after_first']:.1f} (after flight 1) -> "
+            f"{c['end']:.1f} MB (+{c['end'] - c['after_first']:.1f} since flight 1); "
+            f"simbridge {s['start']:.1f} -> "
+            f"{s['after_first']:.1f} -> {s['end']:.1f} MB (+{s['end'] - s['after_first']:.1f})"
+        )
+        con.print(
+            f"solve median {sv['first']:.3f} ms (flight 1) -> {sv['last']:.3f} ms (last), "
+            f"max {sv['max']:.3f}"
+        )
         con.print(f"simbridge exit {res['simbridge_exit']}: {res['simbridge_summary']}")
     if args.json:
         text = json.dumps(res, indent=1)

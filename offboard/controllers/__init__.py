@@ -20,8 +20,11 @@ from .faults import with_environment
 CONTROLS = tuple(c.value for c in Control)
 
 
-def build_controller(cfg: PaperConfig | TrackingConfig, vehicle: VehicleParams,
-                     control: Control | str = Control.MOTORS) -> Controller:
+def build_controller(
+    cfg: PaperConfig | TrackingConfig,
+    vehicle: VehicleParams,
+    control: Control | str = Control.MOTORS,
+) -> Controller:
     """The controller for a loaded config record (no environment read: injection only as
     the record says)."""
     control = Control.parse(control)
@@ -38,8 +41,9 @@ def build_controller(cfg: PaperConfig | TrackingConfig, vehicle: VehicleParams,
     return TrackingMPC(vehicle, cfg, control, faults=cfg.inject_failure)
 
 
-def make_controller(name_or_path: str, vehicle: VehicleParams,
-                    control: Control | str = Control.MOTORS) -> Controller:
+def make_controller(
+    name_or_path: str, vehicle: VehicleParams, control: Control | str = Control.MOTORS
+) -> Controller:
     """``control``: ``Control.MOTORS`` / ``"motors"`` (per-motor commands) or
     ``Control.RATES`` / ``"rates"`` (thrust + body rates). Raises ConfigError (file and key
     path) for a bad config, or for a bad ``control`` (named ``--control``)."""
@@ -57,5 +61,12 @@ def controller_names() -> list[str]:
     return available("controllers")
 
 
-__all__ = ["CONTROLS", "Command", "Control", "Controller", "build_controller", "controller_names",
-           "make_controller"]
+__all__ = [
+    "CONTROLS",
+    "Command",
+    "Control",
+    "Controller",
+    "build_controller",
+    "controller_names",
+    "make_controller",
+]

@@ -105,12 +105,12 @@ class Controller(Protocol):
         ...
 
 
-def allocate_motors(p: VehicleParams, G_inv: np.ndarray,
-                    wrench: np.ndarray) -> tuple[np.ndarray, bool]:
+def allocate_motors(
+    p: VehicleParams, G_inv: np.ndarray, wrench: np.ndarray
+) -> tuple[np.ndarray, bool]:
     """Wrench (T, tau) -> rotor speeds, clipped to the motor limits; returns (omega, clipped)."""
     w2 = G_inv @ wrench
     lo2, hi2 = p.omega_min_rad_s**2, p.omega_max_rad_s**2
     clipped = bool(np.any(w2 < lo2 - 1e-9) or np.any(w2 > hi2 + 1e-9))
     w2 = np.clip(w2, lo2, hi2)
     return np.sqrt(w2), clipped
-

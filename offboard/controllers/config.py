@@ -196,8 +196,9 @@ def parse_tracking(r: Reader) -> TrackingConfig:
         burst_start_step=inj.integer("burst_start_step", -1),
         burst_steps=inj.integer("burst_steps", 0, ge=0),
     )
-    return TrackingConfig(name, weights, kind, period, horizon, observer, delay, qp_form, rates,
-                          injection, r.source)
+    return TrackingConfig(
+        name, weights, kind, period, horizon, observer, delay, qp_form, rates, injection, r.source
+    )
 
 
 def parse_controller(r: Reader) -> PaperConfig | TrackingConfig:

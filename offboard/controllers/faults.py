@@ -54,8 +54,9 @@ def parse_injection(text: str) -> dict:
             else:
                 raise ValueError(key)
         except ValueError:
-            raise ValueError(f"{INJECT_ENV}={text!r}: expected "
-                             "fraction=F,seed=S,burst=START+COUNT") from None
+            raise ValueError(
+                f"{INJECT_ENV}={text!r}: expected fraction=F,seed=S,burst=START+COUNT"
+            ) from None
     if not 0.0 <= out.get("fraction", 0.0) <= 1.0:
         raise ValueError(f"{INJECT_ENV}={text!r}: fraction must be in [0, 1]")
     return out

@@ -35,8 +35,9 @@ class PaperMPC:
     name = "paper"  # replaced by the config's name
     kind = "paper"
 
-    def __init__(self, vehicle: VehicleParams, cfg: PaperConfig,
-                 control: Control | str = Control.MOTORS):
+    def __init__(
+        self, vehicle: VehicleParams, cfg: PaperConfig, control: Control | str = Control.MOTORS
+    ):
         self.control = Control.parse(control)
         self.cfg = cfg
         self.T_max = vehicle.max_thrust_N
@@ -123,10 +124,14 @@ class PaperMPC:
 
     def describe(self) -> dict:
         """No body-rate bound of its own (None) and no thrust floor: as cli.py assumed."""
-        return {"name": self.name, "type": self.kind, "control": self.control.value,
-                "period_s": self.period_s, "horizon": self.N,
-                "limits": {"rate_limit_rad_s": None, "thrust_min": 0.0,
-                           "max_thrust_N": self.T_max}}
+        return {
+            "name": self.name,
+            "type": self.kind,
+            "control": self.control.value,
+            "period_s": self.period_s,
+            "horizon": self.N,
+            "limits": {"rate_limit_rad_s": None, "thrust_min": 0.0, "max_thrust_N": self.T_max},
+        }
 
     def estimates(self) -> dict:
         """The paper's MPC has no observer."""
@@ -185,13 +190,21 @@ class PaperMPC:
         if self.control == Control.RATES:
             # For a rate-controlled autopilot: the body rates the model predicts at the end of
             # this period under u, and u1 as normalized collective thrust.
-            z1 = (self.model.Ad @ z0 + self.model.Bd @ du if np.all(np.isfinite(z0))
-                  else np.zeros(NX))
+            z1 = (
+                self.model.Ad @ z0 + self.model.Bd @ du if np.all(np.isfinite(z0)) else np.zeros(NX)
+            )
             thr = float(np.clip(u[0] / self.T_max, 0.0, 1.0))
             dt = time.perf_counter() - t0
-            return Command(thrust_norm=thr, rates_frd_rad_s=z1[9:12].copy(), u=u,
-                           saturated=bool(thr != u[0] / self.T_max), status=status, solve_time_s=dt)
+            return Command(
+                thrust_norm=thr,
+                rates_frd_rad_s=z1[9:12].copy(),
+                u=u,
+                saturated=bool(thr != u[0] / self.T_max),
+                status=status,
+                solve_time_s=dt,
+            )
         omega, clipped = allocate_motors(self.vehicle, self.G_inv, paper_to_wrench(self.vehicle, u))
         dt = time.perf_counter() - t0
-        return Command(omega_cmd_rad_s=omega, u=u, saturated=clipped, status=status,
-                       solve_time_s=dt)
+        return Command(
+            omega_cmd_rad_s=omega, u=u, saturated=clipped, status=status, solve_time_s=dt
+        )

@@ -308,8 +308,11 @@ class Exchange:
             for _ in range(PARAM_RETRY.count):
                 self._send(link.param_read(name))
                 try:
+                    # the condition is polled only within this iteration; bind name anyway
                     yield from self._wait(
-                        lambda: name in link.params, PARAM_RETRY.timeout_s, f"parameter {name}"
+                        lambda name=name: name in link.params,
+                        PARAM_RETRY.timeout_s,
+                        f"parameter {name}",
                     )
                     break
                 except FlightError:

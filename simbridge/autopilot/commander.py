@@ -43,12 +43,24 @@ class Refusal:
     template: str  # STATUSTEXT, formatted with {what} and {why}
 
 
-ARMING_DENIED = Refusal("arming_denied", M.MAV_RESULT_TEMPORARILY_REJECTED, M.MAV_SEVERITY_CRITICAL,
-                        "Arming denied: {why}")
-DISARMING_DENIED = Refusal("disarming_denied", M.MAV_RESULT_TEMPORARILY_REJECTED,
-                           M.MAV_SEVERITY_CRITICAL, "Disarming denied: {why}")
-MODE_REJECTED = Refusal("mode_rejected", M.MAV_RESULT_TEMPORARILY_REJECTED, M.MAV_SEVERITY_CRITICAL,
-                        "{what} rejected: {why}")
+ARMING_DENIED = Refusal(
+    "arming_denied",
+    M.MAV_RESULT_TEMPORARILY_REJECTED,
+    M.MAV_SEVERITY_CRITICAL,
+    "Arming denied: {why}",
+)
+DISARMING_DENIED = Refusal(
+    "disarming_denied",
+    M.MAV_RESULT_TEMPORARILY_REJECTED,
+    M.MAV_SEVERITY_CRITICAL,
+    "Disarming denied: {why}",
+)
+MODE_REJECTED = Refusal(
+    "mode_rejected",
+    M.MAV_RESULT_TEMPORARILY_REJECTED,
+    M.MAV_SEVERITY_CRITICAL,
+    "{what} rejected: {why}",
+)
 
 # requirement -> (is it met?, why not); evaluated on the Commander
 REQUIREMENTS: dict[str, tuple[Callable[[Commander], bool], str]] = {
@@ -74,10 +86,14 @@ MODE_REQUIRES: dict[Mode, tuple[str, ...]] = {
 # PX4's arming checks that can fail in simulation, in order; PX4 runs them for externally
 # forced arming too, so 21196 does not skip them
 PREFLIGHT_CHECKS: tuple[tuple[Callable[[Commander], bool], Callable[[Commander], str]], ...] = (
-    (lambda c: c.cmdr.mode not in (Mode.AUTO_LAND, Mode.AUTO_RTL),
-     lambda c: f"not possible in {c.cmdr.mode.label}"),
-    (lambda c: c.cmdr.mode is not Mode.OFFBOARD or c.offboard_alive(),
-     lambda c: "offboard signal lost"),
+    (
+        lambda c: c.cmdr.mode not in (Mode.AUTO_LAND, Mode.AUTO_RTL),
+        lambda c: f"not possible in {c.cmdr.mode.label}",
+    ),
+    (
+        lambda c: c.cmdr.mode is not Mode.OFFBOARD or c.offboard_alive(),
+        lambda c: "offboard signal lost",
+    ),
     (lambda c: not c.battery_low(), lambda c: "low battery"),
     (lambda c: c.land.landed, lambda c: "vehicle not landed"),
 )
@@ -88,10 +104,20 @@ class Commander:
     on both links now (PX4 publishes one on every state change); ``reset_control(off)`` resets
     the cascade (and cuts the motors when ``off``)."""
 
-    def __init__(self, vs: VehicleState, arming: ArmingState, land: LandState,
-                 cmdr: CommanderState, nav: NavigatorState, off: OffboardState, params: ParamTable,
-                 outbox: Outbox, heartbeat: Callable[[], None],
-                 reset_control: Callable[[bool], None], home_alt_m: float):
+    def __init__(
+        self,
+        vs: VehicleState,
+        arming: ArmingState,
+        land: LandState,
+        cmdr: CommanderState,
+        nav: NavigatorState,
+        off: OffboardState,
+        params: ParamTable,
+        outbox: Outbox,
+        heartbeat: Callable[[], None],
+        reset_control: Callable[[bool], None],
+        home_alt_m: float,
+    ):
         self.vs, self.arming, self.land, self.cmdr = vs, arming, land, cmdr
         self.nav, self.off, self.params, self.outbox = nav, off, params, outbox
         self.heartbeat = heartbeat
@@ -281,11 +307,19 @@ class Commander:
             self.outbox.text(M.MAV_SEVERITY_INFO, "Landing detected")
         if arming.armed:
             prflt, dland = P["COM_DISARM_PRFLT"], P["COM_DISARM_LAND"]
-            if (not arming.has_taken_off and landed and prflt > 0
-                    and now - arming.armed_at_us >= prflt * 1e6):
+            if (
+                not arming.has_taken_off
+                and landed
+                and prflt > 0
+                and now - arming.armed_at_us >= prflt * 1e6
+            ):
                 self.disarm("auto preflight disarming")
-            elif (arming.has_taken_off and landed and dland > 0
-                    and now - self.land.landed_at_us >= dland * 1e6):
+            elif (
+                arming.has_taken_off
+                and landed
+                and dland > 0
+                and now - self.land.landed_at_us >= dland * 1e6
+            ):
                 self.disarm("auto disarm on land")
         self.failsafe_progress()
         if arming.armed:

@@ -173,8 +173,9 @@ class RateController:
     allocator had to clip.
     """
 
-    def __init__(self, params: VehicleParams, curve: ThrustCurve | None = None,
-                 gains: Gains | None = None):
+    def __init__(
+        self, params: VehicleParams, curve: ThrustCurve | None = None, gains: Gains | None = None
+    ):
         self.params = params
         self.gains = gains or Gains()
         self.mixer = Mixer(params, curve)

@@ -55,16 +55,27 @@ class Cascade:
 class FlightControl:
     """Runs the cascade on the records; ``takeoff_complete()`` is the commander's."""
 
-    def __init__(self, vehicle: VehicleParams, dt_s: float, vs: VehicleState, arming: ArmingState,
-                 land: LandState, cmdr: CommanderState, off: OffboardState, nav: NavigatorState,
-                 ctl: ControlState, params: ParamTable):
+    def __init__(
+        self,
+        vehicle: VehicleParams,
+        dt_s: float,
+        vs: VehicleState,
+        arming: ArmingState,
+        land: LandState,
+        cmdr: CommanderState,
+        off: OffboardState,
+        nav: NavigatorState,
+        ctl: ControlState,
+        params: ParamTable,
+    ):
         self.vehicle, self.dt_s = vehicle, dt_s
         self.vs, self.arming, self.land, self.cmdr = vs, arming, land, cmdr
         self.off, self.nav, self.ctl, self.params = off, nav, ctl, params
         self.cascade = Cascade(vehicle)
         self.takeoff_complete: Callable[[], None] = lambda: None
         self._idle_speed = ThrustCurve.for_vehicle(vehicle).speed_for_fraction(
-            0.05 * vehicle.hover_thrust_normalized)
+            0.05 * vehicle.hover_thrust_normalized
+        )
         self.apply_thrust_curve()
 
     def apply_thrust_curve(self) -> None:
@@ -165,8 +176,9 @@ class FlightControl:
             sp, yaw, lim = navigator.setpoint(nav, m, P, pos, vel, self.vs.home_ned)
             if m is Mode.AUTO_TAKEOFF and navigator.takeoff_reached(nav, pos, vel):
                 self.takeoff_complete()
-        ctl.pos_target = PositionSetpoint(sp.pos_ned_m, sp.vel_ned_m_s, sp.acc_ned_m_s2, yaw,
-                                          sp.yawspeed_rad_s)
+        ctl.pos_target = PositionSetpoint(
+            sp.pos_ned_m, sp.vel_ned_m_s, sp.acc_ned_m_s2, yaw, sp.yawspeed_rad_s
+        )
         pc = self.cascade.pos
         thr = pc.update(dt, sp, pos, vel, P["MPC_THR_HOVER"], lim or navigator.limits(P))
         ctl.q_sp, ctl.thrust_sp = pc.attitude(thr, yaw)

@@ -28,10 +28,26 @@ from .state import (
 )
 
 STREAM_NAMES_ORDER = (
-    "HEARTBEAT", "SYS_STATUS", "SYSTEM_TIME", "GPS_RAW_INT", "ATTITUDE", "ATTITUDE_QUATERNION",
-    "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "SERVO_OUTPUT_RAW", "VFR_HUD", "ATTITUDE_TARGET",
-    "POSITION_TARGET_LOCAL_NED", "HIGHRES_IMU", "TIMESYNC", "ALTITUDE", "ODOMETRY",
-    "BATTERY_STATUS", "ESTIMATOR_STATUS", "EXTENDED_SYS_STATE", "HOME_POSITION",
+    "HEARTBEAT",
+    "SYS_STATUS",
+    "SYSTEM_TIME",
+    "GPS_RAW_INT",
+    "ATTITUDE",
+    "ATTITUDE_QUATERNION",
+    "LOCAL_POSITION_NED",
+    "GLOBAL_POSITION_INT",
+    "SERVO_OUTPUT_RAW",
+    "VFR_HUD",
+    "ATTITUDE_TARGET",
+    "POSITION_TARGET_LOCAL_NED",
+    "HIGHRES_IMU",
+    "TIMESYNC",
+    "ALTITUDE",
+    "ODOMETRY",
+    "BATTERY_STATUS",
+    "ESTIMATOR_STATUS",
+    "EXTENDED_SYS_STATE",
+    "HOME_POSITION",
 )
 STREAM_IDS = {name: getattr(M, "MAVLINK_MSG_ID_" + name) for name in STREAM_NAMES_ORDER}
 STREAM_NAMES = {v: k for k, v in STREAM_IDS.items()}
@@ -122,8 +138,14 @@ def system_status(s: Snapshot) -> int:
 
 
 def heartbeat(s: Snapshot):
-    return M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, base_mode(s),
-                                       s.cmdr.mode.custom_mode, system_status(s), 3)
+    return M.MAVLink_heartbeat_message(
+        M.MAV_TYPE_QUADROTOR,
+        M.MAV_AUTOPILOT_PX4,
+        base_mode(s),
+        s.cmdr.mode.custom_mode,
+        system_status(s),
+        3,
+    )
 
 
 def _ms(s: Snapshot) -> int:
@@ -146,16 +168,26 @@ def sys_status(s: Snapshot):
         health |= PREARM
     v_mv, cur_ca, pct = battery_readings(s)
     present = SENSORS | PREARM
-    return M.MAVLink_sys_status_message(present, present, health, 50, v_mv, cur_ca, pct,
-                                        0, 0, 0, 0, 0, 0)
+    return M.MAVLink_sys_status_message(
+        present, present, health, 50, v_mv, cur_ca, pct, 0, 0, 0, 0, 0, 0
+    )
 
 
 def battery_status(s: Snapshot):
     v_mv, cur_ca, pct = battery_readings(s)
     voltages = [min(v_mv, 65534)] + [65535] * 9
     used_mah = int((1.0 - s.vs.battery) * 5000)
-    return M.MAVLink_battery_status_message(0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO,
-                                            2500, voltages, cur_ca, used_mah, -1, pct)
+    return M.MAVLink_battery_status_message(
+        0,
+        M.MAV_BATTERY_FUNCTION_ALL,
+        M.MAV_BATTERY_TYPE_LIPO,
+        2500,
+        voltages,
+        cur_ca,
+        used_mah,
+        -1,
+        pct,
+    )
 
 
 def extended_sys_state(s: Snapshot):
@@ -178,20 +210,23 @@ def _q(m) -> tuple[float, float, float, float]:
 def attitude(s: Snapshot):
     m = s.meas
     roll, pitch, yaw = to_euler(_q(m))
-    return M.MAVLink_attitude_message(_ms(s), roll, pitch, yaw, float(m[10]), float(m[11]),
-                                      float(m[12]))
+    return M.MAVLink_attitude_message(
+        _ms(s), roll, pitch, yaw, float(m[10]), float(m[11]), float(m[12])
+    )
 
 
 def attitude_quaternion(s: Snapshot):
     m = s.meas
-    return M.MAVLink_attitude_quaternion_message(_ms(s), *_q(m), float(m[10]), float(m[11]),
-                                                 float(m[12]), [0.0] * 4)
+    return M.MAVLink_attitude_quaternion_message(
+        _ms(s), *_q(m), float(m[10]), float(m[11]), float(m[12]), [0.0] * 4
+    )
 
 
 def local_position_ned(s: Snapshot):
     m = s.meas
-    return M.MAVLink_local_position_ned_message(_ms(s), float(m[0]), float(m[1]), float(m[2]),
-                                                float(m[3]), float(m[4]), float(m[5]))
+    return M.MAVLink_local_position_ned_message(
+        _ms(s), float(m[0]), float(m[1]), float(m[2]), float(m[3]), float(m[4]), float(m[5])
+    )
 
 
 def geo(site: Site, n: float, e: float, d: float) -> tuple[int, int, int]:
@@ -213,8 +248,9 @@ def global_position_int(s: Snapshot):
     rel = int(round((s.vs.home_ned[2] - float(m[2])) * 1000))
     yaw = yaw_of(tuple(m[6:10]))
     hdg = int(round(math.degrees(yaw) % 360.0 * 100)) % 36000
-    return M.MAVLink_global_position_int_message(_ms(s), lat, lon, alt, rel, _cm(m[3]), _cm(m[4]),
-                                                 _cm(m[5]), hdg)
+    return M.MAVLink_global_position_int_message(
+        _ms(s), lat, lon, alt, rel, _cm(m[3]), _cm(m[4]), _cm(m[5]), hdg
+    )
 
 
 def gps_raw_int(s: Snapshot):
@@ -222,8 +258,9 @@ def gps_raw_int(s: Snapshot):
     lat, lon, alt = geo(s.site, float(m[0]), float(m[1]), float(m[2]))
     vel = int(round(math.hypot(float(m[3]), float(m[4])) * 100))
     cog = int(round(math.degrees(math.atan2(float(m[4]), float(m[3]))) % 360.0 * 100)) % 36000
-    return M.MAVLink_gps_raw_int_message(s.vs.time_us, M.GPS_FIX_TYPE_3D_FIX, lat, lon, alt, 70,
-                                         100, vel, cog, 12)
+    return M.MAVLink_gps_raw_int_message(
+        s.vs.time_us, M.GPS_FIX_TYPE_3D_FIX, lat, lon, alt, 70, 100, vel, cog, 12
+    )
 
 
 MAG_NED_GAUSS = (0.21, 0.01, 0.43)  # earth field at the SITL home
@@ -238,8 +275,24 @@ def highres_imu(s: Snapshot):
     mx, my, mz = to_body(q, MAG_NED_GAUSS)
     alt = s.site.home_alt_m - float(m[2])
     p_hpa = 1013.25 * (1 - 2.25577e-5 * alt) ** 5.25588
-    return M.MAVLink_highres_imu_message(s.vs.time_us, bx, by, bz, float(m[10]), float(m[11]),
-                                         float(m[12]), mx, my, mz, p_hpa, 0.0, alt, 20.0, 0x1FFF, 0)
+    return M.MAVLink_highres_imu_message(
+        s.vs.time_us,
+        bx,
+        by,
+        bz,
+        float(m[10]),
+        float(m[11]),
+        float(m[12]),
+        mx,
+        my,
+        mz,
+        p_hpa,
+        0.0,
+        alt,
+        20.0,
+        0x1FFF,
+        0,
+    )
 
 
 def odometry(s: Snapshot):
@@ -249,9 +302,24 @@ def odometry(s: Snapshot):
     bx, by, bz = to_body(q, (float(m[3]), float(m[4]), float(m[5])))
     cov = [NAN] + [0.0] * 20
     return M.MAVLink_odometry_message(
-        s.vs.time_us, M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_FRD, float(m[0]), float(m[1]),
-        float(m[2]), list(q), bx, by, bz, float(m[10]), float(m[11]), float(m[12]), cov, cov, 0,
-        M.MAV_ESTIMATOR_TYPE_NAIVE, 100,
+        s.vs.time_us,
+        M.MAV_FRAME_LOCAL_NED,
+        M.MAV_FRAME_BODY_FRD,
+        float(m[0]),
+        float(m[1]),
+        float(m[2]),
+        list(q),
+        bx,
+        by,
+        bz,
+        float(m[10]),
+        float(m[11]),
+        float(m[12]),
+        cov,
+        cov,
+        0,
+        M.MAV_ESTIMATOR_TYPE_NAIVE,
+        100,
     )
 
 
@@ -259,8 +327,9 @@ def altitude(s: Snapshot):
     m = s.meas
     amsl = s.site.home_alt_m - float(m[2])
     rel = s.vs.home_ned[2] - float(m[2])
-    return M.MAVLink_altitude_message(s.vs.time_us, amsl, amsl, -float(m[2]), rel, NAN,
-                                      max(0.0, -float(m[2])))
+    return M.MAVLink_altitude_message(
+        s.vs.time_us, amsl, amsl, -float(m[2]), rel, NAN, max(0.0, -float(m[2]))
+    )
 
 
 def vfr_hud(s: Snapshot):
@@ -276,8 +345,9 @@ def attitude_target(s: Snapshot):
     c = s.ctl
     r = c.rates_sp
     mask = 0 if c.src in ("attitude", "position") else 128
-    return M.MAVLink_attitude_target_message(_ms(s), mask, list(c.q_sp), r[0], r[1], r[2],
-                                             c.thrust_sp)
+    return M.MAVLink_attitude_target_message(
+        _ms(s), mask, list(c.q_sp), r[0], r[1], r[2], c.thrust_sp
+    )
 
 
 def position_target_local_ned(s: Snapshot):
@@ -297,8 +367,9 @@ def position_target_local_ned(s: Snapshot):
     if yr != yr:
         mask |= 2048
         yr = 0.0
-    return M.MAVLink_position_target_local_ned_message(_ms(s), M.MAV_FRAME_LOCAL_NED, mask, *vals,
-                                                       yaw, yr)
+    return M.MAVLink_position_target_local_ned_message(
+        _ms(s), M.MAV_FRAME_LOCAL_NED, mask, *vals, yaw, yr
+    )
 
 
 def servo_output_raw(s: Snapshot):
@@ -314,15 +385,21 @@ def system_time(s: Snapshot):
 
 
 ESTIMATOR_FLAGS = (
-    M.ESTIMATOR_ATTITUDE | M.ESTIMATOR_VELOCITY_HORIZ | M.ESTIMATOR_VELOCITY_VERT
-    | M.ESTIMATOR_POS_HORIZ_REL | M.ESTIMATOR_POS_HORIZ_ABS | M.ESTIMATOR_POS_VERT_ABS
-    | M.ESTIMATOR_PRED_POS_HORIZ_REL | M.ESTIMATOR_PRED_POS_HORIZ_ABS
+    M.ESTIMATOR_ATTITUDE
+    | M.ESTIMATOR_VELOCITY_HORIZ
+    | M.ESTIMATOR_VELOCITY_VERT
+    | M.ESTIMATOR_POS_HORIZ_REL
+    | M.ESTIMATOR_POS_HORIZ_ABS
+    | M.ESTIMATOR_POS_VERT_ABS
+    | M.ESTIMATOR_PRED_POS_HORIZ_REL
+    | M.ESTIMATOR_PRED_POS_HORIZ_ABS
 )
 
 
 def estimator_status(s: Snapshot):
-    return M.MAVLink_estimator_status_message(s.vs.time_us, ESTIMATOR_FLAGS, 0.1, 0.1, 0.1, 0.1,
-                                              0.0, 0.0, 0.5, 0.5)
+    return M.MAVLink_estimator_status_message(
+        s.vs.time_us, ESTIMATOR_FLAGS, 0.1, 0.1, 0.1, 0.1, 0.0, 0.0, 0.5, 0.5
+    )
 
 
 def timesync(s: Snapshot):
@@ -332,15 +409,25 @@ def timesync(s: Snapshot):
 def home_position(s: Snapshot):
     n, e, d = s.vs.home_ned
     lat, lon, alt = geo(s.site, n, e, d)
-    return M.MAVLink_home_position_message(lat, lon, alt, n, e, d, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0,
-                                           0.0, s.vs.time_us)
+    return M.MAVLink_home_position_message(
+        lat, lon, alt, n, e, d, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, s.vs.time_us
+    )
 
 
 def autopilot_version(s: Snapshot):
     uid = 0x5349_4D42_0000_0000 | s.site.sysid  # "SIMB" + sysid
     return M.MAVLink_autopilot_version_message(
-        CAPABILITIES, FLIGHT_SW_VERSION, FLIGHT_SW_VERSION, 0, 0,
-        list(b"simbrdge"), [0] * 8, [0] * 8, 0x1209, 0x5442, uid,
+        CAPABILITIES,
+        FLIGHT_SW_VERSION,
+        FLIGHT_SW_VERSION,
+        0,
+        0,
+        list(b"simbrdge"),
+        [0] * 8,
+        [0] * 8,
+        0x1209,
+        0x5442,
+        uid,
     )
 
 

@@ -73,10 +73,15 @@ def rtl_setpoint(nav: NavigatorState, P: ParamTable, pos, vel, home):
             nav.rtl_phase = "return"
         return PositionSetpoint((hx, hy, nav.target_z)), hyaw, limits(P)
     if nav.rtl_phase == "return":
-        if (math.hypot(pos[0] - home[0], pos[1] - home[1]) < 0.3
-                and math.hypot(vel[0], vel[1]) < 0.3):
+        if (
+            math.hypot(pos[0] - home[0], pos[1] - home[1]) < 0.3
+            and math.hypot(vel[0], vel[1]) < 0.3
+        ):
             nav.rtl_phase = "land"
-        return (PositionSetpoint((home[0], home[1], nav.target_z)), hyaw,
-                limits(P, xy=P["MPC_XY_CRUISE"]))
+        return (
+            PositionSetpoint((home[0], home[1], nav.target_z)),
+            hyaw,
+            limits(P, xy=P["MPC_XY_CRUISE"]),
+        )
     land = PositionSetpoint((home[0], home[1], NAN), (NAN, NAN, P["MPC_LAND_SPEED"]))
     return land, hyaw, limits(P)

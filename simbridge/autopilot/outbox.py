@@ -107,8 +107,11 @@ class Outbox:
         self.rejections[kind] += 1
         now = self._clock.time_us
         last = self._text_at_us.get(kind, now)
-        tokens = min(float(TEXT_BURST), self._text_tokens.get(kind, float(TEXT_BURST))
-                     + (now - last) / REFUSAL_TEXT_INTERVAL_US)
+        tokens = min(
+            float(TEXT_BURST),
+            self._text_tokens.get(kind, float(TEXT_BURST))
+            + (now - last) / REFUSAL_TEXT_INTERVAL_US,
+        )
         self._text_at_us[kind] = now
         if tokens < 1.0:
             self._text_tokens[kind] = tokens

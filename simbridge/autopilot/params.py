@@ -35,43 +35,76 @@ class ParamSpec:
 def specs(hover_thrust: float, sysid: int) -> tuple[ParamSpec, ...]:
     F, I32 = REAL32, INT32
     return (
-        ParamSpec("BAT_LOW_THR", F, 0.15, 0.12, 0.5,
-                  "battery fraction below which arming is denied"),
+        ParamSpec(
+            "BAT_LOW_THR", F, 0.15, 0.12, 0.5, "battery fraction below which arming is denied"
+        ),
         ParamSpec("COM_DISARM_LAND", F, 2.0, -1.0, 20.0, "s landed before auto-disarm (<= 0: off)"),
-        ParamSpec("COM_DISARM_PRFLT", F, 10.0, -1.0, 20.0,
-                  "s armed without take-off before auto-disarm (<= 0: off)"),
-        ParamSpec("COM_FAIL_ACT_T", F, 5.0, 0.0, 25.0,
-                  "s in Hold after a failsafe before its action"),
-        ParamSpec("COM_OBL_RC_ACT", I32, 0, 0, 7,
-                  "offboard-loss action: 0-2 use NAV_RCL_ACT (no RC), 3 Return, 4 Land, 5 Hold, "
-                  "6-7 Land"),
-        ParamSpec("COM_OF_LOSS_T", F, 1.0, 0.0, 60.0,
-                  "s of simulated time without a setpoint before offboard loss"),
-        ParamSpec("MAV_SYS_ID", I32, sysid, 1, 250,
-                  "MAVLink system id (from --instance)", readonly=True),
-        ParamSpec("MIS_TAKEOFF_ALT", F, 2.5, 0.0, 80.0,
-                  "m above home for NAV_TAKEOFF without altitude"),
+        ParamSpec(
+            "COM_DISARM_PRFLT",
+            F,
+            10.0,
+            -1.0,
+            20.0,
+            "s armed without take-off before auto-disarm (<= 0: off)",
+        ),
+        ParamSpec(
+            "COM_FAIL_ACT_T", F, 5.0, 0.0, 25.0, "s in Hold after a failsafe before its action"
+        ),
+        ParamSpec(
+            "COM_OBL_RC_ACT",
+            I32,
+            0,
+            0,
+            7,
+            "offboard-loss action: 0-2 use NAV_RCL_ACT (no RC), 3 Return, 4 Land, 5 Hold, 6-7 Land",
+        ),
+        ParamSpec(
+            "COM_OF_LOSS_T",
+            F,
+            1.0,
+            0.0,
+            60.0,
+            "s of simulated time without a setpoint before offboard loss",
+        ),
+        ParamSpec(
+            "MAV_SYS_ID", I32, sysid, 1, 250, "MAVLink system id (from --instance)", readonly=True
+        ),
+        ParamSpec(
+            "MIS_TAKEOFF_ALT", F, 2.5, 0.0, 80.0, "m above home for NAV_TAKEOFF without altitude"
+        ),
         ParamSpec("MPC_LAND_SPEED", F, 0.7, 0.3, 3.0, "m/s descent speed in Land / Return"),
-        ParamSpec("MPC_THR_HOVER", F, round(hover_thrust, 4), 0.05, 0.9,
-                  "normalized hover thrust (vehicle config default)"),
+        ParamSpec(
+            "MPC_THR_HOVER",
+            F,
+            round(hover_thrust, 4),
+            0.05,
+            0.9,
+            "normalized hover thrust (vehicle config default)",
+        ),
         ParamSpec("MPC_TILTMAX_AIR", F, 45.0, 20.0, 89.0, "deg maximum tilt of position control"),
         ParamSpec("MPC_TKO_SPEED", F, 1.5, 0.5, 5.0, "m/s climb speed in Takeoff"),
         ParamSpec("MPC_XY_CRUISE", F, 5.0, 1.0, 20.0, "m/s horizontal speed in Return"),
         ParamSpec("MPC_XY_VEL_MAX", F, 12.0, 0.5, 20.0, "m/s horizontal velocity limit"),
         ParamSpec("MPC_Z_VEL_MAX_DN", F, 1.5, 0.5, 4.0, "m/s descent velocity limit"),
         ParamSpec("MPC_Z_VEL_MAX_UP", F, 3.0, 0.5, 8.0, "m/s climb velocity limit"),
-        ParamSpec("NAV_RCL_ACT", I32, 2, 0, 6,
-                  "fallback action without RC: 0-1 Hold, 2 Return, 3-6 Land"),
-        ParamSpec("RTL_RETURN_ALT", F, 60.0, 0.0, 150.0,
-                  "m above home to climb to before returning"),
-        ParamSpec("SIM_BAT_DRAIN", F, 60.0, 1.0, 86400.0,
-                  "s of armed time to drain the simulated battery"),
-        ParamSpec("SIM_BAT_MIN_PCT", F, 50.0, 0.0, 100.0,
-                  "% the simulated battery never drains below"),
-        ParamSpec("SYS_AUTOSTART", I32, 10015, 0, 9999999,
-                  "airframe id (PX4 SITL iris)", readonly=True),
-        ParamSpec("THR_MDL_FAC", F, 0.0, 0.0, 1.0,
-                  "thrust curve factor: t = fac u^2 + (1 - fac) u"),
+        ParamSpec(
+            "NAV_RCL_ACT", I32, 2, 0, 6, "fallback action without RC: 0-1 Hold, 2 Return, 3-6 Land"
+        ),
+        ParamSpec(
+            "RTL_RETURN_ALT", F, 60.0, 0.0, 150.0, "m above home to climb to before returning"
+        ),
+        ParamSpec(
+            "SIM_BAT_DRAIN", F, 60.0, 1.0, 86400.0, "s of armed time to drain the simulated battery"
+        ),
+        ParamSpec(
+            "SIM_BAT_MIN_PCT", F, 50.0, 0.0, 100.0, "% the simulated battery never drains below"
+        ),
+        ParamSpec(
+            "SYS_AUTOSTART", I32, 10015, 0, 9999999, "airframe id (PX4 SITL iris)", readonly=True
+        ),
+        ParamSpec(
+            "THR_MDL_FAC", F, 0.0, 0.0, 1.0, "thrust curve factor: t = fac u^2 + (1 - fac) u"
+        ),
     )
 
 
@@ -81,8 +114,9 @@ class ParamTable:
     def __init__(self, table: tuple[ParamSpec, ...]):
         self.specs = tuple(sorted(table, key=lambda s: s.name))
         self._by_name = {s.name: s for s in self.specs}
-        self._values = {s.name: (int(s.default) if s.type == INT32 else float(s.default))
-                        for s in self.specs}
+        self._values = {
+            s.name: (int(s.default) if s.type == INT32 else float(s.default)) for s in self.specs
+        }
         self.version = 0  # bumped on every accepted set
 
     def __len__(self) -> int:
@@ -139,8 +173,9 @@ class ParamServer:
         s = t.spec(name)
         v = t[name]
         f = float_bits_from_int(v) if s.type == INT32 else float(v)
-        return mavlink.MAVLink_param_value_message(text_bytes(name), f, s.type, len(t),
-                                                   t.index(name))
+        return mavlink.MAVLink_param_value_message(
+            text_bytes(name), f, s.type, len(t), t.index(name)
+        )
 
     def request_list(self, link: int, msg) -> None:
         for s in self.table.specs:

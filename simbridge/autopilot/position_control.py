@@ -69,8 +69,15 @@ class PositionController:
             g.thr_max,
         )
 
-    def update(self, dt_s: float, sp: PositionSetpoint, pos, vel, hover_thrust: float,
-               limits: Limits | None = None):
+    def update(
+        self,
+        dt_s: float,
+        sp: PositionSetpoint,
+        pos,
+        vel,
+        hover_thrust: float,
+        limits: Limits | None = None,
+    ):
         g = self.gains
         lim = limits or self.default_limits(hover_thrust)
         # velocity derivative for the D term (truth velocity; light low-pass)
@@ -90,9 +97,7 @@ class PositionController:
                 vel_sp[i] = vel_sp[i] + v if _finite(vel_sp[i]) else v
         if _finite(vel_sp[0]) and _finite(vel_sp[1]):
             ff = (vel_sp[0] - vsp_pos[0], vel_sp[1] - vsp_pos[1])
-            vel_sp[0], vel_sp[1] = _constrain_xy(
-                (vsp_pos[0], vsp_pos[1]), ff, lim.vel_max_xy_m_s
-            )
+            vel_sp[0], vel_sp[1] = _constrain_xy((vsp_pos[0], vsp_pos[1]), ff, lim.vel_max_xy_m_s)
         if _finite(vel_sp[2]):
             vel_sp[2] = clip(vel_sp[2], -lim.vel_max_up_m_s, lim.vel_max_down_m_s)
 
@@ -114,8 +119,9 @@ class PositionController:
         thr = self._acceleration_control(acc_sp, hover_thrust, lim)
 
         # vertical anti-windup
-        if ((thr[2] >= -lim.thr_min and vel_err[2] >= 0.0)
-                or (thr[2] <= -lim.thr_max and vel_err[2] <= 0.0)):
+        if (thr[2] >= -lim.thr_min and vel_err[2] >= 0.0) or (
+            thr[2] <= -lim.thr_max and vel_err[2] <= 0.0
+        ):
             vel_err[2] = 0.0
         # vertical priority with horizontal margin
         xy_norm = math.hypot(thr[0], thr[1])

@@ -26,8 +26,12 @@ MAX_ACC_M_S2 = 100.0
 MAX_RATE_RAD_S = 50.0
 QUAT_NORM_TOL = 1e-2  # float32 rounding of a unit quaternion is ~1e-7; 1 % is "not unit"
 
-LOCAL_FRAMES = (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_OFFSET_NED, M.MAV_FRAME_BODY_NED,
-                M.MAV_FRAME_BODY_OFFSET_NED)
+LOCAL_FRAMES = (
+    M.MAV_FRAME_LOCAL_NED,
+    M.MAV_FRAME_LOCAL_OFFSET_NED,
+    M.MAV_FRAME_BODY_NED,
+    M.MAV_FRAME_BODY_OFFSET_NED,
+)
 
 
 @dataclass(frozen=True)

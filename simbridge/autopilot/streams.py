@@ -62,18 +62,25 @@ GCS_RATES_HZ = {
 MAX_INTERVAL_US = 2**31 - 1  # MESSAGE_INTERVAL.interval_us is int32
 
 
-
 class Streams:
     """Per link, message id -> [interval_us, next_due_us]. ``measure()`` gives the snapshot
     with the measured state (refreshed), ``snapshot`` the one without (HEARTBEAT, home)."""
 
-    def __init__(self, clock: VehicleState, dt_us: int, outbox: Outbox, snapshot: Snapshot,
-                 measure: Callable[[], Snapshot]):
+    def __init__(
+        self,
+        clock: VehicleState,
+        dt_us: int,
+        outbox: Outbox,
+        snapshot: Snapshot,
+        measure: Callable[[], Snapshot],
+    ):
         self.clock, self.dt_us, self.outbox = clock, dt_us, outbox
         self.snapshot, self.measure = snapshot, measure
         self.streams: list[dict[int, list[int]]] = [{}, {}]
-        self.defaults = ({STREAM_IDS[k]: v for k, v in GCS_RATES_HZ.items()},
-                         {STREAM_IDS[k]: v for k, v in API_RATES_HZ.items()})
+        self.defaults = (
+            {STREAM_IDS[k]: v for k, v in GCS_RATES_HZ.items()},
+            {STREAM_IDS[k]: v for k, v in API_RATES_HZ.items()},
+        )
         for link in LINKS:
             for mid, hz in self.defaults[link].items():
                 self.streams[link][mid] = [int(round(1e6 / hz)), 0]
@@ -131,8 +138,9 @@ class Streams:
         if mid == M.MAVLINK_MSG_ID_HEARTBEAT or mid not in BUILDERS:
             return M.MAV_RESULT_FAILED
         if interval > MAX_INTERVAL_US:
-            self.outbox.reject("bad_command_param",
-                               f"SET_MESSAGE_INTERVAL: interval {interval:g} us too long")
+            self.outbox.reject(
+                "bad_command_param", f"SET_MESSAGE_INTERVAL: interval {interval:g} us too long"
+            )
             return M.MAV_RESULT_DENIED
         now = self.clock.time_us
         streams = self.streams[link]

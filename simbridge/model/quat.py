@@ -246,21 +246,47 @@ def from_dcm_many(R: np.ndarray) -> np.ndarray:
         Rm = R[m]
         if case == 0:
             s = np.sqrt(1.0 + tr[m]) * 2
-            q[m] = np.stack([0.25 * s, (Rm[:, 2, 1] - Rm[:, 1, 2]) / s,
-                             (Rm[:, 0, 2] - Rm[:, 2, 0]) / s, (Rm[:, 1, 0] - Rm[:, 0, 1]) / s],
-                            axis=1)
+            q[m] = np.stack(
+                [
+                    0.25 * s,
+                    (Rm[:, 2, 1] - Rm[:, 1, 2]) / s,
+                    (Rm[:, 0, 2] - Rm[:, 2, 0]) / s,
+                    (Rm[:, 1, 0] - Rm[:, 0, 1]) / s,
+                ],
+                axis=1,
+            )
         elif case == 1:
             s = np.sqrt(1.0 + Rm[:, 0, 0] - Rm[:, 1, 1] - Rm[:, 2, 2]) * 2
-            q[m] = np.stack([(Rm[:, 2, 1] - Rm[:, 1, 2]) / s, 0.25 * s,
-                             (Rm[:, 0, 1] + Rm[:, 1, 0]) / s, (Rm[:, 0, 2] + Rm[:, 2, 0]) / s],
-                            axis=1)
+            q[m] = np.stack(
+                [
+                    (Rm[:, 2, 1] - Rm[:, 1, 2]) / s,
+                    0.25 * s,
+                    (Rm[:, 0, 1] + Rm[:, 1, 0]) / s,
+                    (Rm[:, 0, 2] + Rm[:, 2, 0]) / s,
+                ],
+                axis=1,
+            )
         elif case == 2:
             s = np.sqrt(1.0 + Rm[:, 1, 1] - Rm[:, 0, 0] - Rm[:, 2, 2]) * 2
-            q[m] = np.stack([(Rm[:, 0, 2] - Rm[:, 2, 0]) / s, (Rm[:, 0, 1] + Rm[:, 1, 0]) / s,
-                             0.25 * s, (Rm[:, 1, 2] + Rm[:, 2, 1]) / s], axis=1)
+            q[m] = np.stack(
+                [
+                    (Rm[:, 0, 2] - Rm[:, 2, 0]) / s,
+                    (Rm[:, 0, 1] + Rm[:, 1, 0]) / s,
+                    0.25 * s,
+                    (Rm[:, 1, 2] + Rm[:, 2, 1]) / s,
+                ],
+                axis=1,
+            )
         else:
             s = np.sqrt(1.0 + Rm[:, 2, 2] - Rm[:, 0, 0] - Rm[:, 1, 1]) * 2
-            q[m] = np.stack([(Rm[:, 1, 0] - Rm[:, 0, 1]) / s, (Rm[:, 0, 2] + Rm[:, 2, 0]) / s,
-                             (Rm[:, 1, 2] + Rm[:, 2, 1]) / s, 0.25 * s], axis=1)
+            q[m] = np.stack(
+                [
+                    (Rm[:, 1, 0] - Rm[:, 0, 1]) / s,
+                    (Rm[:, 0, 2] + Rm[:, 2, 0]) / s,
+                    (Rm[:, 1, 2] + Rm[:, 2, 1]) / s,
+                    0.25 * s,
+                ],
+                axis=1,
+            )
     q /= np.linalg.norm(q, axis=1, keepdims=True)
     return q

@@ -95,7 +95,11 @@ class LinkCodec:
                 buf = m.get_msgbuf()
                 if buf[0] == MAGIC_V2 and buf[2] & mavlink.MAVLINK_IFLAG_SIGNED:
                     self.signed_seen += 1
-                why = None if self.signing is None else self.signing.check(buf, m.get_srcSystem(), m.get_srcComponent())
+                why = (
+                    None
+                    if self.signing is None
+                    else self.signing.check(buf, m.get_srcSystem(), m.get_srcComponent())
+                )
                 if why is None:
                     out.messages.append(m)
                 else:

@@ -67,11 +67,14 @@ def parse_key(data: bytes, where: str) -> bytes:
             return bytes.fromhex(text.decode("ascii"))
         except (UnicodeDecodeError, ValueError):
             pass
-    raise SigningKeyError(where, f"a signing key must be 32 raw bytes or 64 hex digits (got {len(data)} bytes)")
+    raise SigningKeyError(
+        where, f"a signing key must be 32 raw bytes or 64 hex digits (got {len(data)} bytes)"
+    )
 
 
-def load_key(path: str | None = None, env_name: str | None = None,
-             environ: Mapping[str, str] | None = None) -> bytes | None:
+def load_key(
+    path: str | None = None, env_name: str | None = None, environ: Mapping[str, str] | None = None
+) -> bytes | None:
     """The key from ``path`` (a file), else from the environment variable ``env_name``, else
     from ``QUATMPC_SIGNING_KEY`` if set; None when none of them is given. Keys never come
     from the command line itself (``ps`` and shell histories show it to everyone)."""
@@ -85,7 +88,9 @@ def load_key(path: str | None = None, env_name: str | None = None,
         return parse_key(data, path)
     if env_name is not None:
         if not env.get(env_name):
-            raise SigningKeyError(f"${env_name}", "environment variable for the signing key is not set")
+            raise SigningKeyError(
+                f"${env_name}", "environment variable for the signing key is not set"
+            )
         return parse_key(env[env_name].encode(), f"${env_name}")
     if env.get(ENV_VAR):
         return parse_key(env[ENV_VAR].encode(), f"${ENV_VAR}")
@@ -119,7 +124,9 @@ class Signing:
         self.link_id = link_id
         self.clock = clock
         self.timestamp = 0  # the last one sent or accepted
-        self.streams: dict[tuple[int, int, int], int] = {}  # (sysid, compid, link_id) -> last timestamp
+        self.streams: dict[
+            tuple[int, int, int], int
+        ] = {}  # (sysid, compid, link_id) -> last timestamp
 
     def now(self) -> int:
         """Our current timestamp: the clock, but never below what was sent or accepted."""
@@ -127,7 +134,9 @@ class Signing:
 
     def stamp(self) -> int:
         """The timestamp for the next frame we send (strictly increasing)."""
-        self.timestamp = min(TIMESTAMP_MAX, max(timestamp_of_unix(self.clock()), self.timestamp + 1))
+        self.timestamp = min(
+            TIMESTAMP_MAX, max(timestamp_of_unix(self.clock()), self.timestamp + 1)
+        )
         return self.timestamp
 
     def setup(self, mav: mavlink.MAVLink) -> None:
@@ -142,8 +151,11 @@ class Signing:
 
     def check(self, frame: bytes, src_system: int, src_component: int) -> str | None:
         """None if the frame is authentic and new, else its REJECT_KINDS reason."""
-        signed_v2 = (len(frame) > SIGNATURE_BLOCK_LEN + 12 and frame[0] == mavlink.PROTOCOL_MARKER_V2
-                     and frame[2] & mavlink.MAVLINK_IFLAG_SIGNED)
+        signed_v2 = (
+            len(frame) > SIGNATURE_BLOCK_LEN + 12
+            and frame[0] == mavlink.PROTOCOL_MARKER_V2
+            and frame[2] & mavlink.MAVLINK_IFLAG_SIGNED
+        )
         if not signed_v2:
             return "unsigned"
         if signature(self.key, bytes(frame[:-6])) != bytes(frame[-6:]):

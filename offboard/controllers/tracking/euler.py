@@ -24,8 +24,12 @@ class EulerMPC(TrackingMPC):
         """The base linearization at hover for every stage: R = 1, w = 0, T = m g. At hover
         small Euler angles equal the rotation vector, so x'' = -g pitch, y'' = g roll."""
         n = len(fr.t)
-        hover = SimpleNamespace(t=fr.t, R=np.broadcast_to(np.eye(3), (n, 3, 3)),
-                                omega=np.zeros((n, 3)), thrust_N=np.full(n, self.vehicle.weight_N))
+        hover = SimpleNamespace(
+            t=fr.t,
+            R=np.broadcast_to(np.eye(3), (n, 3, 3)),
+            omega=np.zeros((n, 3)),
+            thrust_N=np.full(n, self.vehicle.weight_N),
+        )
         return super()._linearize(hover)
 
     def error_state(self, x: np.ndarray, fr, j: int) -> np.ndarray:

@@ -44,11 +44,14 @@ CHUNK = 400
 def _skew(v: np.ndarray) -> np.ndarray:
     """(n, 3) -> (n, 3, 3)."""
     z = np.zeros(len(v))
-    return np.stack([
-        np.stack([z, -v[:, 2], v[:, 1]], axis=1),
-        np.stack([v[:, 2], z, -v[:, 0]], axis=1),
-        np.stack([-v[:, 1], v[:, 0], z], axis=1),
-    ], axis=1)
+    return np.stack(
+        [
+            np.stack([z, -v[:, 2], v[:, 1]], axis=1),
+            np.stack([v[:, 2], z, -v[:, 0]], axis=1),
+            np.stack([-v[:, 1], v[:, 0], z], axis=1),
+        ],
+        axis=1,
+    )
 
 
 class TrackingMPC:
@@ -61,8 +64,13 @@ class TrackingMPC:
 
     kind = "tracking"
 
-    def __init__(self, vehicle: VehicleParams, cfg: TrackingConfig,
-                 control: Control | str = Control.MOTORS, faults: Injection | None = None):
+    def __init__(
+        self,
+        vehicle: VehicleParams,
+        cfg: TrackingConfig,
+        control: Control | str = Control.MOTORS,
+        faults: Injection | None = None,
+    ):
         self.control = Control.parse(control)
         self.cfg = cfg
         self.vehicle = p = vehicle
@@ -109,8 +117,11 @@ class TrackingMPC:
         if faults is not None and faults.active:
             self.qp = FailingSolver(self.qp, faults)
         self.observer = DisturbanceObserver(p, self.period_s, cfg.observer)
-        self._predictor = (MotorsPredictor(p, self.period_s) if motors
-                           else RatesPredictor(p, self.period_s, self.rl_ku, self.rl_kw))
+        self._predictor = (
+            MotorsPredictor(p, self.period_s)
+            if motors
+            else RatesPredictor(p, self.period_s, self.rl_ku, self.rl_kw)
+        )
         self._refs = ReferenceCache()
         self.set_state_delay(self.state_delay_s)
         self.reset()
@@ -125,8 +136,9 @@ class TrackingMPC:
         ``rate_ff_per_s`` are the autopilot's gains in angular acceleration units (default:
         simbridge's defaults; ``rate_ff_per_s: drag`` = k_r / I, simbridge's default FF).
         ``rate_loop_time_constant_s`` instead models a plain first-order loop."""
-        drag = (np.asarray(self.vehicle.drag_rotational_N_m_s)
-                / np.asarray(self.vehicle.inertia_kg_m2))
+        drag = np.asarray(self.vehicle.drag_rotational_N_m_s) / np.asarray(
+            self.vehicle.inertia_kg_m2
+        )
         if rl.rate_loop_time_constant_s is not None:
             self.rl_ku = self.rl_kw = np.full(3, 1.0 / rl.rate_loop_time_constant_s)
             return
@@ -170,14 +182,25 @@ class TrackingMPC:
         self._cmds = deque(maxlen=self.delay_steps + 1)
 
     def describe(self) -> dict:
-        return {"name": self.name, "type": self.kind, "control": self.control.value,
-                "period_s": self.period_s, "horizon": self.N,
-                "limits": {"rate_limit_rad_s": self.rate_lim, "thrust_min": self.thr_min,
-                           "max_thrust_N": self.T_max}}
+        return {
+            "name": self.name,
+            "type": self.kind,
+            "control": self.control.value,
+            "period_s": self.period_s,
+            "horizon": self.N,
+            "limits": {
+                "rate_limit_rad_s": self.rate_lim,
+                "thrust_min": self.thr_min,
+                "max_thrust_N": self.T_max,
+            },
+        }
 
     def estimates(self) -> dict:
-        return {"force_ned_N": self.d_force.tolist(), "torque_frd_Nm": self.d_torque.tolist(),
-                "thrust_gain": self.thrust_gain}
+        return {
+            "force_ned_N": self.d_force.tolist(),
+            "torque_frd_Nm": self.d_torque.tolist(),
+            "thrust_gain": self.thrust_gain,
+        }
 
     @property
     def d_force(self) -> np.ndarray:
@@ -200,8 +223,9 @@ class TrackingMPC:
         if self.control == Control.MOTORS:
             ff_w2 = np.einsum("ij,nj->ni", self.G_inv, np.column_stack([fr.thrust_N, fr.torque_Nm]))
         else:  # thrust fraction and rate setpoints that make the modelled rate loop follow w_ref
-            ff_w2 = np.column_stack([fr.thrust_N / self.T_max,
-                                     (fr.alpha + self.rl_kw * fr.omega) / self.rl_ku])
+            ff_w2 = np.column_stack(
+                [fr.thrust_N / self.T_max, (fr.alpha + self.rl_kw * fr.omega) / self.rl_ku]
+            )
         Ad, Bd = self._linearize(fr)
         chunk = Chunk(i0, n, fr, ff_w2, Ad, Bd)
         self._refs.store(ref, chunk)
@@ -213,8 +237,9 @@ class TrackingMPC:
         A[:, 0:3, 3:6] = np.eye(3)
         A[:, 3:6, 3:6] = -np.diag(self.kt / self.m)
         e3x = _skew(np.tile([0.0, 0.0, 1.0], (n, 1)))
-        A[:, 3:6, 6:9] = ((fr.thrust_N / self.m)[:, None, None]
-                          * np.einsum("nij,njk->nik", fr.R, e3x))
+        A[:, 3:6, 6:9] = (fr.thrust_N / self.m)[:, None, None] * np.einsum(
+            "nij,njk->nik", fr.R, e3x
+        )
         A[:, 6:9, 6:9] = -_skew(fr.omega)
         A[:, 6:9, 9:12] = np.eye(3)
         if self.control == Control.MOTORS:
@@ -238,8 +263,9 @@ class TrackingMPC:
     def error_state(self, x: np.ndarray, fr, j: int) -> np.ndarray:
         """dp, dv, d_theta = 2 vec(q_ref^-1 (x) q) (multiplicative, body frame), dw."""
         dq = quat.canonical(quat.multiply(quat.conj(fr.q[j]), x[6:10]))
-        return np.concatenate([x[0:3] - fr.pos[j], x[3:6] - fr.vel[j], 2.0 * dq[1:4],
-                               x[10:13] - fr.omega[j]])
+        return np.concatenate(
+            [x[0:3] - fr.pos[j], x[3:6] - fr.vel[j], 2.0 * dq[1:4], x[10:13] - fr.omega[j]]
+        )
 
     # -- observer and latency --------------------------------------------------------
     def _observe(self, x: np.ndarray) -> None:
@@ -280,8 +306,7 @@ class TrackingMPC:
         j = i - c.i0
         N = self.N
         self._observe(x)
-        if (self.delay_steps and len(self._cmds) == self._cmds.maxlen
-                and np.all(np.isfinite(x))):
+        if self.delay_steps and len(self._cmds) == self._cmds.maxlen and np.all(np.isfinite(x)):
             x = self._predict(x, list(self._cmds)[1:])
         dx0 = self.error_state(x, fr, j)
         status = "ok"
@@ -292,18 +317,27 @@ class TrackingMPC:
         cdist = np.zeros((N, NX))
         cdist[:, 3:6] = dt * self.d_force / self.m
         cdist[:, 9:12] = dt * self.d_torque / self.I
-        ff = ff_w2[j:j + N]
+        ff = ff_w2[j : j + N]
         if self.thrust_gain != 1.0:
             # the thrust that makes the reference force with the estimated gain
-            dT = fr.thrust_N[j:j + N] * (1.0 / self.thrust_gain - 1.0)
-            ff = ff + (np.outer(dT, self.G_inv[:, 0]) if self.control == Control.MOTORS
-                       else np.outer(dT / self.T_max, [1.0, 0.0, 0.0, 0.0]))
+            dT = fr.thrust_N[j : j + N] * (1.0 / self.thrust_gain - 1.0)
+            ff = ff + (
+                np.outer(dT, self.G_inv[:, 0])
+                if self.control == Control.MOTORS
+                else np.outer(dT / self.T_max, [1.0, 0.0, 0.0, 0.0])
+            )
         lb = ((self.u_lo - ff) / self.u_scale).ravel()
         ub = ((self.u_hi - ff) / self.u_scale).ravel()
         if self.keep_qp:  # for tools/bench_mpc.py: the same QP handed to another modelling tool
-            self.last_qp = dict(Ad=Ad[j:j + N], Bd=Bd[j:j + N], dx0=dx0, c=cdist,
-                                lb=lb.reshape(N, NU).copy(), ub=ub.reshape(N, NU).copy())
-        res = self.qp.solve(Ad[j:j + N], Bd[j:j + N], dx0, cdist, lb, ub)
+            self.last_qp = dict(
+                Ad=Ad[j : j + N],
+                Bd=Bd[j : j + N],
+                dx0=dx0,
+                c=cdist,
+                lb=lb.reshape(N, NU).copy(),
+                ub=ub.reshape(N, NU).copy(),
+            )
+        res = self.qp.solve(Ad[j : j + N], Bd[j : j + N], dx0, cdist, lb, ub)
         self.last_solution = res.x
         self.last_inputs = res.inputs
         if not res.ok:
@@ -317,11 +351,21 @@ class TrackingMPC:
 
     def _command(self, uc: np.ndarray, saturated: bool, status: str, t0: float) -> Command:
         if self.control == Control.MOTORS:
-            return Command(omega_cmd_rad_s=np.sqrt(uc), u=self.G @ uc, saturated=saturated,
-                           status=status, solve_time_s=time.perf_counter() - t0)
-        return Command(thrust_norm=float(uc[0]), rates_frd_rad_s=uc[1:4].copy(),
-                       u=np.array([uc[0] * self.T_max, *uc[1:4]]), saturated=saturated,
-                       status=status, solve_time_s=time.perf_counter() - t0)
+            return Command(
+                omega_cmd_rad_s=np.sqrt(uc),
+                u=self.G @ uc,
+                saturated=saturated,
+                status=status,
+                solve_time_s=time.perf_counter() - t0,
+            )
+        return Command(
+            thrust_norm=float(uc[0]),
+            rates_frd_rad_s=uc[1:4].copy(),
+            u=np.array([uc[0] * self.T_max, *uc[1:4]]),
+            saturated=saturated,
+            status=status,
+            solve_time_s=time.perf_counter() - t0,
+        )
 
     def _fallback(self, t0: float, why: str, ff: np.ndarray) -> Command:
         """Explicit fallback: the reference's feedforward (open loop for one period)."""

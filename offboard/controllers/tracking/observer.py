@@ -67,8 +67,9 @@ class DisturbanceObserver:
         ``al_model`` (without disturbance)."""
         dt = self.dt
         qw, qx, qy, qz = x0[6:10]
-        b3 = np.array([2 * (qx * qz + qw * qy), 2 * (qy * qz - qw * qx),
-                       1 - 2 * (qx * qx + qy * qy)])
+        b3 = np.array(
+            [2 * (qx * qz + qw * qy), 2 * (qy * qz - qw * qx), 1 - 2 * (qx * qx + qy * qy)]
+        )
         v_mid = 0.5 * (x0[3:6] + x[3:6])
         a_model = -(T / self.m) * b3 - self.kt * v_mid / self.m
         a_model[2] += self.g

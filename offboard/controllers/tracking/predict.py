@@ -33,8 +33,14 @@ class MotorsPredictor:
         self.w2min = vehicle.omega_min_rad_s**2
         self.w2max = vehicle.omega_max_rad_s**2
 
-    def predict(self, x13: np.ndarray, cmds: list, d_force: np.ndarray, d_torque: np.ndarray,
-                thrust_gain: float) -> np.ndarray:
+    def predict(
+        self,
+        x13: np.ndarray,
+        cmds: list,
+        d_force: np.ndarray,
+        d_torque: np.ndarray,
+        thrust_gain: float,
+    ) -> np.ndarray:
         x = x13
         beta = thrust_gain - 1.0
         g0 = self.g0
@@ -61,8 +67,15 @@ class RatesPredictor:
         self.I = np.asarray(vehicle.inertia_kg_m2)
         self.kt = np.asarray(vehicle.drag_translational_N_s_m)
 
-    def predict(self, x13: np.ndarray, cmds: list, d_force: np.ndarray, d_torque: np.ndarray,
-                thrust_gain: float, T_max: float) -> np.ndarray:
+    def predict(
+        self,
+        x13: np.ndarray,
+        cmds: list,
+        d_force: np.ndarray,
+        d_torque: np.ndarray,
+        thrust_gain: float,
+        T_max: float,
+    ) -> np.ndarray:
         p, v, q, w = x13[0:3].copy(), x13[3:6].copy(), x13[6:10].copy(), x13[10:13].copy()
         h, decay, g = self.h, self.decay, self.g
         for u in cmds:

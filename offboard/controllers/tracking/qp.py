@@ -25,8 +25,11 @@ import scipy.sparse as sp
 NX, NU = 12, 4
 
 # what the MPC accepts: an inexact or iteration-capped solution is still a usable plan
-_USABLE = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE,
-           osqp.SolverStatus.OSQP_MAX_ITER_REACHED)
+_USABLE = (
+    osqp.SolverStatus.OSQP_SOLVED,
+    osqp.SolverStatus.OSQP_SOLVED_INACCURATE,
+    osqp.SolverStatus.OSQP_MAX_ITER_REACHED,
+)
 
 
 @dataclass(frozen=True)
@@ -38,7 +41,7 @@ class QPResult:
 
     @property
     def inputs(self) -> np.ndarray:
-        return self.x[self.n_states:]
+        return self.x[self.n_states :]
 
     def failed(self, status: str) -> QPResult:
         """The same numbers reported as a failure (see offboard.controllers.faults)."""
@@ -70,15 +73,34 @@ class CondensedQP:
         self._Gam = np.zeros((N, NX, nU))
         self._xf = np.empty((N, NX))
         self._solver = osqp.OSQP()
-        self._solver.setup(P=P, q=np.zeros(nU), A=sp.identity(nU, format="csc"), l=-np.ones(nU),
-                           u=np.ones(nU), eps_abs=1e-3, eps_rel=1e-3, scaling=0, max_iter=200,
-                           warm_starting=True, polishing=False, verbose=False, check_termination=5)
+        self._solver.setup(
+            P=P,
+            q=np.zeros(nU),
+            A=sp.identity(nU, format="csc"),
+            l=-np.ones(nU),
+            u=np.ones(nU),
+            eps_abs=1e-3,
+            eps_rel=1e-3,
+            scaling=0,
+            max_iter=200,
+            warm_starting=True,
+            polishing=False,
+            verbose=False,
+            check_termination=5,
+        )
 
     def reset(self) -> None:
         """Nothing to forget: the warm start carries over, as it always did."""
 
-    def solve(self, Ad: np.ndarray, Bd: np.ndarray, dx0: np.ndarray, cdist: np.ndarray,
-              lb: np.ndarray, ub: np.ndarray) -> QPResult:
+    def solve(
+        self,
+        Ad: np.ndarray,
+        Bd: np.ndarray,
+        dx0: np.ndarray,
+        cdist: np.ndarray,
+        lb: np.ndarray,
+        ub: np.ndarray,
+    ) -> QPResult:
         """``Ad`` (N, 12, 12), ``Bd`` (N, 12, 4), ``cdist`` (N, 12) of the stages from now."""
         N = self.N
         G = self._Gam
@@ -91,7 +113,7 @@ class CondensedQP:
             xf[k] = x
             if k:
                 mm(Ad[k], G[k - 1], out=G[k])  # columns of later inputs are still zero
-            G[k, :, NU * k: NU * (k + 1)] = Bd[k]
+            G[k, :, NU * k : NU * (k + 1)] = Bd[k]
         Gs = G.reshape(N * NX, -1)
         QG = self._Qbar[:, None] * Gs
         H = Gs.T @ QG
@@ -139,16 +161,35 @@ class SparseQP:
         hi = np.zeros(nxv + nuv)
         lo[nxv:], hi[nxv:] = -1.0, 1.0
         self._solver = osqp.OSQP()
-        self._solver.setup(P=P, q=np.zeros(self.nv), A=M, l=lo, u=hi, eps_abs=1e-3, eps_rel=1e-3,
-                           scaling=0, max_iter=200, warm_starting=True, polishing=False,
-                           verbose=False, check_termination=10)
+        self._solver.setup(
+            P=P,
+            q=np.zeros(self.nv),
+            A=M,
+            l=lo,
+            u=hi,
+            eps_abs=1e-3,
+            eps_rel=1e-3,
+            scaling=0,
+            max_iter=200,
+            warm_starting=True,
+            polishing=False,
+            verbose=False,
+            check_termination=10,
+        )
         self._l, self._u = lo, hi
 
     def reset(self) -> None:
         """Nothing to forget: the warm start carries over, as it always did."""
 
-    def solve(self, Ad: np.ndarray, Bd: np.ndarray, dx0: np.ndarray, cdist: np.ndarray,
-              lb: np.ndarray, ub: np.ndarray) -> QPResult:
+    def solve(
+        self,
+        Ad: np.ndarray,
+        Bd: np.ndarray,
+        dx0: np.ndarray,
+        cdist: np.ndarray,
+        lb: np.ndarray,
+        ub: np.ndarray,
+    ) -> QPResult:
         N = self.N
         vals = np.concatenate([-Ad[1:N].ravel(), -Bd[0:N].ravel()])
         self._Adata[~self._const_mask] = vals[self._perm]
@@ -162,7 +203,8 @@ class SparseQP:
         return _result(self._solver.solve(raise_error=False), nxv)
 
 
-def make_qp(form: str, q_diag: np.ndarray, r_diag: np.ndarray, terminal: float,
-            N: int) -> CondensedQP | SparseQP:
+def make_qp(
+    form: str, q_diag: np.ndarray, r_diag: np.ndarray, terminal: float, N: int
+) -> CondensedQP | SparseQP:
     """``form``: ``condensed`` or ``sparse`` (the config's ``qp_form``)."""
     return (SparseQP if form == "sparse" else CondensedQP)(q_diag, r_diag, terminal, N)
