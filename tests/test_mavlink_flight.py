@@ -23,6 +23,7 @@ from simbridge.disturbances import make_disturbance
 from simbridge.model.vehicle import load_vehicle
 from simbridge.spawn import spawn
 from simbridge_helpers import free_port
+from tools import golden
 
 ROOT = Path(__file__).resolve().parent.parent
 WALL_FIELDS = ("wall_time_s", "realtime_factor", "solve_time_ms", "log_csv", "log_tlog")
@@ -78,11 +79,12 @@ def inproc_report(mission, controller, control, disturbance="none", seed=0):
         ("lissajous", "tracking", "rates"),
     ],
 )
-def test_flies_over_mavlink_as_well_as_in_process(tmp_path, mission, controller, control):
-    r, p = mav_report(
-        tmp_path, "--mission", mission, "--controller", controller, "--control", control
-    )
-    assert p.returncode == 0, p.stderr
+def test_flies_over_mavlink_as_well_as_in_process(mission, controller, control):
+    # the MAVLink flight is the golden report: tests/test_golden.py flies it over UDP against
+    # an embedded lockstep simbridge in this same run and requires it bit-identical, so it is
+    # not flown a second time here
+    r = golden.load((mission, controller, control))
+    assert r["exit_code"] == 0
     assert r["completed"] and r["transport"] == "mavlink" and r["control"] == control
     assert r["vehicle_landed_disarmed"] is True
     assert (
