@@ -119,35 +119,13 @@ def _run(cfg: RunConfig, out: Console, err: Console) -> int:
             )
         return _run_mavlink(cfg, out, err, mission, vehicle, controller, dist_name, base, log_dir)
     dash, hook = _dashboard_hook(cfg, mission, controller, vehicle)
-    show_progress = not cfg.quiet and err.is_terminal and dash is None
     keep_records = bool(cfg.log_dir or cfg.plot_dir)
-    if show_progress:
-        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
-        with Progress(
-            TextColumn(f"{mission.name} · {controller.name}"),
-            BarColumn(),
-            TextColumn("{task.percentage:>5.1f} %"),
-            TimeElapsedColumn(),
-            console=err,
-            transient=True,
-        ) as bar:
-            task = bar.add_task("fly", total=1.0)
-            flight = fly_inprocess(
-                mission,
-                controller,
-                plant,
-                disturbance,
-                seed=cfg.seed,
-                dt_s=cfg.dt_ms / 1e3,
-                disturbance_name=dist_name,
-                progress=lambda f: bar.update(task, completed=f),
-                latency_s=cfg.latency_ms / 1e3,
-                keep_records=keep_records,
-                on_step=hook,
-            )
-    else:
-        flight = fly_inprocess(
+    flight = _with_progress(
+        cfg,
+        err,
+        mission,
+        controller,
+        lambda progress: fly_inprocess(
             mission,
             controller,
             plant,
@@ -155,10 +133,13 @@ def _run(cfg: RunConfig, out: Console, err: Console) -> int:
             seed=cfg.seed,
             dt_s=cfg.dt_ms / 1e3,
             disturbance_name=dist_name,
+            progress=progress,
             latency_s=cfg.latency_ms / 1e3,
             keep_records=keep_records,
             on_step=hook,
-        )
+        ),
+        quiet=dash is not None,  # the dashboard shows the progress itself
+    )
     if dash is not None:
         dash.close()
     report = flight.report

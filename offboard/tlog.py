@@ -239,22 +239,8 @@ def read_tlog(
         cols[name] = X[:, i]
 
     curve = thrust_curve(vehicle, params) if vehicle is not None else None
-    for name in (
-        "u1",
-        "u2",
-        "u3",
-        "u4",
-        "motor1_rad_s",
-        "motor2_rad_s",
-        "motor3_rad_s",
-        "motor4_rad_s",
-        "thrust_norm",
-        "rate_sp_p",
-        "rate_sp_q",
-        "rate_sp_r",
-        "solve_ms",
-        "saturated",
-    ):
+    # the command columns (u1 .. saturated) are unknown until filled from the link below
+    for name in COLUMNS[COLUMNS.index("u1") : COLUMNS.index("status")]:
         cols[name] = nan.copy()
     if control == "motors":
         if curve is not None:
