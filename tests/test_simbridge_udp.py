@@ -78,8 +78,18 @@ def test_links_heartbeat_commands_acks_and_partner_learning(start):
     assert (
         gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.3) is None
     )  # exactly one, on its link
-    api.mav.command_long_send(1, 1, 31000, 0, 0, 0, 0, 0, 0, 0, 0)
-    assert _ack(api, 31000).result == M.MAV_RESULT_UNSUPPORTED
+    # an unknown command: UNSUPPORTED. The API link streams ~1500 messages/s at x5, which fill
+    # this socket's receive buffer in ~0.1 s while the test does not read it (a busy CI
+    # machine); a datagram arriving at a full buffer is dropped by the kernel, the ACK too. So
+    # read the backlog first and, as a ground station does, send again if no ACK came.
+    a = None
+    for _ in range(3):
+        drain(api)
+        api.mav.command_long_send(1, 1, 31000, 0, 0, 0, 0, 0, 0, 0, 0)
+        a = _ack(api, 31000, timeout=1.5)
+        if a is not None:
+            break
+    assert a is not None and a.result == M.MAV_RESULT_UNSUPPORTED
     hb = recv(gcs, "HEARTBEAT", cond=lambda m: m.base_mode & 128)
     assert hb.system_status == M.MAV_STATE_ACTIVE
 
