@@ -5,6 +5,8 @@ clock), which must give the UDP lockstep flight's report to the bit and to the t
 from __future__ import annotations
 
 import json
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
 
 import pytest
 from memjoin import report
@@ -34,6 +36,11 @@ def hover1(tmp_path):
         "trajectory:\n  type: steps\n  start_ned_m: [0.0, 0.0, -0.5]\n  steps: []\n"
     )
     return load_mission(str(p))
+
+
+@pytest.fixture
+def hover1_path(hover1, tmp_path):
+    return str(tmp_path / "hover1.yaml")
 
 
 def _same(r: dict, counts: bool = True) -> str:
@@ -94,12 +101,22 @@ def test_a_whole_flight_walks_the_table(hover1):
     ]
 
 
-def test_100_in_memory_runs_of_one_seed_are_identical_to_the_tick(hover1):
+def _batch(mission_path: str, n: int) -> list[str]:
+    """``n`` in-memory flights of one seed (in a worker process of its own)."""
+    mission = load_mission(mission_path)
+    return [_same(report(mission, "paper", "motors")) for _ in range(n)]
+
+
+def test_100_in_memory_runs_of_one_seed_are_identical_to_the_tick(hover1, hover1_path):
     first = report(hover1, "paper", "motors")
     assert first["completed"] and first["exit_code"] == 0 and first["link"]["ticks"] > 300
     ref = _same(first)
-    same = sum(_same(report(hover1, "paper", "motors")) == ref for _ in range(99))
-    assert same + 1 == 100
+    # 99 more, in two processes (the machine has two cores): each process is a fresh
+    # interpreter state for the client and the vehicle, which makes the claim stronger
+    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as ex:
+        runs = [r for batch in ex.map(_batch, [hover1_path] * 2, [50, 49]) for r in batch]
+    assert len(runs) == 99
+    assert sum(r == ref for r in runs) + 1 == 100
 
 
 def test_keepalives_at_the_frozen_time_never_move_the_flight(hover1):

@@ -95,3 +95,13 @@ def test_bad_mission_names_the_key(data, key):
     assert e.value.key == key
     assert str(e.value).startswith(f"bad.yaml: {key}: ")
     assert "\n" not in str(e.value)
+
+
+def test_config_error_survives_a_process_boundary():
+    """Campaign workers and test worker processes raise it to their parent (pickled)."""
+    import pickle
+
+    from simbridge.model.config import ConfigError
+
+    e = pickle.loads(pickle.dumps(ConfigError("m.yaml", "trajectory.type", "must be one of x")))
+    assert str(e) == "m.yaml: trajectory.type: must be one of x" and e.key == "trajectory.type"

@@ -24,6 +24,9 @@ class ConfigError(ValueError):
         where = f"{source}: {key}: " if key else f"{source}: "
         super().__init__(where + message)
 
+    def __reduce__(self):  # picklable (worker processes of a campaign raise it to the parent)
+        return type(self), (self.source, self.key, self.message)
+
 
 CONFIGS_ENV = "QUATMPC_CONFIGS"
 
