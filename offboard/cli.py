@@ -311,6 +311,7 @@ def _run_mavlink(
                 on_step=hook,
                 csv_path=(log_dir / f"{base}.csv") if log_dir else None,
                 signing_key=key,
+                exit_via=cfg.exit_via,
             ).run(),
             quiet=dash is not None,
         )

@@ -3,8 +3,8 @@
 
 ``MavlinkFlight.run()`` feeds the socket's datagrams and the wall clock to the sequence and
 sends what it gives back; the flight logic, its phases, retries and timing rules live in
-``offboard.flight``. Ctrl-C while waiting on the socket is handed to the sequence (Hold,
-Land, exit 130 in flight). ``--log`` writes a ``.tlog`` of every frame sent and received,
+``offboard.flight``. Ctrl-C while waiting on the socket is handed to the sequence (in
+flight: the MPC hovers, NAV_LAND (or Hold, then Land: ``exit_via``), exit 130). ``--log`` writes a ``.tlog`` of every frame sent and received,
 in the sequence's order, and a CSV of the control steps.
 
 MAVLink 2 signing (``signing_key``): see ``offboard.link``. The embedded simbridge gets the
@@ -214,6 +214,7 @@ class MavlinkFlight:
         compensate_delay: bool = True,
         signing_key: bytes | None = None,
         tick_retry: Retry | None = None,
+        exit_via: str = "land",
     ):
         self.tr, self.csv_path = transport, csv_path
         self.seq = FlightSequence(
@@ -234,6 +235,7 @@ class MavlinkFlight:
             signing_key=signing_key,
             tick_retry=tick_retry,
             journal=tlog.write if tlog else None,
+            exit_via=exit_via,
         )
 
     @property

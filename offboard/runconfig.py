@@ -117,6 +117,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--signing-key", metavar="KEY", default=None, help=argparse.SUPPRESS)
     ap.add_argument(
+        "--exit",
+        choices=("land", "hold"),
+        default="land",
+        help="how a MAVLink flight ends (also on Ctrl-C and on errors after take-off): land = "
+        "the MPC holds the end point while NAV_LAND is sent, until the vehicle is in AUTO_LAND "
+        "(needs only a local position); hold = Hold first (needs a global position on PX4), "
+        "then Land",
+    )
+    ap.add_argument(
         "--dt-ms", type=float, default=1.0, help="physics step in ms (RK4, default 1 = 1 kHz)"
     )
     ap.add_argument(
@@ -172,6 +181,7 @@ class RunConfig:
     signing_key_env: str | None
     signing_key_on_command_line: bool  # refused: see _run
     dt_ms: float
+    exit_via: str  # "land" | "hold": the MAVLink flight's exit
     log_dir: Path | None
     plot_dir: Path | None
     dashboard: bool
@@ -200,6 +210,7 @@ class RunConfig:
             signing_key_env=args.signing_key_env,
             signing_key_on_command_line=args.signing_key is not None,
             dt_ms=args.dt_ms,
+            exit_via=args.exit,
             log_dir=Path(args.log) if args.log else None,
             plot_dir=Path(args.plot) if args.plot else None,
             dashboard=args.dashboard,

@@ -51,11 +51,15 @@ def _same(r: dict, counts: bool = True) -> str:
 def test_the_phase_table_is_strict_and_every_phase_names_its_setpoint():
     assert set(STREAMED) == set(Phase)
     assert STREAMED[Phase.FLY] is Setpoint.CONTROLLER
-    assert {STREAMED[p] for p in Phase if p is not Phase.FLY} == {
-        Setpoint.NONE,
-        Setpoint.ZERO_THRUST,
-    }
-    assert next_phase(Phase.STREAM, Event.STREAMING) is Phase.ARM
+    # zero thrust only before take-off; after it the MPC's hold, then hover thrust (issue 11)
+    zero = {p for p in Phase if STREAMED[p] is Setpoint.ZERO_THRUST}
+    assert zero == {Phase.STREAM, Phase.UNLAND, Phase.OFFBOARD, Phase.ARM}
+    assert STREAMED[Phase.HOLD] is STREAMED[Phase.LAND] is Setpoint.HOLD_POSITION
+    assert STREAMED[Phase.DISARM] is Setpoint.HOVER_THRUST
+    assert next_phase(Phase.STREAM, Event.STREAMING) is Phase.OFFBOARD
+    assert next_phase(Phase.OFFBOARD, Event.IN_OFFBOARD_DISARMED) is Phase.ARM
+    assert next_phase(Phase.OFFBOARD, Event.OFFBOARD_REFUSED) is Phase.ARM
+    assert next_phase(Phase.FLY, Event.FLIGHT_OVER) is Phase.LAND
     with pytest.raises(IllegalTransition, match=r"event 'armed' is not allowed in phase 'connect'"):
         next_phase(Phase.CONNECT, Event.ARMED)
     # every phase but the two ends is left somewhere, and every phase can fail
@@ -79,15 +83,17 @@ def test_a_whole_flight_walks_the_table(hover1):
     seq._go = lambda e: (go(e), seen.append(seq.phase))
     flight, code = join(seq, vehicle_endpoint(v, seed=0, disturbance="none"))
     assert code == 0 and flight.report["completed"] and flight.report["vehicle_landed_disarmed"]
+    link = flight.report["link"]
+    assert link["unsafe_setpoints"] == 0
+    assert (link["arm_order"], link["exit"]) == ("offboard, arm", "land")
     assert seen == [
         Phase.PARAMS,
         Phase.STREAMS,
         Phase.SYNC,
         Phase.STREAM,
-        Phase.ARM,
         Phase.OFFBOARD,
+        Phase.ARM,
         Phase.FLY,
-        Phase.HOLD,
         Phase.LAND,
         Phase.DISARM,
         Phase.DONE,

@@ -7,6 +7,19 @@ Every wait is a generator that yields the wall-clock deadline of what it waits f
 re-checks its condition each time it is resumed (input came, or that time passed): the
 script that uses them (``offboard.flight.sequence``) reads as the sequential flight it is,
 and the adapter around it decides where datagrams and time come from.
+
+Waiting for an answer (a COMMAND_ACK, the HEARTBEAT that shows a new mode) is ticking: the
+command goes out, then the phase's setpoint, and the answer is looked for after each tick,
+with its timeout in vehicle time. Nothing waits on the wall clock for an answer in lockstep,
+so the flight is the same whether the vehicle answers at receipt (simbridge's immediate
+commander) or in a later commander cycle with the mode shown at the next 1 Hz HEARTBEAT (PX4:
+``Commander::run`` handles vehicle_command in its loop; ``HEARTBEAT.hpp`` streams at 1 Hz).
+
+The setpoint of a waiting phase is never zero thrust in the air (``phases`` module doc):
+``unsafe_setpoints`` counts those that were (it stays 0; the report's
+``link.unsafe_setpoints``). The client sends its own HEARTBEAT at 1 Hz (vehicle time once the
+stream runs), as a MAVSDK/MAVROS companion does: PX4 counts a GCS link lost without one
+(``NAV_DLL_ACT``) and may refuse to arm.
 """
 
 from __future__ import annotations
@@ -20,6 +33,7 @@ from offboard.controllers.base import Command, Controller
 from offboard.flight.delay import DelayEstimator
 from offboard.flight.linkreport import LinkFigures
 from offboard.flight.phases import (
+    CLIENT_HEARTBEAT_S,
     COMMAND_RETRY,
     LOCKSTEP_SETTLE_S,
     PARAM_RETRY,
@@ -31,6 +45,7 @@ from offboard.flight.phases import (
 )
 from offboard.flight.state import client_state, max_thrust_N, thrust_curve
 from offboard.link import ClientLink
+from offboard.missions import Reference
 from simbridge.model.thrust_curve import ThrustCurve
 from simbridge.model.vehicle import VehicleParams
 from simbridge.protocol.signing import REJECT_KINDS, Signing
@@ -96,7 +111,11 @@ class Exchange:
         self.intervals: dict[int, int] = {}  # MESSAGE_INTERVAL answers: msg id -> us
         self.phase = Phase.CONNECT
         self.cmd: Command | None = None  # the controller's last command (streamed in FLY)
+        self.hold_ref: Reference | None = None  # the exit point's hold (HOLD_POSITION)
+        self._hold_k = 0  # ticks of HOLD_POSITION (the controller runs every period)
+        self.took_off = False  # FLY began: from now on zero thrust is unsafe unless ON_GROUND
         self.now = 0.0
+        self._hb_t: float | None = None  # time of the client's last HEARTBEAT
         self._n_ticks = 0
         self._in_loop = False  # True while the MPC flies the vehicle (OFFBOARD): loop figures
         self._out: list[bytes] = []
@@ -140,7 +159,8 @@ class Exchange:
             yield end
 
     def _settle(self, cond: Callable[[], bool]) -> Wait:
-        """Lockstep: wait (wall clock) for an answer the vehicle sends without advancing time."""
+        """Lockstep SYNC only: wait (wall clock) for the state the frozen vehicle sends at
+        once (REQUEST_MESSAGE) before the first setpoint; never for a command's answer."""
         try:
             yield from self._wait(cond, LOCKSTEP_SETTLE_S, "an answer")
         except FlightError:
@@ -176,17 +196,88 @@ class Exchange:
         u = [self.curve.command((w / wmax) ** 2) for w in cmd.omega_cmd_rad_s]
         return self.link.motors_setpoint(t_ms * 1000, u)
 
-    def _streamed(self) -> Command | None:
-        """The command this phase streams (``phases.STREAMED``); None is thrust 0."""
+    # -- the client's own HEARTBEAT ------------------------------------------------------
+    def _heartbeat(self) -> bytes:
+        """MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID (what MAVSDK sends as a companion
+        computer, ``mavsdk_impl.cpp`` ``send_heartbeat``)."""
+        return self.link.pack(
+            M.MAVLink_heartbeat_message(
+                M.MAV_TYPE_ONBOARD_CONTROLLER,
+                M.MAV_AUTOPILOT_INVALID,
+                0,
+                0,
+                M.MAV_STATE_ACTIVE,
+                3,
+            )
+        )
+
+    def _heartbeat_due(self, t_s: float) -> None:
+        """Send the client's HEARTBEAT if ``CLIENT_HEARTBEAT_S`` passed since the last one
+        (``t_s``: vehicle time while the stream runs, else the wall clock)."""
+        if self._hb_t is None or t_s - self._hb_t >= CLIENT_HEARTBEAT_S - 1e-9:
+            self._hb_t = t_s
+            self._send(self._heartbeat())
+
+    # -- what a phase streams ----------------------------------------------------------
+    def hover_thrust(self) -> float:
+        """Normalized hover thrust: MPC_THR_HOVER read from the vehicle, else the model's."""
+        h = self.link.params.get("MPC_THR_HOVER")
+        if h is not None and 0.05 < h < 0.95:
+            return float(h)
+        return float(self.vehicle.hover_thrust_normalized)
+
+    def _on_ground(self) -> bool:
+        return self.link.vehicle.landed_state == M.MAV_LANDED_STATE_ON_GROUND
+
+    def _hover_setpoint(self, t_s: float) -> bytes:
+        """Level hover thrust: rates 0 at MPC_THR_HOVER, or every motor at hover thrust."""
+        h = self.hover_thrust()
+        if self.ctrl.control == "rates":
+            return self.link.rates_setpoint(int(round(t_s * 1e3)), h, (0.0, 0.0, 0.0))
+        u = [self.curve.command(h)] * self.vehicle.n_rotors
+        return self.link.motors_setpoint(int(round(t_s * 1e3)) * 1000, u)
+
+    def _hold_command(self, t_s: float) -> Command:
+        """The controller's command for the exit point's hold, re-solved every period."""
+        every = max(1, int(round(self.ctrl.period_s / self.q)))
+        if self._hold_k % every == 0 or self.cmd is None:
+            _, x = self._state()
+            self.cmd = self.ctrl.update(t_s, x, self.hold_ref)
+        self._hold_k += 1
+        return self.cmd
+
+    def _phase_setpoint(self, t_s: float) -> bytes:
+        """The setpoint this phase streams (``phases.STREAMED``), made safe: zero thrust only
+        disarmed or on the ground; counted in ``unsafe_setpoints`` if it ever is not."""
         what = STREAMED[self.phase]
         if what is Setpoint.NONE:
             raise RuntimeError(f"flight sequence: phase {self.phase.value!r} streams no setpoint")
-        return self.cmd if what is Setpoint.CONTROLLER else None
+        if what is Setpoint.CONTROLLER:
+            return self._setpoint(self.cmd, t_s)
+        if what is Setpoint.HOLD_POSITION and self.hold_ref is not None:
+            return self._setpoint(self._hold_command(t_s), t_s)
+        v = self.link.vehicle
+        if what is Setpoint.ZERO_THRUST and (not v.armed or self._on_ground()):
+            return self._zero(t_s)
+        if what is Setpoint.ZERO_THRUST and not self.took_off and v.landed_state in (
+            0,
+            M.MAV_LANDED_STATE_UNDEFINED,
+        ):
+            return self._zero(t_s)  # armed before take-off, landed state not known yet
+        if what is Setpoint.HOVER_THRUST and self._on_ground():
+            return self._zero(t_s)
+        return self._hover_setpoint(t_s)
+
+    def _zero(self, t_s: float) -> bytes:
+        if self.took_off and not self._on_ground():
+            self.figs.unsafe_setpoints += 1  # never expected: the tests assert 0
+        return self._setpoint(None, t_s)
 
     def _tick(self) -> Generator[float, None, tuple[float, np.ndarray]]:
         """Send the phase's setpoint, then wait for the state of the next tick."""
         t_before = self._state_t()
-        sp = self._setpoint(self._streamed(), t_before or 0.0)
+        self._heartbeat_due(t_before or 0.0)
+        sp = self._phase_setpoint(t_before or 0.0)
         self._n_ticks += 1
         frames = [sp]
         if not self.lockstep and t_before is not None and self._n_ticks % TIMESYNC_EVERY == 0:
@@ -229,20 +320,21 @@ class Exchange:
         retry: Retry = COMMAND_RETRY,
         accept=(M.MAV_RESULT_ACCEPTED,),
         retry_on=(M.MAV_RESULT_TEMPORARILY_REJECTED,),
-    ) -> Wait:
+        refusal_ok: bool = False,
+    ) -> Generator[float, None, bool]:
         """Send a command, keep streaming, wait for its ACK (``retry.timeout_s`` of vehicle
-        time, as MAVSDK); retry while temporarily rejected, ``retry.spacing_s`` apart."""
+        time, as MAVSDK's MavlinkCommandSender); retry while temporarily rejected,
+        ``retry.spacing_s`` apart. True once accepted; a refusal or no answer after the
+        tries raises ``FlightError``, or returns False with ``refusal_ok``."""
         for _ in range(retry.count):
             self._send(data_fn())
             t_sent = self._state_t() or 0.0
             while True:
+                # the answer is looked for after each tick, never waited for on the wall
+                # clock: the command goes out before the next setpoint, so a vehicle that
+                # answers at receipt has answered by the state of that tick, one that answers
+                # in a later commander cycle some ticks on (the same flight either way)
                 ack = self.link.acks.get(command)
-                if ack is None and self.lockstep:
-                    # the vehicle answers at receipt, without advancing time: wait for the ACK
-                    # before ticking, so that the number of ticks (and the run) never depends
-                    # on how fast the answer came back
-                    yield from self._settle(lambda: command in self.link.acks)
-                    ack = self.link.acks.get(command)
                 if ack is not None:
                     break
                 t, _ = yield from self._tick()
@@ -251,26 +343,43 @@ class Exchange:
             if ack is None:
                 continue
             if ack[0] in accept:
-                return
+                return True
             if ack[0] not in retry_on:
+                if refusal_ok:
+                    return False
                 raise FlightError(f"command {command} refused: result {ack[0]}{self._last_text()}")
             t0 = self._state_t() or 0.0
             while (self._state_t() or 0.0) - t0 < retry.spacing_s:
                 yield from self._tick()
+        if refusal_ok:
+            return False
         self._check_signing()
         raise FlightError(
             f"command {command} not accepted after {retry.count} tries{self._last_text()}"
             f"{self._signing_hint()}"
         )
 
-    def _wait_mode(self, name: str) -> Wait:
+    def _wait_mode(self, name: str, timeout_s: float = MODE_TIMEOUT_S) -> Wait:
+        """Tick (the phase's safe setpoint) until a HEARTBEAT shows ``name``: PX4 shows a mode
+        change at its next 1 Hz HEARTBEAT, after commander's cycle took the command."""
+        yield from self._wait_vehicle(lambda: self.link.vehicle.mode == name, name, timeout_s)
+
+    def _wait_armed(self, armed: bool = True) -> Wait:
+        """Tick until a HEARTBEAT shows the vehicle armed (the ACK may come first)."""
+        yield from self._wait_vehicle(
+            lambda: self.link.vehicle.armed == armed, "armed" if armed else "disarmed"
+        )
+
+    def _wait_vehicle(self, cond: Callable[[], bool], what: str, timeout_s: float = MODE_TIMEOUT_S):
         t0 = self._state_t() or 0.0
-        if self.lockstep:  # the mode change's HEARTBEAT goes out at once
-            yield from self._settle(lambda: self.link.vehicle.mode == name)
-        while self.link.vehicle.mode != name:
+        while not cond():
             t, _ = yield from self._tick()
-            if t - t0 > MODE_TIMEOUT_S:
-                raise FlightError(f"vehicle did not enter {name} (mode {self.link.vehicle.mode})")
+            if t - t0 > timeout_s:
+                v = self.link.vehicle
+                raise FlightError(
+                    f"vehicle did not show {what} (mode {v.mode}, armed {v.armed})"
+                    f"{self._last_text()}"
+                )
 
     # -- why the vehicle may not answer -------------------------------------------------
     def _signing_hint(self) -> str:

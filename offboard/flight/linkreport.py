@@ -19,6 +19,11 @@ class LinkFigures:
     ctrl_wall_s: list = field(default_factory=list)  # wall-clock instant of each control step
     stream_retries: int = 0
     tick_resends: int = 0  # lockstep setpoints sent again (a ``tick_retry`` with count > 1)
+    # setpoints below half of hover thrust after take-off while not ON_GROUND that were not
+    # the controller's own solution (issue 11: never zero thrust in the air); stays 0
+    unsafe_setpoints: int = 0
+    arm_order: str = ""  # "offboard, arm" (PX4 >= 1.14) or "arm, offboard" (the fallback)
+    exit: str = ""  # "land" (NAV_LAND from the MPC's hover) or "hold" (Hold, then Land)
 
 
 def link_section(
@@ -67,4 +72,7 @@ def link_section(
         ),
         "delay_compensated_ms": 1e3 * delay.applied_delay_s,
         "stream_retries": figs.stream_retries,
+        "unsafe_setpoints": figs.unsafe_setpoints,
+        "arm_order": figs.arm_order,
+        "exit": figs.exit,
     }

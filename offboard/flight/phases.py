@@ -4,9 +4,20 @@ list raises ``IllegalTransition`` naming the phase and the event).
 Each phase also names the setpoint the client streams while it waits in it
 (``STREAMED``): PX4 needs a stream of setpoints (proof of life, ``COM_OF_LOSS_T``) before it
 accepts OFFBOARD and while it flies in it, and in lockstep every setpoint advances the
-vehicle's time by one quantum, so what is sent while waiting is part of the flight. Today
-every waiting phase streams thrust 0 (``ZERO_THRUST``: rates 0 / motors 0; ignored by the
-vehicle outside OFFBOARD); only ``FLY`` streams the controller's command.
+vehicle's time by one quantum, so what is sent while waiting is part of the flight. A wait
+never streams zero thrust to a vehicle that may be in the air (issue 11): PX4 flies whatever
+arrives while it is still in OFFBOARD, and a mode change only shows in a later HEARTBEAT.
+
+* ``ZERO_THRUST`` (rates 0 / motors 0) only before take-off: the vehicle disarmed or, armed,
+  while EXTENDED_SYS_STATE says ON_GROUND (the exchange turns it into ``HOVER_THRUST``
+  otherwise);
+* ``CONTROLLER``: the MPC's command for the mission's reference (``FLY``);
+* ``HOLD_POSITION``: the MPC's command for a position-holding reference at the exit point,
+  re-solved every control period, from the end of ``FLY`` until the HEARTBEAT shows the
+  vehicle in AUTO_LAND (or Hold, ``--exit hold``);
+* ``HOVER_THRUST``: hover thrust (MPC_THR_HOVER, rates 0 / every motor at hover) while the
+  vehicle lands in AUTO_LAND (PX4 ignores offboard setpoints outside OFFBOARD: this keeps
+  the link and lockstep time alive), and zero once it says ON_GROUND.
 
 Retries are data too (``Retry``): how often a request goes out, how long each try waits for
 its answer and how long to pause after a temporary refusal.
@@ -23,13 +34,13 @@ class Phase(Enum):
     PARAMS = "params"  # read MPC_THR_HOVER and THR_MDL_FAC
     STREAMS = "streams"  # set the loop's stream rates
     SYNC = "sync"  # lockstep: learn the vehicle's frozen time before the first setpoint
-    STREAM = "stream"  # start the setpoint stream, 0.5 s of it before arming
+    STREAM = "stream"  # start the setpoint stream, 0.5 s of it before OFFBOARD
     UNLAND = "unland"  # a vehicle left disarmed in Land / Return: Hold first (as PX4 wants)
-    ARM = "arm"
-    OFFBOARD = "offboard"  # build the plan, ask for OFFBOARD, wait for it
+    OFFBOARD = "offboard"  # build the plan, ask for OFFBOARD (PX4 >= 1.14: while disarmed)
+    ARM = "arm"  # in OFFBOARD (PX4 >= 1.14), or first when OFFBOARD-while-disarmed is refused
     FLY = "fly"  # the controller flies: take-off, settle, mission
-    HOLD = "hold"
-    LAND = "land"
+    HOLD = "hold"  # --exit hold: the MPC holds the exit point until the vehicle is in Hold
+    LAND = "land"  # NAV_LAND; the MPC holds the exit point until the vehicle is in AUTO_LAND
     DISARM = "disarm"  # wait for the auto-disarm after landing
     DONE = "done"
     FAILED = "failed"
@@ -44,9 +55,13 @@ class Event(Enum):
     STREAMING_IN_LAND = "streaming, vehicle in Land/Return"
     STREAMING_ARMED = "streaming, vehicle already armed"
     IN_HOLD = "in Hold"
-    ARMED = "armed"
-    IN_OFFBOARD = "in OFFBOARD"
-    FLIGHT_OVER = "flight over"  # mission done, aborted (divergence, ground) or Ctrl-C
+    ARMED = "armed"  # armed outside OFFBOARD (the fallback order): now OFFBOARD
+    ARMED_IN_OFFBOARD = "armed in OFFBOARD"
+    IN_OFFBOARD = "in OFFBOARD"  # armed: fly
+    IN_OFFBOARD_DISARMED = "in OFFBOARD, disarmed"  # PX4 >= 1.14: now arm
+    OFFBOARD_REFUSED = "OFFBOARD refused while disarmed"  # older PX4: arm first
+    FLIGHT_OVER = "flight over"  # mission done, aborted, error or Ctrl-C: --exit land
+    FLIGHT_OVER_HOLD = "flight over, exit through Hold"  # the same, --exit hold
     LEFT_OFFBOARD = "left OFFBOARD"  # failsafe or operator: stop commanding
     REBOOTED = "vehicle rebooted"  # a new boot under the flight: command nothing
     LANDING = "landing"
@@ -59,8 +74,10 @@ class Setpoint(Enum):
     """What a phase streams while it waits."""
 
     NONE = "none"  # nothing: the stream has not started
-    ZERO_THRUST = "zero thrust"
-    CONTROLLER = "controller"  # the controller's last command
+    ZERO_THRUST = "zero thrust"  # before take-off only, on the ground (see the module doc)
+    CONTROLLER = "controller"  # the controller's last command for the mission's reference
+    HOLD_POSITION = "hold position"  # the controller's command for a hold at the exit point
+    HOVER_THRUST = "hover thrust"  # MPC_THR_HOVER, level (zero once on the ground)
 
 
 P, E = Phase, Event
@@ -70,12 +87,16 @@ TRANSITIONS: dict[tuple[Phase, Event], Phase] = {
     (P.STREAMS, E.STREAMS_SET): P.SYNC,
     (P.SYNC, E.SYNCED): P.STREAM,
     (P.STREAM, E.STREAMING_IN_LAND): P.UNLAND,
-    (P.STREAM, E.STREAMING): P.ARM,
+    (P.STREAM, E.STREAMING): P.OFFBOARD,
     (P.STREAM, E.STREAMING_ARMED): P.OFFBOARD,
-    (P.UNLAND, E.IN_HOLD): P.ARM,
-    (P.ARM, E.ARMED): P.OFFBOARD,
+    (P.UNLAND, E.IN_HOLD): P.OFFBOARD,
     (P.OFFBOARD, E.IN_OFFBOARD): P.FLY,
-    (P.FLY, E.FLIGHT_OVER): P.HOLD,
+    (P.OFFBOARD, E.IN_OFFBOARD_DISARMED): P.ARM,
+    (P.OFFBOARD, E.OFFBOARD_REFUSED): P.ARM,
+    (P.ARM, E.ARMED_IN_OFFBOARD): P.FLY,
+    (P.ARM, E.ARMED): P.OFFBOARD,
+    (P.FLY, E.FLIGHT_OVER): P.LAND,
+    (P.FLY, E.FLIGHT_OVER_HOLD): P.HOLD,
     (P.FLY, E.LEFT_OFFBOARD): P.DONE,
     (P.FLY, E.REBOOTED): P.DONE,
     (P.HOLD, E.IN_HOLD): P.LAND,
@@ -97,9 +118,9 @@ STREAMED: dict[Phase, Setpoint] = {
     P.ARM: Setpoint.ZERO_THRUST,
     P.OFFBOARD: Setpoint.ZERO_THRUST,
     P.FLY: Setpoint.CONTROLLER,
-    P.HOLD: Setpoint.ZERO_THRUST,  # ignored outside OFFBOARD; keeps lockstep time moving
-    P.LAND: Setpoint.ZERO_THRUST,
-    P.DISARM: Setpoint.ZERO_THRUST,
+    P.HOLD: Setpoint.HOLD_POSITION,  # PX4 flies it until its commander switches to Hold
+    P.LAND: Setpoint.HOLD_POSITION,  # ... until AUTO_LAND (after Hold: ignored, harmless)
+    P.DISARM: Setpoint.HOVER_THRUST,  # ignored outside OFFBOARD; keeps lockstep time moving
     P.DONE: Setpoint.NONE,
     P.FAILED: Setpoint.NONE,
 }
@@ -133,10 +154,16 @@ class Retry:
     timeout_s: float = 0.5
 
 
-# commands: vehicle time, as MAVSDK (0.5 s ACK timeout); OFFBOARD is refused until PX4 has
-# seen the setpoint stream for a while, hence the many tries
+# commands: vehicle time, as MAVSDK (0.5 s ACK timeout, MavlinkCommandSender); OFFBOARD is
+# refused until PX4 has seen the setpoint stream for a while, hence the many tries
 COMMAND_RETRY = Retry(10, spacing_s=0.2, timeout_s=0.5)
-LANDING_RETRY = Retry(5, spacing_s=0.2, timeout_s=0.5)  # Hold and Land at the end
+# OFFBOARD while disarmed (PX4 >= 1.14): a refusal (older PX4, a vehicle that wants arming
+# first) falls back to arm, then OFFBOARD, after these tries
+OFFBOARD_DISARMED_RETRY = Retry(3, spacing_s=0.2, timeout_s=0.5)
+# Hold and Land at the end: the MPC holds the vehicle meanwhile, so a lost ACK or a refusal
+# costs time, never thrust; more tries than before take-off
+LANDING_RETRY = Retry(10, spacing_s=0.2, timeout_s=0.5)
 PARAM_RETRY = Retry(5, timeout_s=1.0)  # wall time
 STREAM_RETRY = Retry(8, timeout_s=0.5)  # wall time; real time only (lockstep sets once)
-LOCKSTEP_SETTLE_S = 5.0  # wall time for an answer the frozen vehicle gives at once
+LOCKSTEP_SETTLE_S = 5.0  # wall time for the state the frozen vehicle sends at once (SYNC only)
+CLIENT_HEARTBEAT_S = 1.0  # the client's own HEARTBEAT (vehicle time in lockstep)

@@ -53,6 +53,32 @@ class MinJerk(Reference):
         return P, V
 
 
+@dataclass(frozen=True)
+class HoldAt(Reference):
+    """Hold ``pos`` at ``yaw``: the exit's position-holding reference (a value, as
+    references must be: controllers key their caches by ``==``)."""
+
+    pos: np.ndarray
+    yaw: float
+
+    def __eq__(self, other) -> bool:
+        return (
+            isinstance(other, HoldAt)
+            and bool(np.array_equal(self.pos, other.pos))
+            and self.yaw == other.yaw
+        )
+
+    def __hash__(self) -> int:
+        return hash((tuple(self.pos.tolist()), self.yaw))
+
+    def sample(self, t: float) -> RefPoint:
+        return hold(self.pos, self.yaw)
+
+    def pos_vel(self, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        n = len(np.asarray(ts))
+        return np.tile(self.pos, (n, 1)), np.zeros((n, 3))
+
+
 @dataclass
 class ControlRecord:
     t_s: float  # mission time (negative during take-off)

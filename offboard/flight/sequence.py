@@ -5,10 +5,19 @@ adapter; tests/memjoin.py joins it to the vehicle core in memory.
 Sequence (as a PX4 offboard user does it; phases and transitions in
 ``offboard.flight.phases``): wait for a heartbeat (refuse anything but a PX4 quadrotor) ->
 read MPC_THR_HOVER and THR_MDL_FAC -> set the attitude and position stream rates to the loop
-rate -> (lockstep) learn the vehicle's frozen time -> start the setpoint stream -> arm ->
-OFFBOARD (retrying on TEMPORARILY_REJECTED) -> take off to the start point with the MPC ->
-the mission -> Hold -> Land -> wait for the auto-disarm -> report. If the vehicle leaves
-OFFBOARD by itself (failsafe, operator), the client stops commanding and says why.
+rate -> (lockstep) learn the vehicle's frozen time -> start the setpoint stream (zero
+thrust, disarmed on the ground) -> OFFBOARD while disarmed, then arm (PX4 >= 1.14, as
+MAVSDK's offboard example: ``Offboard::start`` before ``Action::arm`` is accepted since
+PX4's commander allows a mode change while disarmed); if the vehicle refuses OFFBOARD while
+disarmed (older PX4), arm first, then OFFBOARD (retrying on TEMPORARILY_REJECTED) -> take
+off to the start point with the MPC -> the mission -> the exit: the MPC holds the vehicle at
+the exit point (the mission's end, or where it is after an abort) while NAV_LAND goes out
+and until a HEARTBEAT shows AUTO_LAND (PX4's Land needs only a local position,
+``mode_requirements.cpp``; Hold needs a global one), then the link stays alive until the
+auto-disarm -> report. ``exit_via="hold"``: Hold first, then Land (the MPC holds until Hold
+shows). The same exit on Ctrl-C (exit 130) and on every flight error after take-off. If the
+vehicle leaves OFFBOARD by itself (failsafe, operator), the client stops commanding and says
+why. Every wait streams a safe setpoint (``offboard.flight.phases``).
 
 Timing is the vehicle's: the loop ticks every ``quantum_s`` of vehicle time (10 ms), read
 from the telemetry stamps, and the controller runs every ``period_s`` of it (holding its
@@ -54,13 +63,15 @@ from offboard.flight.exchange import (
 )
 from offboard.flight.linkreport import link_section
 from offboard.flight.phases import (
+    COMMAND_RETRY,
     LANDING_RETRY,
+    OFFBOARD_DISARMED_RETRY,
     Event,
     Phase,
     Retry,
     next_phase,
 )
-from offboard.flight.plan import ControlRecord, Flight, FlightPlan
+from offboard.flight.plan import ControlRecord, Flight, FlightPlan, HoldAt
 from offboard.flight.report import build_report
 from offboard.link import MODE_HOLD, MODE_OFFBOARD
 from offboard.logs import record_row
@@ -71,6 +82,7 @@ __all__ = ["FlightError", "FlightSequence", "VehicleRebooted"]
 
 STREAM_BEFORE_ARM_S = 0.5  # vehicle time of setpoints before arming
 DISARM_TIMEOUT_S = 60.0  # vehicle time from Land to the auto-disarm
+EXITS = ("land", "hold")
 
 
 class FlightSequence(Exchange):
@@ -100,7 +112,10 @@ class FlightSequence(Exchange):
         signing_key: bytes | None = None,
         tick_retry: Retry | None = None,
         journal: Callable[[bytes], None] | None = None,
+        exit_via: str = "land",
     ):
+        if exit_via not in EXITS:
+            raise ValueError(f"exit_via must be one of {EXITS}, not {exit_via!r}")
         super().__init__(
             controller,
             vehicle,
@@ -113,6 +128,7 @@ class FlightSequence(Exchange):
             journal=journal,
         )
         self.mission = mission
+        self.exit_via = self.figs.exit = exit_via
         self.dist_name, self.seed = disturbance_name, seed
         self.hb_timeout = heartbeat_timeout_s
         self.progress, self.keep_records, self.keep_rows, self.on_step = (
@@ -137,6 +153,7 @@ class FlightSequence(Exchange):
     def start(self, now_s: float) -> None:
         self.now = self.wall0 = now_s
         self._gen = self._script()
+        self._heartbeat_due(now_s)  # the client's HEARTBEAT from the first moment on
         self._resume()
 
     def receive(self, datagrams: list[bytes], now_s: float) -> None:
@@ -167,6 +184,10 @@ class FlightSequence(Exchange):
     def _resume(self, exc: BaseException | None = None) -> None:
         if self.done or self._gen is None:
             return
+        if self._n_ticks == 0 and not self.lockstep:
+            # before the stream: 1 Hz on the wall clock (once it runs, on vehicle time in
+            # ``_tick``; in lockstep only there, so that the flight is deterministic)
+            self._heartbeat_due(self.now)
         try:
             self.deadline_s = next(self._gen) if exc is None else self._gen.throw(exc)
         except StopIteration as stop:
@@ -212,27 +233,54 @@ class FlightSequence(Exchange):
             self._go(Event.STREAMING_ARMED)
         else:
             self._go(Event.STREAMING)
-        if self.phase is Phase.ARM:
-            yield from self._command(
-                lambda: link.command_long(M.MAV_CMD_COMPONENT_ARM_DISARM, 1),
-                M.MAV_CMD_COMPONENT_ARM_DISARM,
-            )
-            self._go(Event.ARMED)
         # the take-off plan precomputes its reference (tenths of a second of wall time, longer
         # on a busy machine): before OFFBOARD, where a pause in the stream is harmless; in
         # OFFBOARD it would be COM_OF_LOSS_T / speed factor away from the failsafe
         t, x = self._state()
         self.ctrl.reset()
         self.plan = FlightPlan(self.mission, self.ctrl, x[0:3].copy(), t)
-        yield from self._command(lambda: link.set_mode(*MODE_OFFBOARD), M.MAV_CMD_DO_SET_MODE)
-        yield from self._wait_mode("OFFBOARD")
-        self._go(Event.IN_OFFBOARD)
-        self._in_loop = True
+        yield from self._offboard_and_arm()
+        self._in_loop = self.took_off = True
         try:
             exit_code = yield from self._fly()
         finally:
             self._in_loop = False
         return self._finish(), exit_code
+
+    def _offboard_and_arm(self) -> Wait:
+        """PX4 >= 1.14: OFFBOARD while disarmed (the stream already runs), then arm in it
+        (commander's arming check in OFFBOARD wants only the offboard signal,
+        ``mode_requirements.cpp`` ``getModeRequirements``); a vehicle that refuses OFFBOARD
+        disarmed (PX4 <= 1.13, or simbridge in its older behaviour) is armed first and then
+        switched, the order of before. A vehicle already armed is switched."""
+        link = self.link
+        set_offboard = lambda: link.set_mode(*MODE_OFFBOARD)  # noqa: E731
+        arm = lambda: link.command_long(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)  # noqa: E731
+        if link.vehicle.armed:
+            self.figs.arm_order = "armed before"
+            yield from self._command(set_offboard, M.MAV_CMD_DO_SET_MODE)
+            yield from self._wait_mode("OFFBOARD")
+            self._go(Event.IN_OFFBOARD)
+            return
+        ok = yield from self._command(
+            set_offboard, M.MAV_CMD_DO_SET_MODE, OFFBOARD_DISARMED_RETRY, refusal_ok=True
+        )
+        if ok:
+            yield from self._wait_mode("OFFBOARD")
+            self.figs.arm_order = "offboard, arm"
+            self._go(Event.IN_OFFBOARD_DISARMED)
+            yield from self._command(arm, M.MAV_CMD_COMPONENT_ARM_DISARM)
+            yield from self._wait_armed()
+            self._go(Event.ARMED_IN_OFFBOARD)
+            return
+        self.figs.arm_order = "arm, offboard"
+        self._go(Event.OFFBOARD_REFUSED)
+        yield from self._command(arm, M.MAV_CMD_COMPONENT_ARM_DISARM)
+        yield from self._wait_armed()
+        self._go(Event.ARMED)
+        yield from self._command(set_offboard, M.MAV_CMD_DO_SET_MODE, COMMAND_RETRY)
+        yield from self._wait_mode("OFFBOARD")
+        self._go(Event.IN_OFFBOARD)
 
     def _sync(self) -> Generator[float, None, float | None]:
         """Lockstep: the vehicle's frozen time before the first setpoint. The state held now
@@ -304,16 +352,18 @@ class FlightSequence(Exchange):
                 k += 1
         except KeyboardInterrupt:
             self.interrupted = True
-            plan.abort = "interrupted (Ctrl-C): Hold, then Land"
+            how = "Land" if self.exit_via == "land" else "Hold, then Land"
+            plan.abort = f"interrupted (Ctrl-C): MPC hover, then {how}"
             exit_code = 130
         except VehicleRebooted as e:  # a new vehicle: say so, command nothing, report
             plan.abort = str(e)
             self.t_last = t
             self._go(Event.REBOOTED)
             return 3
+        except FlightError as e:  # after take-off: land it (the exit's waits may fail too)
+            plan.abort = f"flight error: {e}"
         self.t_last = t
-        self._go(Event.FLIGHT_OVER)
-        yield from self._hold_and_land()
+        yield from self._exit(t, x)
         if plan.abort and exit_code == 0:
             exit_code = 1
         return exit_code
@@ -339,23 +389,31 @@ class FlightSequence(Exchange):
         if self.progress is not None and plan.phase == "mission":
             self.progress(plan.mission_time(t) / self.mission.duration_s)
 
-    def _hold_and_land(self) -> Wait:
-        link = self.link
+    def _exit(self, t: float, x: np.ndarray) -> Wait:
+        """The MPC holds the exit point (the reference's point if the mission ran to its
+        end, else where the vehicle is) while the vehicle is asked to Land (or Hold first),
+        until a HEARTBEAT shows the new mode; then the link stays alive until it disarms."""
+        link, plan = self.link, self.plan
+        r = plan.ref.sample(t)
+        at = r.pos if not plan.abort else x[0:3]
+        self.hold_ref = HoldAt(np.array(at, dtype=float), float(r.yaw_rad))
+        self.ctrl.prepare(self.hold_ref, t, t + 30.0)
+        self._hold_k = 0
+        via_hold = self.exit_via == "hold"
+        self._go(Event.FLIGHT_OVER_HOLD if via_hold else Event.FLIGHT_OVER)
         try:
-            yield from self._command(
-                lambda: link.set_mode(*MODE_HOLD), M.MAV_CMD_DO_SET_MODE, LANDING_RETRY
-            )
-            self._go(Event.IN_HOLD)
-            yield from self._command(
-                lambda: link.command_long(M.MAV_CMD_NAV_LAND), M.MAV_CMD_NAV_LAND, LANDING_RETRY
+            if via_hold:
+                yield from self._command_mode(
+                    lambda: link.set_mode(*MODE_HOLD), M.MAV_CMD_DO_SET_MODE, "AUTO_LOITER"
+                )
+                self._go(Event.IN_HOLD)
+            yield from self._command_mode(
+                lambda: link.command_long(M.MAV_CMD_NAV_LAND), M.MAV_CMD_NAV_LAND, "AUTO_LAND"
             )
             self._go(Event.LANDING)
             t0 = self._state_t() or 0.0
             while link.vehicle.armed:
-                (
-                    t,
-                    _,
-                ) = yield from self._tick()  # keeps lockstep time moving; ignored outside OFFBOARD
+                t, _ = yield from self._tick()  # keeps the link and lockstep time alive
                 if t - t0 > DISARM_TIMEOUT_S:
                     self.notes.append(
                         f"vehicle did not disarm within {DISARM_TIMEOUT_S:g} s of landing"
@@ -365,6 +423,19 @@ class FlightSequence(Exchange):
         except FlightError as e:
             self.notes.append(f"landing: {e}")
             self._go(Event.LANDING_FAILED)
+
+    def _command_mode(self, data_fn: Callable[[], bytes], command: int, mode: str) -> Wait:
+        """A mode command at the end of the flight, tried until a HEARTBEAT shows ``mode``:
+        an accepted command whose mode does not show in time (a lost HEARTBEAT, a busy
+        commander) is sent again; the MPC holds the vehicle all along."""
+        for k in range(LANDING_RETRY.count):
+            yield from self._command(data_fn, command, LANDING_RETRY)
+            try:
+                yield from self._wait_mode(mode)
+                return
+            except FlightError:
+                if k == LANDING_RETRY.count - 1:
+                    raise
 
     def _finish(self) -> Flight:
         wall = self.now - self.wall0
