@@ -7,8 +7,9 @@ client received from the vehicle and every frame it sent, each prefixed with the
 ``offboard.plots`` draws:
 
 - one row per setpoint the client sent while the vehicle was in OFFBOARD, from its first
-  controller command (the first setpoint after the first OFFBOARD HEARTBEAT) to the first
-  command it sent after that (Hold) or the vehicle leaving OFFBOARD;
+  controller command (the first setpoint after the first HEARTBEAT that shows it armed in
+  OFFBOARD: the client asks for OFFBOARD while disarmed, then arms) to the first command it
+  sent after that (NAV_LAND, or Hold) or the vehicle leaving OFFBOARD;
 - the state each setpoint was computed from: the last ``LOCAL_POSITION_NED`` (position,
   velocity, NED) and ``ATTITUDE_QUATERNION`` (q body FRD -> NED, body rates FRD) the client
   had received when it sent the setpoint (the log is in the client's order of receiving and
@@ -155,7 +156,7 @@ def read_tlog(
     cur_att: tuple | None = None  # (time_boot_ms, qw, qx, qy, qz, p, q, r)
     out_t, out_u = [], []
     rows = []  # (t_ms, kind, values) of the client's setpoints in the OFFBOARD span
-    mode, started, ended = "", False, False
+    mode, armed, started, ended = "", False, False, False
     plan_start = None  # (t s, state) the client's FlightPlan started from
     end_reason = ""
     for m in msgs:
@@ -164,6 +165,7 @@ def read_tlog(
         if src == vsys:
             if t == "HEARTBEAT" and m.get_srcComponent() == 1:
                 mode = mode_name(m.custom_mode)
+                armed = bool(m.base_mode & 128)  # MAV_MODE_FLAG_SAFETY_ARMED
                 if started and not ended and mode != "OFFBOARD":
                     ended, end_reason = True, f"vehicle left OFFBOARD (now {mode})"
             elif t == "LOCAL_POSITION_NED":
@@ -188,7 +190,7 @@ def read_tlog(
         if ended:
             continue
         if t in SETPOINTS:
-            if mode == "OFFBOARD":
+            if mode == "OFFBOARD" and armed:
                 started = True
             if started and cur_pos is not None and cur_att is not None:
                 state = tuple(_client_state(cur_pos, cur_att)[1])

@@ -16,6 +16,8 @@ def test_golden_reports_are_bit_identical():
     bad = {name(f): diff(load(f), r) for f, r in zip(FLIGHTS, reports)}
     bad = {k: v for k, v in bad.items() if v}
     assert not bad, bad
+    # issue 11: no flight of the set ever streamed zero thrust in the air
+    assert all(load(f)["link"]["unsafe_setpoints"] == 0 for f in FLIGHTS)
     # the set means something: the tracking MPC flies the helix sub-millimetre, the paper's
     # controller does not fly circle_fast
     assert load(("helix", "tracking", "motors"))["rmse_m"]["norm"] < 1e-3

@@ -92,6 +92,9 @@ def test_flies_over_mavlink_as_well_as_in_process(mission, controller, control):
         and r["link"]["messages_lost"] == 0
         and r["link"]["bad_frames"] == 0
     )
+    # issue 11: never zero thrust in the air; PX4 >= 1.14's order; the NAV_LAND exit
+    assert r["link"]["unsafe_setpoints"] == 0
+    assert (r["link"]["arm_order"], r["link"]["exit"]) == ("offboard, arm", "land")
     ref = inproc_report(mission, controller, control)
     # as good as in-process: RMSE norm within 10 % (or 0.5 mm); per axis within 10 % or 1 cm
     # (the vehicle's rate loop runs at 500 Hz in simbridge, at 1 kHz in the in-process runner)

@@ -605,4 +605,6 @@ def test_client_with_a_key_says_why_the_vehicle_is_not_heard(vehicle_key, why):
         r"frames \(" + why + "$",
     ):
         fl.run()
-    assert tr.sent == []  # nothing went out to a vehicle it cannot trust
+    # nothing went out to a vehicle it cannot trust but the client's own HEARTBEAT (msg id 0,
+    # sent from the first moment on, as a MAVSDK companion does): no request, no setpoint
+    assert tr.sent and all(f[0] == 0xFD and f[7:10] == b"\0\0\0" for f in tr.sent)

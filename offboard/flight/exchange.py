@@ -229,13 +229,14 @@ class Exchange:
     def _on_ground(self) -> bool:
         return self.link.vehicle.landed_state == M.MAV_LANDED_STATE_ON_GROUND
 
-    def _hover_setpoint(self, t_s: float) -> bytes:
-        """Level hover thrust: rates 0 at MPC_THR_HOVER, or every motor at hover thrust."""
+    def _hover_setpoint(self, t_s: float) -> tuple[bytes, float]:
+        """Level hover thrust: rates 0 at MPC_THR_HOVER, or every motor at hover thrust;
+        with its normalized thrust."""
         h = self.hover_thrust()
         if self.ctrl.control == "rates":
-            return self.link.rates_setpoint(int(round(t_s * 1e3)), h, (0.0, 0.0, 0.0))
+            return self.link.rates_setpoint(int(round(t_s * 1e3)), h, (0.0, 0.0, 0.0)), h
         u = [self.curve.command(h)] * self.vehicle.n_rotors
-        return self.link.motors_setpoint(int(round(t_s * 1e3)) * 1000, u)
+        return self.link.motors_setpoint(int(round(t_s * 1e3)) * 1000, u), h
 
     def _hold_command(self, t_s: float) -> Command:
         """The controller's command for the exit point's hold, re-solved every period."""
@@ -248,7 +249,9 @@ class Exchange:
 
     def _phase_setpoint(self, t_s: float) -> bytes:
         """The setpoint this phase streams (``phases.STREAMED``), made safe: zero thrust only
-        disarmed or on the ground; counted in ``unsafe_setpoints`` if it ever is not."""
+        disarmed, on the ground, or armed before take-off while the landed state is not known
+        yet; else hover thrust. One below half of hover thrust after take-off, not ON_GROUND,
+        and not the controller's own solution is counted in ``unsafe_setpoints``."""
         what = STREAMED[self.phase]
         if what is Setpoint.NONE:
             raise RuntimeError(f"flight sequence: phase {self.phase.value!r} streams no setpoint")
@@ -257,21 +260,18 @@ class Exchange:
         if what is Setpoint.HOLD_POSITION and self.hold_ref is not None:
             return self._setpoint(self._hold_command(t_s), t_s)
         v = self.link.vehicle
-        if what is Setpoint.ZERO_THRUST and (not v.armed or self._on_ground()):
-            return self._zero(t_s)
-        if what is Setpoint.ZERO_THRUST and not self.took_off and v.landed_state in (
-            0,
-            M.MAV_LANDED_STATE_UNDEFINED,
+        unknown = v.landed_state == M.MAV_LANDED_STATE_UNDEFINED
+        if what is Setpoint.ZERO_THRUST and (
+            not v.armed or self._on_ground() or (unknown and not self.took_off)
         ):
-            return self._zero(t_s)  # armed before take-off, landed state not known yet
-        if what is Setpoint.HOVER_THRUST and self._on_ground():
-            return self._zero(t_s)
-        return self._hover_setpoint(t_s)
-
-    def _zero(self, t_s: float) -> bytes:
-        if self.took_off and not self._on_ground():
+            sp, thrust = self._setpoint(None, t_s), 0.0
+        elif what is Setpoint.HOVER_THRUST and self._on_ground():
+            sp, thrust = self._setpoint(None, t_s), 0.0
+        else:
+            sp, thrust = self._hover_setpoint(t_s)
+        if self.took_off and not self._on_ground() and thrust < 0.5 * self.hover_thrust():
             self.figs.unsafe_setpoints += 1  # never expected: the tests assert 0
-        return self._setpoint(None, t_s)
+        return sp
 
     def _tick(self) -> Generator[float, None, tuple[float, np.ndarray]]:
         """Send the phase's setpoint, then wait for the state of the next tick."""
