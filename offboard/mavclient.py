@@ -4,8 +4,9 @@
 ``MavlinkFlight.run()`` feeds the socket's datagrams and the wall clock to the sequence and
 sends what it gives back; the flight logic, its phases, retries and timing rules live in
 ``offboard.flight``. Ctrl-C while waiting on the socket is handed to the sequence (in
-flight: the MPC hovers, NAV_LAND (or Hold, then Land: ``exit_via``), exit 130). ``--log`` writes a ``.tlog`` of every frame sent and received,
-in the sequence's order, and a CSV of the control steps.
+flight: the MPC hovers, NAV_LAND (or Hold, then Land: ``exit_via``), exit 130). ``--log``
+writes a ``.tlog`` of every frame sent and received, in the sequence's order, and a CSV of
+the control steps.
 
 MAVLink 2 signing (``signing_key``): see ``offboard.link``. The embedded simbridge gets the
 key through its environment (``QUATMPC_SIGNING_KEY``), never its command line.

@@ -206,9 +206,7 @@ def test_a_vehicle_that_answers_late_flies_the_same_flight_every_time(hover1):
 def test_the_client_sends_its_own_heartbeat_at_1_hz_of_vehicle_time(hover1):
     flight, code, tap, seq = _fly(hover1)
     hbs = tap.client_heartbeats
-    assert {(t, a) for t, a, _ in hbs} == {
-        (M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID)
-    }
+    assert {(t, a) for t, a, _ in hbs} == {(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID)}
     ts = [t for *_, t in hbs]
     assert ts[0] == 0  # the first before anything else, at the frozen time
     gaps = [b - a for a, b in zip(ts[1:], ts[2:])]

@@ -143,7 +143,9 @@ def test_a_flight_error_leaves_the_machine_failed(paper_quad, hover1):
         heartbeat_timeout_s=2.0,
     )
     seq.start(0.0)
-    assert not seq.done and seq.deadline_s == 2.0 and seq.outgoing() == []
+    # nothing goes out but the client's own HEARTBEAT (msg id 0), from the first moment on
+    out = seq.outgoing()
+    assert not seq.done and seq.deadline_s == 2.0 and len(out) == 1 and out[0][7:10] == b"\0\0\0"
     seq.poll(1.0)
     with pytest.raises(FlightError, match=r"^timed out after 2 s waiting for a HEARTBEAT$"):
         seq.poll(2.0)

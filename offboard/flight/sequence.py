@@ -56,24 +56,21 @@ from offboard.controllers.base import Command, Controller
 from offboard.flight.exchange import (
     LOOP_STREAMS,
     STAMP_TOL_S,
-    Exchange,
     FlightError,
     VehicleRebooted,
     Wait,
 )
 from offboard.flight.linkreport import link_section
+from offboard.flight.modes import EXITS, ModeChanges
 from offboard.flight.phases import (
-    COMMAND_RETRY,
-    LANDING_RETRY,
-    OFFBOARD_DISARMED_RETRY,
     Event,
     Phase,
     Retry,
     next_phase,
 )
-from offboard.flight.plan import ControlRecord, Flight, FlightPlan, HoldAt
+from offboard.flight.plan import ControlRecord, Flight, FlightPlan
 from offboard.flight.report import build_report
-from offboard.link import MODE_HOLD, MODE_OFFBOARD
+from offboard.link import MODE_HOLD
 from offboard.logs import record_row
 from offboard.missions import Mission
 from simbridge.model.vehicle import VehicleParams
@@ -81,11 +78,9 @@ from simbridge.model.vehicle import VehicleParams
 __all__ = ["FlightError", "FlightSequence", "VehicleRebooted"]
 
 STREAM_BEFORE_ARM_S = 0.5  # vehicle time of setpoints before arming
-DISARM_TIMEOUT_S = 60.0  # vehicle time from Land to the auto-disarm
-EXITS = ("land", "hold")
 
 
-class FlightSequence(Exchange):
+class FlightSequence(ModeChanges):
     """One flight, sans-IO. Drive it with ``start(now)``, then ``receive(datagrams, now)``
     whenever datagrams came and ``poll(now)`` when ``deadline_s`` passed; send what
     ``outgoing()`` returns after each call. ``done`` once over: ``result()`` is
@@ -247,41 +242,6 @@ class FlightSequence(Exchange):
             self._in_loop = False
         return self._finish(), exit_code
 
-    def _offboard_and_arm(self) -> Wait:
-        """PX4 >= 1.14: OFFBOARD while disarmed (the stream already runs), then arm in it
-        (commander's arming check in OFFBOARD wants only the offboard signal,
-        ``mode_requirements.cpp`` ``getModeRequirements``); a vehicle that refuses OFFBOARD
-        disarmed (PX4 <= 1.13, or simbridge in its older behaviour) is armed first and then
-        switched, the order of before. A vehicle already armed is switched."""
-        link = self.link
-        set_offboard = lambda: link.set_mode(*MODE_OFFBOARD)  # noqa: E731
-        arm = lambda: link.command_long(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)  # noqa: E731
-        if link.vehicle.armed:
-            self.figs.arm_order = "armed before"
-            yield from self._command(set_offboard, M.MAV_CMD_DO_SET_MODE)
-            yield from self._wait_mode("OFFBOARD")
-            self._go(Event.IN_OFFBOARD)
-            return
-        ok = yield from self._command(
-            set_offboard, M.MAV_CMD_DO_SET_MODE, OFFBOARD_DISARMED_RETRY, refusal_ok=True
-        )
-        if ok:
-            yield from self._wait_mode("OFFBOARD")
-            self.figs.arm_order = "offboard, arm"
-            self._go(Event.IN_OFFBOARD_DISARMED)
-            yield from self._command(arm, M.MAV_CMD_COMPONENT_ARM_DISARM)
-            yield from self._wait_armed()
-            self._go(Event.ARMED_IN_OFFBOARD)
-            return
-        self.figs.arm_order = "arm, offboard"
-        self._go(Event.OFFBOARD_REFUSED)
-        yield from self._command(arm, M.MAV_CMD_COMPONENT_ARM_DISARM)
-        yield from self._wait_armed()
-        self._go(Event.ARMED)
-        yield from self._command(set_offboard, M.MAV_CMD_DO_SET_MODE, COMMAND_RETRY)
-        yield from self._wait_mode("OFFBOARD")
-        self._go(Event.IN_OFFBOARD)
-
     def _sync(self) -> Generator[float, None, float | None]:
         """Lockstep: the vehicle's frozen time before the first setpoint. The state held now
         is stamped with it (the start-up keepalive); if none came (a vehicle that ran before,
@@ -388,54 +348,6 @@ class FlightSequence(Exchange):
                 self.on_step(plan.mission_time(t), x, rp, cmd, self.link)
         if self.progress is not None and plan.phase == "mission":
             self.progress(plan.mission_time(t) / self.mission.duration_s)
-
-    def _exit(self, t: float, x: np.ndarray) -> Wait:
-        """The MPC holds the exit point (the reference's point if the mission ran to its
-        end, else where the vehicle is) while the vehicle is asked to Land (or Hold first),
-        until a HEARTBEAT shows the new mode; then the link stays alive until it disarms."""
-        link, plan = self.link, self.plan
-        r = plan.ref.sample(t)
-        at = r.pos if not plan.abort else x[0:3]
-        self.hold_ref = HoldAt(np.array(at, dtype=float), float(r.yaw_rad))
-        self.ctrl.prepare(self.hold_ref, t, t + 30.0)
-        self._hold_k = 0
-        via_hold = self.exit_via == "hold"
-        self._go(Event.FLIGHT_OVER_HOLD if via_hold else Event.FLIGHT_OVER)
-        try:
-            if via_hold:
-                yield from self._command_mode(
-                    lambda: link.set_mode(*MODE_HOLD), M.MAV_CMD_DO_SET_MODE, "AUTO_LOITER"
-                )
-                self._go(Event.IN_HOLD)
-            yield from self._command_mode(
-                lambda: link.command_long(M.MAV_CMD_NAV_LAND), M.MAV_CMD_NAV_LAND, "AUTO_LAND"
-            )
-            self._go(Event.LANDING)
-            t0 = self._state_t() or 0.0
-            while link.vehicle.armed:
-                t, _ = yield from self._tick()  # keeps the link and lockstep time alive
-                if t - t0 > DISARM_TIMEOUT_S:
-                    self.notes.append(
-                        f"vehicle did not disarm within {DISARM_TIMEOUT_S:g} s of landing"
-                    )
-                    break
-            self._go(Event.LANDING_FAILED if link.vehicle.armed else Event.DISARMED)
-        except FlightError as e:
-            self.notes.append(f"landing: {e}")
-            self._go(Event.LANDING_FAILED)
-
-    def _command_mode(self, data_fn: Callable[[], bytes], command: int, mode: str) -> Wait:
-        """A mode command at the end of the flight, tried until a HEARTBEAT shows ``mode``:
-        an accepted command whose mode does not show in time (a lost HEARTBEAT, a busy
-        commander) is sent again; the MPC holds the vehicle all along."""
-        for k in range(LANDING_RETRY.count):
-            yield from self._command(data_fn, command, LANDING_RETRY)
-            try:
-                yield from self._wait_mode(mode)
-                return
-            except FlightError:
-                if k == LANDING_RETRY.count - 1:
-                    raise
 
     def _finish(self) -> Flight:
         wall = self.now - self.wall0
