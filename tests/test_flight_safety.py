@@ -59,6 +59,10 @@ class Tap:
     commands: list = field(default_factory=list)
     air_thrust: list = field(default_factory=list)
     client_heartbeats: list = field(default_factory=list)
+    # in flight (FLY), at the client's datagram n: Ctrl-C, or the vehicle's answer lost
+    interrupt_at: int | None = None
+    drop_answer_at: int | None = None
+    fly_n: int = 0  # the client's datagrams so far in FLY
 
 
 def _fly(mission, control="rates", exit_via="land", tap: Tap | None = None, seed=0):
@@ -91,7 +95,13 @@ def _fly(mission, control="rates", exit_via="land", tap: Tap | None = None, seed
                     tap.air_thrust.append((seq.phase, m.thrust))
             if not forward:
                 continue
+            tap.fly_n += seq.phase is Phase.FLY
+            drop = tap.drop_answer_at is not None and tap.fly_n == tap.drop_answer_at
+            if drop:
+                tap.drop_answer_at = None  # once
             for link, m in ep.on_datagram(API, d).out:
+                if drop:
+                    continue
                 if link != API:
                     continue
                 frame = ep.encode(link, m)
@@ -99,6 +109,10 @@ def _fly(mission, control="rates", exit_via="land", tap: Tap | None = None, seed
                     held.append((n + tap.hold_answers, frame))
                 else:
                     inbox.append(frame)
+        if tap.interrupt_at is not None and tap.fly_n == tap.interrupt_at:
+            tap.interrupt_at = None
+            seq.interrupt(clock)
+            continue
         due = [f for k, f in held if k <= n]
         held = [(k, f) for k, f in held if k > n]
         inbox = due + inbox if due else inbox
@@ -232,3 +246,22 @@ def test_the_counter_sees_zero_thrust_in_the_air(hover1, monkeypatch):
 
     flight, code, tap, seq = _fly(hover1, tap=Tap(intercept=lose_first_land))
     assert flight.report["link"]["unsafe_setpoints"] >= 50
+
+
+def test_ctrl_c_in_flight_hovers_lands_and_exits_130(hover1):
+    flight, code, tap, seq = _fly(hover1, tap=Tap(interrupt_at=200))
+    assert (
+        code == 130
+        and "interrupted (Ctrl-C): MPC hover, then Land" in (flight.report["abort_reason"])
+    )
+    _check_safe(flight, tap, seq)
+    assert [c for c, *_ in tap.commands][-1] == LAND
+
+
+def test_a_flight_error_after_take_off_lands_the_vehicle(hover1):
+    """The state answering one setpoint lost in flight: the tick times out (a flight error);
+    the client does not give up the vehicle but lands it from an MPC-held hover, exit 1."""
+    flight, code, tap, seq = _fly(hover1, tap=Tap(drop_answer_at=137))
+    assert code == 1 and flight.report["abort_reason"].startswith("flight error: timed out")
+    _check_safe(flight, tap, seq)
+    assert [c for c, *_ in tap.commands][-1] == LAND
