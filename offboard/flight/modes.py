@@ -35,8 +35,9 @@ class ModeChanges(Exchange):
 
     def _offboard_and_arm(self) -> Wait:
         """PX4 >= 1.14: OFFBOARD while disarmed (the stream already runs), then arm in it
-        (commander's arming check in OFFBOARD wants only the offboard signal,
-        ``mode_requirements.cpp`` ``getModeRequirements``); a vehicle that refuses OFFBOARD
+        (OFFBOARD's requirements are the offboard signal and the estimates its control mode
+        needs, ``mode_requirements.cpp`` ``getModeRequirements``; no GPS, no RC, unlike Hold
+        or Position); a vehicle that refuses OFFBOARD
         disarmed (PX4 <= 1.13, or simbridge in its older behaviour) is armed first and then
         switched, the order of before. A vehicle already armed is switched."""
         link = self.link

@@ -7,10 +7,10 @@ Sequence (as a PX4 offboard user does it; phases and transitions in
 read MPC_THR_HOVER and THR_MDL_FAC -> set the attitude and position stream rates to the loop
 rate -> (lockstep) learn the vehicle's frozen time -> start the setpoint stream (zero
 thrust, disarmed on the ground) -> OFFBOARD while disarmed, then arm (PX4 >= 1.14, as
-MAVSDK's offboard example: ``Offboard::start`` before ``Action::arm`` is accepted since
-PX4's commander allows a mode change while disarmed); if the vehicle refuses OFFBOARD while
-disarmed (older PX4), arm first, then OFFBOARD (retrying on TEMPORARILY_REJECTED) -> take
-off to the start point with the MPC -> the mission -> the exit: the MPC holds the vehicle at
+PX4's own ROS 2 offboard example does it: px4_ros_com ``offboard_control.cpp`` sends
+DO_SET_MODE 6 after ten setpoints, then arms; commander allows the mode change disarmed);
+if the vehicle refuses OFFBOARD while disarmed (older PX4), arm first, then OFFBOARD
+(retrying on TEMPORARILY_REJECTED) -> take off to the start point with the MPC -> the mission -> the exit: the MPC holds the vehicle at
 the exit point (the mission's end, or where it is after an abort) while NAV_LAND goes out
 and until a HEARTBEAT shows AUTO_LAND (PX4's Land needs only a local position,
 ``mode_requirements.cpp``; Hold needs a global one), then the link stays alive until the
@@ -168,7 +168,8 @@ class FlightSequence(ModeChanges):
         self._resume()
 
     def interrupt(self, now_s: float) -> None:
-        """Ctrl-C: in flight, Hold then Land then exit 130; before, it propagates."""
+        """Ctrl-C: in flight, the MPC-held hover, then Land (``exit_via``), exit 130; before
+        take-off it propagates."""
         self.now = now_s
         self._resume(KeyboardInterrupt())
 
