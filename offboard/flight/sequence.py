@@ -5,10 +5,20 @@ adapter; tests/memjoin.py joins it to the vehicle core in memory.
 Sequence (as a PX4 offboard user does it; phases and transitions in
 ``offboard.flight.phases``): wait for a heartbeat (refuse anything but a PX4 quadrotor) ->
 read MPC_THR_HOVER and THR_MDL_FAC -> set the attitude and position stream rates to the loop
-rate -> (lockstep) learn the vehicle's frozen time -> start the setpoint stream -> arm ->
-OFFBOARD (retrying on TEMPORARILY_REJECTED) -> take off to the start point with the MPC ->
-the mission -> Hold -> Land -> wait for the auto-disarm -> report. If the vehicle leaves
-OFFBOARD by itself (failsafe, operator), the client stops commanding and says why.
+rate -> (lockstep) learn the vehicle's frozen time -> start the setpoint stream (zero
+thrust, disarmed on the ground) -> OFFBOARD while disarmed, then arm (PX4 >= 1.14, as PX4's
+own ROS 2 offboard example does it: px4_ros_com ``offboard_control.cpp`` sends DO_SET_MODE 6
+after ten setpoints, then arms; commander allows the mode change disarmed); if the vehicle
+refuses OFFBOARD while disarmed (older PX4), arm first, then OFFBOARD (retrying on
+TEMPORARILY_REJECTED) -> take off to the start point with the MPC -> the mission -> the
+exit: the MPC holds the vehicle at the exit point (the mission's end, or where it is after
+an abort) while NAV_LAND goes out and until a HEARTBEAT shows AUTO_LAND (PX4's Land needs
+only a local position, ``mode_requirements.cpp``; Hold needs a global one), then the link
+stays alive until the auto-disarm -> report. ``exit_via="hold"``: Hold first, then Land (the
+MPC holds until Hold shows). The same exit on Ctrl-C (exit 130) and on every flight error
+after take-off. If the vehicle leaves OFFBOARD by itself (failsafe, operator), the client
+stops commanding and says why. Every wait streams a safe setpoint
+(``offboard.flight.phases``).
 
 Timing is the vehicle's: the loop ticks every ``quantum_s`` of vehicle time (10 ms), read
 from the telemetry stamps, and the controller runs every ``period_s`` of it (holding its
@@ -47,14 +57,13 @@ from offboard.controllers.base import Command, Controller
 from offboard.flight.exchange import (
     LOOP_STREAMS,
     STAMP_TOL_S,
-    Exchange,
     FlightError,
     VehicleRebooted,
     Wait,
 )
 from offboard.flight.linkreport import link_section
+from offboard.flight.modes import EXITS, ModeChanges
 from offboard.flight.phases import (
-    LANDING_RETRY,
     Event,
     Phase,
     Retry,
@@ -62,7 +71,7 @@ from offboard.flight.phases import (
 )
 from offboard.flight.plan import ControlRecord, Flight, FlightPlan
 from offboard.flight.report import build_report
-from offboard.link import MODE_HOLD, MODE_OFFBOARD
+from offboard.link import MODE_HOLD
 from offboard.logs import record_row
 from offboard.missions import Mission
 from simbridge.model.vehicle import VehicleParams
@@ -70,10 +79,9 @@ from simbridge.model.vehicle import VehicleParams
 __all__ = ["FlightError", "FlightSequence", "VehicleRebooted"]
 
 STREAM_BEFORE_ARM_S = 0.5  # vehicle time of setpoints before arming
-DISARM_TIMEOUT_S = 60.0  # vehicle time from Land to the auto-disarm
 
 
-class FlightSequence(Exchange):
+class FlightSequence(ModeChanges):
     """One flight, sans-IO. Drive it with ``start(now)``, then ``receive(datagrams, now)``
     whenever datagrams came and ``poll(now)`` when ``deadline_s`` passed; send what
     ``outgoing()`` returns after each call. ``done`` once over: ``result()`` is
@@ -100,7 +108,10 @@ class FlightSequence(Exchange):
         signing_key: bytes | None = None,
         tick_retry: Retry | None = None,
         journal: Callable[[bytes], None] | None = None,
+        exit_via: str = "land",
     ):
+        if exit_via not in EXITS:
+            raise ValueError(f"exit_via must be one of {EXITS}, not {exit_via!r}")
         super().__init__(
             controller,
             vehicle,
@@ -113,6 +124,7 @@ class FlightSequence(Exchange):
             journal=journal,
         )
         self.mission = mission
+        self.exit_via = self.figs.exit = exit_via
         self.dist_name, self.seed = disturbance_name, seed
         self.hb_timeout = heartbeat_timeout_s
         self.progress, self.keep_records, self.keep_rows, self.on_step = (
@@ -137,6 +149,7 @@ class FlightSequence(Exchange):
     def start(self, now_s: float) -> None:
         self.now = self.wall0 = now_s
         self._gen = self._script()
+        self._heartbeat_due(now_s)  # the client's HEARTBEAT from the first moment on
         self._resume()
 
     def receive(self, datagrams: list[bytes], now_s: float) -> None:
@@ -156,7 +169,8 @@ class FlightSequence(Exchange):
         self._resume()
 
     def interrupt(self, now_s: float) -> None:
-        """Ctrl-C: in flight, Hold then Land then exit 130; before, it propagates."""
+        """Ctrl-C: in flight, the MPC-held hover, then Land (``exit_via``), exit 130; before
+        take-off it propagates."""
         self.now = now_s
         self._resume(KeyboardInterrupt())
 
@@ -167,6 +181,10 @@ class FlightSequence(Exchange):
     def _resume(self, exc: BaseException | None = None) -> None:
         if self.done or self._gen is None:
             return
+        if self._n_ticks == 0 and not self.lockstep:
+            # before the stream: 1 Hz on the wall clock (once it runs, on vehicle time in
+            # ``_tick``; in lockstep only there, so that the flight is deterministic)
+            self._heartbeat_due(self.now)
         try:
             self.deadline_s = next(self._gen) if exc is None else self._gen.throw(exc)
         except StopIteration as stop:
@@ -212,22 +230,14 @@ class FlightSequence(Exchange):
             self._go(Event.STREAMING_ARMED)
         else:
             self._go(Event.STREAMING)
-        if self.phase is Phase.ARM:
-            yield from self._command(
-                lambda: link.command_long(M.MAV_CMD_COMPONENT_ARM_DISARM, 1),
-                M.MAV_CMD_COMPONENT_ARM_DISARM,
-            )
-            self._go(Event.ARMED)
         # the take-off plan precomputes its reference (tenths of a second of wall time, longer
         # on a busy machine): before OFFBOARD, where a pause in the stream is harmless; in
         # OFFBOARD it would be COM_OF_LOSS_T / speed factor away from the failsafe
         t, x = self._state()
         self.ctrl.reset()
         self.plan = FlightPlan(self.mission, self.ctrl, x[0:3].copy(), t)
-        yield from self._command(lambda: link.set_mode(*MODE_OFFBOARD), M.MAV_CMD_DO_SET_MODE)
-        yield from self._wait_mode("OFFBOARD")
-        self._go(Event.IN_OFFBOARD)
-        self._in_loop = True
+        yield from self._offboard_and_arm()
+        self._in_loop = self.took_off = True
         try:
             exit_code = yield from self._fly()
         finally:
@@ -304,16 +314,18 @@ class FlightSequence(Exchange):
                 k += 1
         except KeyboardInterrupt:
             self.interrupted = True
-            plan.abort = "interrupted (Ctrl-C): Hold, then Land"
+            how = "Land" if self.exit_via == "land" else "Hold, then Land"
+            plan.abort = f"interrupted (Ctrl-C): MPC hover, then {how}"
             exit_code = 130
         except VehicleRebooted as e:  # a new vehicle: say so, command nothing, report
             plan.abort = str(e)
             self.t_last = t
             self._go(Event.REBOOTED)
             return 3
+        except FlightError as e:  # after take-off: land it (the exit's waits may fail too)
+            plan.abort = f"flight error: {e}"
         self.t_last = t
-        self._go(Event.FLIGHT_OVER)
-        yield from self._hold_and_land()
+        yield from self._exit(t, x)
         if plan.abort and exit_code == 0:
             exit_code = 1
         return exit_code
@@ -338,33 +350,6 @@ class FlightSequence(Exchange):
                 self.on_step(plan.mission_time(t), x, rp, cmd, self.link)
         if self.progress is not None and plan.phase == "mission":
             self.progress(plan.mission_time(t) / self.mission.duration_s)
-
-    def _hold_and_land(self) -> Wait:
-        link = self.link
-        try:
-            yield from self._command(
-                lambda: link.set_mode(*MODE_HOLD), M.MAV_CMD_DO_SET_MODE, LANDING_RETRY
-            )
-            self._go(Event.IN_HOLD)
-            yield from self._command(
-                lambda: link.command_long(M.MAV_CMD_NAV_LAND), M.MAV_CMD_NAV_LAND, LANDING_RETRY
-            )
-            self._go(Event.LANDING)
-            t0 = self._state_t() or 0.0
-            while link.vehicle.armed:
-                (
-                    t,
-                    _,
-                ) = yield from self._tick()  # keeps lockstep time moving; ignored outside OFFBOARD
-                if t - t0 > DISARM_TIMEOUT_S:
-                    self.notes.append(
-                        f"vehicle did not disarm within {DISARM_TIMEOUT_S:g} s of landing"
-                    )
-                    break
-            self._go(Event.LANDING_FAILED if link.vehicle.armed else Event.DISARMED)
-        except FlightError as e:
-            self.notes.append(f"landing: {e}")
-            self._go(Event.LANDING_FAILED)
 
     def _finish(self) -> Flight:
         wall = self.now - self.wall0
