@@ -190,7 +190,10 @@ def test_hung_controller_hold_then_failsafe_action_then_client_stops(action, par
         # in it: the failsafe's Hold or its action
         name = "AUTO_RTL" if action == RTL else "AUTO_LAND"
         assert c.returncode == 3, err
-        assert re.search(rf"left OFFBOARD \(now {name}, armed True\) \(Failsafe", err), err
+        # (the action is at once, so a Land from ~1 m may already be over: its last text then)
+        assert re.search(
+            rf"left OFFBOARD \(now {name}, armed True\) \((Failsafe|Landing detected)", err
+        ), err
         # the woken client never took the vehicle back: still in the failsafe action
         t_end = veh.t + 2.0
         seen = []
