@@ -54,6 +54,19 @@ def mav_report(tmp_path, *args):
     return json.loads(out.read_text()), p
 
 
+def _helix_client(url: str) -> subprocess.Popen:
+    """offboard-mpc flying the helix with the paper's controller to the vehicle at ``url``."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "offboard", "--connect", url]
+        + ["--mission", "helix", "--controller", "paper", "--quiet"],
+        cwd=ROOT,
+        env=_env(),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
 def inproc_report(mission, controller, control, disturbance="none", seed=0):
     v = load_vehicle("paper_quad")
     return fly_inprocess(
@@ -278,25 +291,7 @@ def test_failsafe_when_the_controller_dies_then_a_new_one_takes_over(short_missi
     veh = Vehicle("--speed-factor", "4")
     try:
         url = f"udpin:127.0.0.1:{veh.api_port}"
-        c1 = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "offboard",
-                "--connect",
-                url,
-                "--mission",
-                "helix",
-                "--controller",
-                "paper",
-                "--quiet",
-            ],
-            cwd=ROOT,
-            env=_env(),
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
+        c1 = _helix_client(url)
         veh.wait(lambda m: _mode_is(m, 6) and m.base_mode & 128, 30, "armed OFFBOARD")
         veh.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.z < -0.8, 30, "the climb")
         c1.send_signal(signal.SIGKILL)  # the controller dies without a word
@@ -337,25 +332,7 @@ def test_operator_mode_change_stops_the_client(short_mission):
     veh = Vehicle("--lockstep")
     try:
         url = f"udpin:127.0.0.1:{veh.api_port}"
-        c = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "offboard",
-                "--connect",
-                url,
-                "--mission",
-                "helix",
-                "--controller",
-                "paper",
-                "--quiet",
-            ],
-            cwd=ROOT,
-            env=_env(),
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
+        c = _helix_client(url)
         veh.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.z < -0.5, 30, "the climb")
         veh.gcs.mav.command_long_send(
             1, 1, M.MAV_CMD_DO_SET_MODE, 0, 1 | 128, 4, 3, 0, 0, 0, 0
