@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as M
@@ -43,7 +44,10 @@ from pymavlink.dialects.v20 import common as M
 from .autopilot import messages, receiver
 from .autopilot.commander import CMDR_DIV, Commander
 from .autopilot.flight_control import RATE_DIV, FlightControl
+from .autopilot.geofence import Area
+from .autopilot.geofence_monitor import GeofenceMonitor
 from .autopilot.messages import BUILDERS, STREAM_IDS, STREAM_NAMES, Site, Snapshot
+from .autopilot.mission_item import MissionItem
 from .autopilot.outbox import (
     API,
     GCS,
@@ -55,6 +59,7 @@ from .autopilot.outbox import (
     Outbox,
 )
 from .autopilot.params import ParamServer, ParamTable, specs
+from .autopilot.rally import RallyPoint, parse_rally
 from .autopilot.receiver import Rejection, finite
 from .autopilot.state import (
     ArmingState,
@@ -211,6 +216,21 @@ class VehicleCore:
             cfg.gps,
         )
         self.control.takeoff_complete = self.commander.takeoff_complete
+        self.geofence = GeofenceMonitor(
+            self.vs,
+            self.arming,
+            self.land,
+            self.cmdr,
+            self.params,
+            self.outbox,
+            lambda mode: self.commander.enter_mode(mode, user=False, announce=False),
+            self.commander.terminate,
+            self.commander.mode_can_run,
+            cfg.home_lat_deg,
+            cfg.home_lon_deg,
+            cfg.gps,
+        )
+        self.commander.geofence_failure = self.geofence.arming_failure
         self.param_server = ParamServer(self.params, self.outbox, self._on_param_set)
         site = Site(
             cfg.sysid,
@@ -408,6 +428,21 @@ class VehicleCore:
     def system_status(self) -> int:
         return messages.system_status(self.snapshot)
 
+    def set_fence(self, items: Sequence[MissionItem]) -> tuple[Area, ...]:
+        """The FENCE list's items (MAV_MISSION_TYPE_FENCE) as the geofence: called with the
+        mission store's ``items(FENCE)`` after each upload or clear; returns the areas kept."""
+        return self.geofence.set_fence(items)
+
+    def set_rally(self, items: Sequence[MissionItem]) -> tuple[RallyPoint, ...]:
+        """The RALLY list's items (MAV_MISSION_TYPE_RALLY) as Return's rally points: called
+        with the mission store's ``items(RALLY)`` after each upload or clear."""
+        c = self.cfg
+        points, skipped = parse_rally(items, c.home_lat_deg, c.home_lon_deg, c.home_alt_m)
+        for text in skipped:
+            self.outbox.text(M.MAV_SEVERITY_WARNING, text)
+        self.nav.rally = points
+        return points
+
     # ==================================================================================
     # outgoing helpers
     # ==================================================================================
@@ -558,6 +593,8 @@ class VehicleCore:
             self.commander.offboard_lost()
         if vs.steps % CMDR_DIV == 0:
             self.commander.cycle(self.dt_s)
+        if vs.time_us >= self.geofence.next_us:
+            self.geofence.run()
         if self.telemetry is not None:
             self.telemetry.sample(vs.x)
         if vs.time_us >= self.streams.next_due:

@@ -110,6 +110,7 @@ PREFLIGHT_CHECKS: tuple[tuple[Callable[[Commander], bool], Callable[[Commander],
     ),
     (lambda c: not c.battery_low(), lambda c: "low battery"),
     (lambda c: c.land.landed, lambda c: "vehicle not landed"),
+    (lambda c: c.geofence_failure() is None, lambda c: str(c.geofence_failure())),
 )
 
 
@@ -150,6 +151,8 @@ class Commander:
         self.command_latency_us = int(command_latency_us)
         self.gps = gps
         self.queue: deque[QueuedCommand] = deque()
+        # geofenceCheck.cpp's arming check (a breach with a GF_ACTION): the geofence monitor's
+        self.geofence_failure: Callable[[], str | None] = lambda: None
 
     # ------------------------------------------------------------------------- commands
     def submit(self, run: Callable[[], int], done: Callable[[int], None]) -> None:

@@ -1,11 +1,13 @@
-"""PX4's failsafe decisions for offboard loss (PX4 ``src/modules/commander/failsafe/``), pure:
-which action COM_OBL_RC_ACT asks for, and where PX4's fallback chain takes it when a mode
-cannot run. The commander applies the result.
+"""PX4's failsafe decisions for offboard loss and geofence breach (PX4
+``src/modules/commander/failsafe/``), pure: which action COM_OBL_RC_ACT / GF_ACTION asks for,
+and where PX4's fallback chain takes it when a mode cannot run. The commander (offboard loss)
+and ``geofence_monitor`` (breach) apply the result.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 
 from ..protocol.px4 import Mode
 
@@ -55,3 +57,41 @@ def offboard_loss_action(obl_rc_act: int, nav_rcl_act: int, can_run: Callable[[M
         if mode is None or can_run(mode):
             return a
     return "terminate"
+
+
+def chain_action(act: str, can_run: Callable[[Mode], bool]) -> str:
+    """The first action from ``act`` down PX4's chain whose mode can run (framework.cpp
+    ``getSelectedAction``, "Check if the selected action is possible, and fall back")."""
+    for a in CHAIN[CHAIN.index(act) :]:
+        mode = CHAIN_MODES.get(a)
+        if mode is None or can_run(mode):
+            return a
+    return "terminate"
+
+
+@dataclass(frozen=True)
+class FenceAction:
+    """A geofence breach's failsafe (``Failsafe::fromGfActParam``): the action, when it ends
+    (``clear``: "mode_change" = ClearCondition::OnModeChangeOrDisarm, "condition" =
+    WhenConditionClears, the default, "never"), and whether PX4 holds COM_FAIL_ACT_T first
+    (``delayed``: allow_user_takeover left at Auto, framework.cpp ``checkFailsafe``; Hold is
+    AlwaysModeSwitchOnly, Terminate Never, a warning is never delayed)."""
+
+    action: str  # "none" | "warn" | "hold" | "return" | "land" | "terminate"
+    clear: str
+    delayed: bool = False
+
+
+# GF_ACTION -> its failsafe (failsafe.cpp ``fromGfActParam``; an unknown value warns)
+GF_ACTIONS = {
+    0: FenceAction("none", "condition"),
+    1: FenceAction("warn", "condition"),
+    2: FenceAction("hold", "mode_change"),
+    3: FenceAction("return", "mode_change", delayed=True),
+    4: FenceAction("terminate", "never"),
+    5: FenceAction("land", "condition", delayed=True),
+}
+
+
+def fence_action(gf_action: int) -> FenceAction:
+    return GF_ACTIONS.get(gf_action, GF_ACTIONS[1])

@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 
 from ..protocol.px4 import Mode
+from . import rally
 from .params import ParamTable
 from .position_control import NAN, Limits, PositionSetpoint
 from .state import NavigatorState
@@ -63,24 +64,29 @@ def setpoint(nav: NavigatorState, mode: Mode, P: ParamTable, pos, vel, home_ned)
 
 
 def rtl_setpoint(nav: NavigatorState, P: ParamTable, pos, vel, home):
-    """PX4 RTL, simplified: climb to RTL_RETURN_ALT above home (or stay higher), fly
-    home at MPC_XY_CRUISE, then land there."""
+    """PX4 RTL, simplified: climb to RTL_RETURN_ALT above the destination (or stay higher),
+    fly there at MPC_XY_CRUISE, then land there. The destination is Home or the closest rally
+    point (``rally.rtl_destination``, PX4 ``RTL::findRtlDestination``), chosen again at each
+    climb step and kept from the flight there on."""
     hx, hy, hz, hyaw = nav.hold
     if nav.rtl_phase == "climb":
-        nav.target_z = min(home[2] - P["RTL_RETURN_ALT"], hz)
+        dest = rally.rtl_destination(nav.rally, int(P["RTL_TYPE"]), pos, home).ned
+        nav.rtl_dest = dest
+        nav.target_z = min(dest[2] - P["RTL_RETURN_ALT"], hz)
         if abs(pos[2] - nav.target_z) < 0.3:
             nav.rtl_phase = "return"
         return PositionSetpoint((hx, hy, nav.target_z)), hyaw, limits(P)
+    dest = home if nav.rtl_dest is None else nav.rtl_dest
     if nav.rtl_phase == "return":
         if (
-            math.hypot(pos[0] - home[0], pos[1] - home[1]) < 0.3
+            math.hypot(pos[0] - dest[0], pos[1] - dest[1]) < 0.3
             and math.hypot(vel[0], vel[1]) < 0.3
         ):
             nav.rtl_phase = "land"
         return (
-            PositionSetpoint((home[0], home[1], nav.target_z)),
+            PositionSetpoint((dest[0], dest[1], nav.target_z)),
             hyaw,
             limits(P, xy=P["MPC_XY_CRUISE"]),
         )
-    land = PositionSetpoint((home[0], home[1], NAN), (NAN, NAN, P["MPC_LAND_SPEED"]))
+    land = PositionSetpoint((dest[0], dest[1], NAN), (NAN, NAN, P["MPC_LAND_SPEED"]))
     return land, hyaw, limits(P)

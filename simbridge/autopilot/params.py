@@ -142,7 +142,12 @@ def specs(
             "s armed without take-off before auto-disarm (<= 0: off)",
         ),
         ParamSpec(
-            "COM_FAIL_ACT_T", F, 5.0, 0.0, 25.0, "s of Hold before a delayed failsafe (unused)"
+            "COM_FAIL_ACT_T",
+            F,
+            5.0,
+            0.0,
+            25.0,
+            "s of Hold before a delayed failsafe (geofence Return and Land)",
         ),
         ParamSpec(
             "COM_OBL_RC_ACT",
@@ -203,6 +208,29 @@ def specs(
         ),
         ParamSpec(
             "THR_MDL_FAC", F, 0.0, 0.0, 1.0, "thrust curve factor: t = fac u^2 + (1 - fac) u"
+        ),
+        # geofence and Return's destination (navigator geofence_params.c, rtl_params.c)
+        ParamSpec(
+            "GF_ACTION",
+            I32,
+            2,
+            0,
+            5,
+            "geofence breach: 0 none, 1 warning, 2 Hold, 3 Return, 4 Terminate, 5 Land",
+        ),
+        ParamSpec(
+            "GF_MAX_HOR_DIST", F, 0.0, 0.0, 10000.0, "m from Home a breach begins at (0: off)"
+        ),
+        ParamSpec(
+            "GF_MAX_VER_DIST", F, 0.0, 0.0, 10000.0, "m above Home a breach begins at (0: off)"
+        ),
+        ParamSpec(
+            "RTL_TYPE",
+            I32,
+            0,
+            0,
+            3,
+            "Return to: 0 closest of Home and rally points, 1 rally points only (2, 3: as 0)",
         ),
     )
 

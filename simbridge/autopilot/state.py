@@ -102,6 +102,8 @@ class NavigatorState:
     rtl_phase: str = "climb"  # "climb" -> "return" -> "land"
     takeoff_alt_m: float = 2.5
     yaw_hold: float = 0.0  # heading an offboard position setpoint without yaw keeps
+    rally: tuple = ()  # the rally points Return may choose (rally.RallyPoint; Vehicle.set_rally)
+    rtl_dest: tuple | None = None  # Return's destination, NED, chosen while it climbs
 
 
 @dataclass
