@@ -26,7 +26,7 @@ NAN = float("nan")
 def test_mode_table_names_every_mode_and_only_known_requirements():
     assert set(MODE_REQUIRES) == set(Mode)
     assert {r for reqs in MODE_REQUIRES.values() for r in reqs} <= set(REQUIREMENTS)
-    assert len(PREFLIGHT_CHECKS) == 5
+    assert len(PREFLIGHT_CHECKS) == 6  # + the geofence arming check (geofenceCheck.cpp)
 
 
 @pytest.mark.parametrize(
