@@ -44,6 +44,8 @@ from .autopilot import messages, receiver
 from .autopilot.commander import CMDR_DIV, Commander
 from .autopilot.flight_control import RATE_DIV, FlightControl
 from .autopilot.messages import BUILDERS, STREAM_IDS, STREAM_NAMES, Site, Snapshot
+from .autopilot.mission import Missions
+from .autopilot.mission.protocol import MESSAGE_TYPES as MISSION_MESSAGES
 from .autopilot.outbox import (
     API,
     GCS,
@@ -233,6 +235,21 @@ class VehicleCore:
             self.vs.x,
         )
         self.snapshot.meas_age_us = 0 if self.telemetry is None else self.telemetry.latency_us
+        # mission, fence and rally lists, their protocol and AUTO_MISSION (docs/missions.md)
+        self.missions = Missions(
+            site,
+            cfg.compid,
+            self.vs,
+            self.land,
+            self.arming,
+            self.cmdr,
+            self.params,
+            self.outbox,
+            lambda: self.commander.enter_mode(Mode.AUTO_RTL, user=False),
+        )
+        self.nav.mission = self.missions.executor
+        self.commander.mission_valid = self.missions.valid
+        self.commander.mission_set_current = self.missions.set_current
         self.streams = Streams(self.vs, self.dt_us, self.outbox, self.snapshot, self._measured)
         # bookkeeping
         self.rx_counts: Counter = Counter()
@@ -250,9 +267,10 @@ class VehicleCore:
             "PARAM_REQUEST_READ": (self.param_server.request_read, True),
             "PARAM_SET": (self.param_server.set, True),
             "TIMESYNC": (self._on_timesync, False),
-            "MISSION_REQUEST_LIST": (self._on_mission_request_list, True),
             "HEARTBEAT": (lambda link, msg: None, False),
         }
+        # MISSION_* (the mission manager checks the target as PX4: our compid, 190 or 0)
+        self._handlers.update({t: (self.missions.receive, False) for t in MISSION_MESSAGES})
         c, st = self.commander, self.streams
         # handled by the commander in its cycle (PX4: vehicle_command -> Commander); the rest
         # by the mavlink module at receipt (mavlink_receiver.cpp handle_message_command_*)
@@ -262,6 +280,7 @@ class VehicleCore:
             M.MAV_CMD_NAV_TAKEOFF,
             M.MAV_CMD_NAV_LAND,
             M.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+            M.MAV_CMD_MISSION_START,
         }
         self._next_rate_step = 0  # the rate loop's next physics step
         self._last_rate_step: int | None = None
@@ -276,6 +295,8 @@ class VehicleCore:
             M.MAV_CMD_REQUEST_MESSAGE: st.cmd_request_message,
             M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: st.cmd_request_autopilot_capabilities,
             M.MAV_CMD_GET_HOME_POSITION: st.cmd_get_home_position,
+            M.MAV_CMD_MISSION_START: c.cmd_mission_start,
+            M.MAV_CMD_DO_SET_MISSION_CURRENT: self.missions.cmd_set_mission_current,
         }
 
     # ==================================================================================
@@ -474,7 +495,7 @@ class VehicleCore:
         )
 
     # ==================================================================================
-    # offboard setpoints, params, timesync, mission stub
+    # offboard setpoints, params, timesync
     # ==================================================================================
     def _setpoint(self, link: int, result: Setpoint | Rejection) -> None:
         if isinstance(result, Rejection):
@@ -503,13 +524,6 @@ class VehicleCore:
     def _on_timesync(self, link, msg) -> None:
         if msg.tc1 == 0:  # a request: answer with our (simulated) clock, echo ts1
             self.outbox.emit(link, M.MAVLink_timesync_message(self.vs.time_us * 1000, msg.ts1))
-
-    def _on_mission_request_list(self, link, msg) -> None:
-        mtype = getattr(msg, "mission_type", 0)
-        self.outbox.emit(
-            link,
-            M.MAVLink_mission_count_message(msg.get_srcSystem(), msg.get_srcComponent(), 0, mtype),
-        )
 
     # ==================================================================================
     # the 1 kHz step
@@ -558,6 +572,7 @@ class VehicleCore:
             self.commander.offboard_lost()
         if vs.steps % CMDR_DIV == 0:
             self.commander.cycle(self.dt_s)
+            self.missions.tick()
         if self.telemetry is not None:
             self.telemetry.sample(vs.x)
         if vs.time_us >= self.streams.next_due:

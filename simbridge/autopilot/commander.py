@@ -74,7 +74,7 @@ MODE_REJECTED = Refusal(
 # requirement -> (is it met?, why not); evaluated on the Commander
 REQUIREMENTS: dict[str, tuple[Callable[[Commander], bool], str]] = {
     "rc": (lambda c: False, "no RC in simbridge"),
-    "mission": (lambda c: False, "no mission"),
+    "mission": (lambda c: c.mission_valid(), "no mission"),
     "setpoint_stream": (lambda c: c.offboard_alive(), "no setpoint stream"),
     "global_position": (lambda c: c.gps, "no global position"),
 }
@@ -150,6 +150,9 @@ class Commander:
         self.command_latency_us = int(command_latency_us)
         self.gps = gps
         self.queue: deque[QueuedCommand] = deque()
+        # the stored mission (the core wires ``simbridge.autopilot.mission.Missions``)
+        self.mission_valid: Callable[[], bool] = lambda: False
+        self.mission_set_current: Callable[[int], bool] = lambda seq: False
 
     # ------------------------------------------------------------------------- commands
     def submit(self, run: Callable[[], int], done: Callable[[int], None]) -> None:
@@ -264,6 +267,27 @@ class Commander:
 
     def cmd_rtl(self, link: int, p: list, followups: list) -> int:
         return self.request_mode(Mode.AUTO_RTL)
+
+    def cmd_mission_start(self, link: int, p: list, followups: list) -> int:
+        """MAV_CMD_MISSION_START as ``Commander::handle_command``: a valid mission, param1 the
+        first item (-1 or NaN: the current one), then Mission mode and arming; DENIED without
+        a valid mission or with param1 out of it, TEMPORARILY_REJECTED when the mode or the
+        arming is refused."""
+        if not self.mission_valid():
+            self.outbox.refuse(
+                "mode_rejected", M.MAV_SEVERITY_CRITICAL, "Mission start denied! No valid mission"
+            )
+            return M.MAV_RESULT_DENIED
+        first = p[0]
+        if finite(first) and first >= 0 and not self.mission_set_current(int(first)):
+            self.outbox.reject("bad_command_param", f"MISSION_START: no item {first:g}")
+            return M.MAV_RESULT_DENIED
+        if self.request_mode(Mode.AUTO_MISSION) != M.MAV_RESULT_ACCEPTED or (
+            self.try_arm() != M.MAV_RESULT_ACCEPTED
+        ):
+            self.outbox.refuse("mode_rejected", M.MAV_SEVERITY_CRITICAL, "Mission start denied")
+            return M.MAV_RESULT_TEMPORARILY_REJECTED
+        return M.MAV_RESULT_ACCEPTED
 
     def request_mode(self, mode: Mode | None) -> int:
         """A user's mode change (DO_SET_MODE, SET_MODE, NAV_* commands), by the mode table."""

@@ -128,6 +128,8 @@ class FlightControl:
             return sp.kind
         if m is Mode.AUTO_TAKEOFF:
             return "position"
+        if m is Mode.AUTO_MISSION and self.land.landed and self.nav.mission is not None:
+            return "position" if self.nav.mission.wants_up() else "idle"
         if self.land.landed:
             return "idle"
         return "position"

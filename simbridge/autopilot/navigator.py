@@ -35,6 +35,8 @@ def on_mode_entered(nav: NavigatorState, mode: Mode, pos_ned, yaw: float, home_n
         nav.target_z = home_ned[2] - nav.takeoff_alt_m
     if mode is Mode.AUTO_RTL:
         nav.rtl_phase = "climb"
+    if mode is Mode.AUTO_MISSION and nav.mission is not None:
+        nav.mission.on_activation(pos_ned, yaw)
 
 
 def takeoff_altitude(param7_amsl: float, home_alt_m: float, P: ParamTable) -> float:
@@ -59,6 +61,8 @@ def setpoint(nav: NavigatorState, mode: Mode, P: ParamTable, pos, vel, home_ned)
         return PositionSetpoint((hx, hy, NAN), (NAN, NAN, P["MPC_LAND_SPEED"])), hyaw, None
     if mode is Mode.AUTO_RTL:
         return rtl_setpoint(nav, P, pos, vel, home_ned)
+    if mode is Mode.AUTO_MISSION and nav.mission is not None:
+        return nav.mission.setpoint(P, pos, vel)  # mission.executor (PX4 mission.cpp)
     return PositionSetpoint((hx, hy, hz)), hyaw, None  # Hold-like
 
 

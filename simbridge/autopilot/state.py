@@ -8,6 +8,7 @@ never replaces them (modules and the stream snapshot keep references), only thei
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -102,6 +103,8 @@ class NavigatorState:
     rtl_phase: str = "climb"  # "climb" -> "return" -> "land"
     takeoff_alt_m: float = 2.5
     yaw_hold: float = 0.0  # heading an offboard position setpoint without yaw keeps
+    # AUTO_MISSION's executor (``simbridge.autopilot.mission.MissionExecutor``; set by the core)
+    mission: Any = None
 
 
 @dataclass
