@@ -280,7 +280,8 @@ class Commander:
             return M.MAV_RESULT_DENIED
         first = p[0]
         if finite(first) and first >= 0 and not self.mission_set_current(int(first)):
-            self.outbox.reject("bad_command_param", f"MISSION_START: no item {first:g}")
+            why = f"MISSION_START: no item {first:g}"
+            self.outbox.refuse("bad_command_param", M.MAV_SEVERITY_WARNING, why)
             return M.MAV_RESULT_DENIED
         if self.request_mode(Mode.AUTO_MISSION) != M.MAV_RESULT_ACCEPTED or (
             self.try_arm() != M.MAV_RESULT_ACCEPTED

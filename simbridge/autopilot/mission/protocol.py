@@ -218,7 +218,7 @@ class MissionProtocol:
         try:
             item = itemcodec.parse(msg, t.mission_type)
         except itemcodec.ItemRefused as e:
-            self._refuse(f"IGN MISSION_ITEM: Invalid item {msg.seq}: {e.why}")
+            self._refuse(f"IGN MISSION_ITEM {msg.seq}: {e.why}")
             self._ack(t.partner, e.result)
             self._to_idle()
             return

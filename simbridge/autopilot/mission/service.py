@@ -124,11 +124,14 @@ class Missions:
         mission, else DENIED (with the reason as STATUSTEXT)."""
         seq = p[0]
         if not self.valid():
-            self.outbox.reject("bad_command_param", "DO_SET_MISSION_CURRENT: no valid mission")
+            self.outbox.refuse(
+                "bad_command_param", M.MAV_SEVERITY_WARNING, "DO_SET_MISSION_CURRENT: no mission"
+            )
             return M.MAV_RESULT_DENIED
         if not (seq == seq and 0 <= seq < self.store.count(MISSION)) or not self.set_current(
             int(seq)
         ):
-            self.outbox.reject("bad_command_param", f"DO_SET_MISSION_CURRENT: no item {seq:g}")
+            why = f"DO_SET_MISSION_CURRENT: no item {seq:g}"
+            self.outbox.refuse("bad_command_param", M.MAV_SEVERITY_WARNING, why)
             return M.MAV_RESULT_DENIED
         return M.MAV_RESULT_ACCEPTED
