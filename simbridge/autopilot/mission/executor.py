@@ -135,8 +135,9 @@ class MissionExecutor:
         return self.check
 
     def valid(self) -> bool:
+        """Checked again at every request: home and MIS_DIST_1WP may have changed."""
         self.refresh()
-        return self.check.ok
+        return self.recheck().ok
 
     def set_current(self, seq: int) -> bool:
         """MAV_CMD_DO_SET_MISSION_CURRENT / MISSION_SET_CURRENT: fly ``seq`` next."""
