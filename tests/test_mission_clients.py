@@ -1,0 +1,145 @@
+"""Missions with a real client: MAVSDK-Python (PyPI ``mavsdk`` 4.x) uploads a mission to a
+``simbridge`` subprocess, arms, starts it, follows its progress to "finished" and downloads it
+back (equal to the upload); then clears it. Real time x2 (MAVSDK's timeouts are wall-clock)."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+
+import pytest
+
+from simbridge_helpers import Simbridge, udp_client
+
+mavsdk = pytest.importorskip("mavsdk")
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
+from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
+from mavsdk.asyncio.plugins.mission import (  # noqa: E402
+    MissionAsync,
+    MissionItem,
+    MissionPlan,
+)
+from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
+
+HOME = (47.397742, 8.545594)  # simbridge's default home (PX4 SITL's)
+R = 6378137.0
+
+
+def latlon(n: float, e: float) -> tuple[float, float]:
+    lat = HOME[0] + math.degrees(n / R)
+    lon = HOME[1] + math.degrees(e / (R * math.cos(math.radians(HOME[0]))))
+    return lat, lon
+
+
+def waypoint(n, e, alt, **kw) -> MissionItem:
+    lat, lon = latlon(n, e)
+    args = dict(
+        latitude_deg=lat,
+        longitude_deg=lon,
+        relative_altitude_m=alt,
+        speed_m_s=float("nan"),
+        is_fly_through=False,
+        acceptance_radius_m=1.0,
+        yaw_deg=float("nan"),
+        loiter_time_s=float("nan"),
+    )
+    args.update(kw)
+    return MissionItem(**args)
+
+
+async def _wait(pred, timeout_s: float, what: str, poll_s: float = 0.1):
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        v = await pred()
+        if v:
+            return v
+        await asyncio.sleep(poll_s)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+async def _mission(api_port: int) -> dict:
+    cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(cfg) as sdk:
+        await sdk.add_any_connection(f"udpin://127.0.0.1:{api_port}")
+        system = await sdk.first_autopilot(timeout_s=10.0)
+        assert system is not None
+        tel, action, mission = TelemetryAsync(system), ActionAsync(system), MissionAsync(system)
+        items = [
+            waypoint(0.0, 0.0, 3.0),
+            waypoint(6.0, 0.0, 3.0, speed_m_s=3.0),
+            waypoint(6.0, 6.0, 4.0, yaw_deg=90.0, loiter_time_s=1.0),
+            waypoint(0.0, 6.0, 3.0),
+        ]
+        await mission.upload_mission(MissionPlan(items))
+        back = await mission.download_mission()
+
+        async def armable():
+            h = await tel.health()
+            return h.is_armable and h.is_global_position_ok and h.is_home_position_ok
+
+        await _wait(armable, 10.0, "health + is_armable")
+        await action.arm()
+        await mission.start_mission()
+        seen = []
+
+        async def finished():
+            p = await mission.mission_progress()
+            if not seen or (p.current, p.total) != seen[-1]:
+                seen.append((p.current, p.total))
+            return await mission.is_mission_finished()
+
+        await _wait(finished, 60.0, "mission finished", poll_s=0.2)
+        pv = await tel.position_velocity_ned()
+        await mission.clear_mission()
+        cleared = await mission.download_mission()
+        await action.land()
+
+        async def disarmed():
+            return not await tel.armed()
+
+        await _wait(disarmed, 30.0, "auto-disarm after landing")
+        return {
+            "up": items,
+            "back": back.mission_items,
+            "progress": seen,
+            "pos": (pv.position.north_m, pv.position.east_m, pv.position.down_m),
+            "cleared": cleared.mission_items,
+        }
+
+
+def _same(a: MissionItem, b: MissionItem) -> bool:
+    def eq(x, y, tol):
+        return (x != x and y != y) or abs(x - y) <= tol
+
+    return (
+        eq(a.latitude_deg, b.latitude_deg, 1e-7)
+        and eq(a.longitude_deg, b.longitude_deg, 1e-7)
+        and eq(a.relative_altitude_m, b.relative_altitude_m, 1e-4)
+        and eq(a.speed_m_s, b.speed_m_s, 1e-4)
+        and eq(a.yaw_deg, b.yaw_deg, 1e-4)
+        and eq(a.loiter_time_s, b.loiter_time_s, 1e-4)
+        and eq(a.acceptance_radius_m, b.acceptance_radius_m, 1e-4)
+        and a.is_fly_through == b.is_fly_through
+    )
+
+
+def test_mavsdk_mission_upload_start_progress_finished_download_equals_upload_clear():
+    gcs, gport = udp_client()
+    api, aport = udp_client()
+    api.close()  # MAVSDK listens on this port itself
+    sb = Simbridge("--speed-factor", "2", "--vehicle", "paper_quad", gcs_port=gport, api_port=aport)
+    try:
+        r = asyncio.run(asyncio.wait_for(_mission(aport), 120.0))
+    finally:
+        rc, err = sb.stop()
+    assert rc == 0, err
+    assert len(r["back"]) == len(r["up"]) == 4
+    assert all(_same(a, b) for a, b in zip(r["up"], r["back"])), [vars(b) for b in r["back"]]
+    # progress counts up through every item to "finished"
+    currents = [c for c, _ in r["progress"]]
+    assert {t for _, t in r["progress"]} == {4}
+    assert currents == sorted(currents) and currents[-1] in (3, 4) and len(set(currents)) >= 3
+    n, e, d = r["pos"]
+    assert math.hypot(n - 0.0, e - 6.0) < 1.5 and abs(d + 3.0) < 1.0
+    assert r["cleared"] == []
