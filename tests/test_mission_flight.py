@@ -94,9 +94,7 @@ def test_full_mission_takeoff_waypoints_hold_yaw_speed_loiter_land_then_disarm()
     assert math.hypot(p3[0] - 8.0, p3[1] - 8.0) < 2.0 + 0.1
     assert abs(math.degrees(math.remainder(yaw3 - math.pi / 2, math.tau))) < 12.0
     # loiter time: 3 s at the point
-    arrive4 = next(
-        t for t, p, _, _ in log if t > seen[3] and math.hypot(p[0], p[1] - 8.0) < 2.0
-    )
+    arrive4 = next(t for t, p, _, _ in log if t > seen[3] and math.hypot(p[0], p[1] - 8.0) < 2.0)
     assert seen[4] - arrive4 >= 3.0 - 0.05
     # landed there and auto-disarmed
     assert not core.armed and core.landed

@@ -30,11 +30,15 @@ def three_waypoints(core):
 def lists(core):
     return {
         MISSION: three_waypoints(core),
-        FENCE: [item(core, i, FENCE_POLY, n, e, p1=4, mission_type=FENCE) for i, (n, e) in
-                enumerate([(50, 50), (50, -50), (-50, -50), (-50, 50)])]
+        FENCE: [
+            item(core, i, FENCE_POLY, n, e, p1=4, mission_type=FENCE)
+            for i, (n, e) in enumerate([(50, 50), (50, -50), (-50, -50), (-50, 50)])
+        ]
         + [item(core, 4, FENCE_CIRCLE, 20, 20, p1=5.0, mission_type=FENCE)],
-        RALLY: [item(core, 0, RALLY_PT, 30, 0, 10.0, mission_type=RALLY),
-                item(core, 1, RALLY_PT, 0, 30, 12.0, mission_type=RALLY)],
+        RALLY: [
+            item(core, 0, RALLY_PT, 30, 0, 10.0, mission_type=RALLY),
+            item(core, 1, RALLY_PT, 0, 30, 12.0, mission_type=RALLY),
+        ],
     }
 
 
@@ -93,11 +97,17 @@ def test_more_items_than_px4_stores_is_no_space(mtype):
     "bad,result,why",
     [
         (dict(cmd=12345), M.MAV_MISSION_UNSUPPORTED, "unsupported command 12345"),
-        (dict(cmd=M.MAV_CMD_NAV_WAYPOINT, frame=M.MAV_FRAME_LOCAL_NED),
-         M.MAV_MISSION_UNSUPPORTED_FRAME, "unsupported frame 1"),
+        (
+            dict(cmd=M.MAV_CMD_NAV_WAYPOINT, frame=M.MAV_FRAME_LOCAL_NED),
+            M.MAV_MISSION_UNSUPPORTED_FRAME,
+            "unsupported frame 1",
+        ),
         (dict(cmd=FENCE_POLY, p1=4), M.MAV_MISSION_ERROR, "is not a mission item"),
-        (dict(cmd=M.MAV_CMD_DO_JUMP, frame=M.MAV_FRAME_MISSION, p1=-1),
-         M.MAV_MISSION_INVALID_PARAM1, "DO_JUMP target"),
+        (
+            dict(cmd=M.MAV_CMD_DO_JUMP, frame=M.MAV_FRAME_MISSION, p1=-1),
+            M.MAV_MISSION_INVALID_PARAM1,
+            "DO_JUMP target",
+        ),
     ],
 )
 def test_a_bad_item_ends_the_upload_with_its_result_and_a_text_and_keeps_the_old_mission(
@@ -116,7 +126,10 @@ def test_a_bad_item_ends_the_upload_with_its_result_and_a_text_and_keeps_the_old
     text = "".join(texts(out))  # STATUSTEXT chunks of 50 characters
     assert text.startswith("IGN MISSION_ITEM 1: ") and why in text
     assert core.missions.items(MISSION) == old
-    assert core.missions.protocols[API].state == "idle" and not core.missions.store.transfer_in_progress
+    assert (
+        core.missions.protocols[API].state == "idle"
+        and not core.missions.store.transfer_in_progress
+    )
 
 
 def test_fence_polygon_with_fewer_than_three_vertices_is_refused():

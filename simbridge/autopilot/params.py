@@ -127,7 +127,7 @@ def specs(
     hover_thrust: float, sysid: int, airframe: dict[str, float] | None = None
 ) -> tuple[ParamSpec, ...]:
     F, I32 = REAL32, INT32
-    loops = rate_specs(airframe or {}) + cascade_specs(hover_thrust)
+    loops = rate_specs(airframe or {}) + cascade_specs(hover_thrust) + MISSION_SPECS
     return loops + (
         ParamSpec(
             "BAT_LOW_THR", F, 0.15, 0.12, 0.5, "battery fraction below which arming is denied"
@@ -204,16 +204,18 @@ def specs(
         ParamSpec(
             "THR_MDL_FAC", F, 0.0, 0.0, 1.0, "thrust curve factor: t = fac u^2 + (1 - fac) u"
         ),
-    ) + MISSION_SPECS
+    )
 
 
 # the mission executor's (navigator_params.c, mission_params.c; NAV_ACC_RAD: the multicopter
 # default of rc.mc_defaults, 2 m, not navigator_params.c's 10 m)
 MISSION_SPECS = (
-    ParamSpec("NAV_ACC_RAD", REAL32, 2.0, 0.05, 200.0, "m horizontal acceptance radius of a waypoint"),
+    ParamSpec(
+        "NAV_ACC_RAD", REAL32, 2.0, 0.05, 200.0, "m horizontal acceptance radius of a waypoint"
+    ),
     ParamSpec("NAV_MC_ALT_RAD", REAL32, 0.8, 0.05, 200.0, "m altitude acceptance of a waypoint"),
     ParamSpec(
-        "MIS_DIST_1WP", REAL32, 900.0, -1.0, 10000.0, "m max first waypoint distance from home (<=0 off)"
+        "MIS_DIST_1WP", REAL32, 900.0, -1.0, 10000.0, "m max distance home - 1st waypoint (<=0 off)"
     ),
     ParamSpec("MIS_YAW_ERR", REAL32, 12.0, 0.0, 90.0, "deg heading error accepted at a waypoint"),
     ParamSpec(

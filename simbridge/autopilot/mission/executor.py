@@ -247,8 +247,10 @@ class MissionExecutor:
     def wants_up(self) -> bool:
         """On the ground in Mission with a position item to fly that is not a landing."""
         it = self._item()
-        return it is not None and it.command in POSITION_COMMANDS and (
-            it.command != M.MAV_CMD_NAV_LAND
+        return (
+            it is not None
+            and it.command in POSITION_COMMANDS
+            and (it.command != M.MAV_CMD_NAV_LAND)
         )
 
     def tick(self, landed: bool) -> None:
@@ -278,7 +280,11 @@ class MissionExecutor:
                 self._phase = "climb"  # PX4 do_need_vertical_takeoff
         alt_rad = P["NAV_MC_ALT_RAD"]
         if self._phase in ("takeoff", "climb"):
-            z = tz if self._phase == "takeoff" else min(tz, self.vs.home_ned[2] - P["MIS_TAKEOFF_ALT"])
+            z = (
+                tz
+                if self._phase == "takeoff"
+                else min(tz, self.vs.home_ned[2] - P["MIS_TAKEOFF_ALT"])
+            )
             if abs(pos[2] - z) < alt_rad:
                 if self._phase == "takeoff":
                     self._hold = (hx, hy, z)

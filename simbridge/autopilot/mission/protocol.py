@@ -108,8 +108,8 @@ class MissionProtocol:
         self._now = now_us
         if not self._for_me(msg):
             self.outbox.reject(
-                "wrong_target", f"ignored {msg.get_type()} for {msg.target_system}/"
-                f"{msg.target_component}"
+                "wrong_target",
+                f"ignored {msg.get_type()} for {msg.target_system}/{msg.target_component}",
             )
             return []
         name = TRANSITIONS.get((self.state, msg.get_type()))
@@ -159,7 +159,11 @@ class MissionProtocol:
     def _send_request(self) -> None:
         t = self.t
         t.last_sent_us = self._now
-        cls = M.MAVLink_mission_request_int_message if t.int_mode else M.MAVLink_mission_request_message
+        cls = (
+            M.MAVLink_mission_request_int_message
+            if t.int_mode
+            else M.MAVLink_mission_request_message
+        )
         self._out.append(cls(t.partner[0], t.partner[1], t.seq, t.mission_type))
 
     @staticmethod
