@@ -15,6 +15,14 @@ from simbridge_helpers import Simbridge, udp_client
 mavsdk = pytest.importorskip("mavsdk")
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
 from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
+from mavsdk.asyncio.plugins.geofence import (  # noqa: E402
+    Circle,
+    FenceType,
+    GeofenceAsync,
+    GeofenceData,
+    Point,
+    Polygon,
+)
 from mavsdk.asyncio.plugins.mission import (  # noqa: E402
     MissionAsync,
     MissionItem,
@@ -73,6 +81,17 @@ async def _mission(api_port: int) -> dict:
         ]
         await mission.upload_mission(MissionPlan(items))
         back = await mission.download_mission()
+        # the fence list: stored and served (acting on it is the geofence's)
+        fence = GeofenceAsync(system)
+        square = [
+            Point(*latlon(n, e)) for n, e in ((100, 100), (100, -100), (-100, -100), (-100, 100))
+        ]
+        data = GeofenceData(
+            [Polygon(square, FenceType.INCLUSION)],
+            [Circle(Point(*latlon(50, 50)), 5.0, FenceType.EXCLUSION)],
+        )
+        await fence.upload_geofence(data)
+        fence_back = await fence.download_geofence()
 
         async def armable():
             h = await tel.health()
@@ -105,6 +124,8 @@ async def _mission(api_port: int) -> dict:
             "progress": seen,
             "pos": (pv.position.north_m, pv.position.east_m, pv.position.down_m),
             "cleared": cleared.mission_items,
+            "fence_up": data,
+            "fence_back": fence_back,
         }
 
 
@@ -143,3 +164,11 @@ def test_mavsdk_mission_upload_start_progress_finished_download_equals_upload_cl
     n, e, d = r["pos"]
     assert math.hypot(n - 0.0, e - 6.0) < 1.5 and abs(d + 3.0) < 1.0
     assert r["cleared"] == []
+    up, back = r["fence_up"], r["fence_back"]
+    assert len(back.polygons) == 1 and len(back.circles) == 1
+    assert back.polygons[0].fence_type == FenceType.INCLUSION
+    assert [
+        (round(p.latitude_deg, 7), round(p.longitude_deg, 7)) for p in back.polygons[0].points
+    ] == [(round(p.latitude_deg, 7), round(p.longitude_deg, 7)) for p in up.polygons[0].points]
+    c = back.circles[0]
+    assert c.fence_type == FenceType.EXCLUSION and abs(c.radius - 5.0) < 1e-4
