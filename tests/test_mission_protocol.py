@@ -311,3 +311,64 @@ def test_mission_set_current_and_do_set_mission_current():
     assert texts(out) == ["WPM: WP CURR CMD: Not in list (9)"]
     # a downloaded item says which one is current
     assert [g.current for g in download(cl)] == [0, 0, 1]
+
+
+def test_random_mission_traffic_never_raises_and_always_ends_idle():
+    """Any sequence of mission messages with odd fields (NaN, huge counts, unknown types and
+    frames) is answered or ignored, never an internal error; time ends every transfer."""
+    import numpy as np
+
+    core = make_core()
+    cl = Client(core)
+    rng = np.random.default_rng(3)
+    nan = float("nan")
+    odd = [0.0, 1.0, -1.0, nan, float("inf"), 3.5, 1e9]
+
+    def pick(seq):
+        return seq[int(rng.integers(len(seq)))]
+
+    for _ in range(1500):
+        mtype = pick([0, 1, 2, 3, 255])
+        seq = int(rng.integers(0, 5))
+        kind = int(rng.integers(0, 8))
+        if kind == 0:
+            msg = M.MAVLink_mission_count_message(1, 1, pick([0, 1, 3, 70, 65535]), mtype)
+        elif kind in (1, 2):
+            cls = (
+                M.MAVLink_mission_item_int_message if kind == 1 else M.MAVLink_mission_item_message
+            )
+            x = int(rng.integers(-(2**31), 2**31 - 1)) if kind == 1 else pick(odd)
+            msg = cls(
+                1,
+                1,
+                seq,
+                pick([0, 2, 3, 5, 6, 1, 99]),
+                pick([16, 21, 22, 177, 178, 5001, 5100, 9999]),
+                0,
+                1,
+                pick(odd),
+                pick(odd),
+                pick(odd),
+                pick(odd),
+                x,
+                x,
+                pick(odd),
+                mtype,
+            )
+        elif kind == 3:
+            msg = M.MAVLink_mission_request_list_message(1, 1, mtype)
+        elif kind == 4:
+            msg = M.MAVLink_mission_request_int_message(1, 1, seq, mtype)
+        elif kind == 5:
+            msg = M.MAVLink_mission_ack_message(1, 1, pick([0, 1, 3, 15]), mtype)
+        elif kind == 6:
+            msg = M.MAVLink_mission_clear_all_message(1, 1, mtype)
+        else:
+            msg = M.MAVLink_mission_set_current_message(1, 1, seq)
+        cl.send(msg, pick([API, GCS]))
+        if rng.random() < 0.05:
+            core.advance(int(rng.integers(1, 300)))
+    core.advance(PROTOCOL_TIMEOUT_US // 1000 + 100)
+    assert core.rejections["internal_error"] == 0
+    assert [p.state for p in core.missions.protocols] == ["idle", "idle"]
+    assert not core.missions.store.transfer_in_progress

@@ -140,14 +140,21 @@ def parse(msg, mission_type: int) -> MissionItem:
             )
         if not math.isfinite(msg.z):
             raise ItemRefused(M.MAV_MISSION_INVALID_PARAM7, "altitude not finite")
-        if cmd in POLYGON_COMMANDS and int(params[0] + 0.5) < 3:
+        if cmd in POLYGON_COMMANDS and not (math.isfinite(params[0]) and params[0] + 0.5 >= 3):
             raise ItemRefused(M.MAV_MISSION_ERROR, "fence polygon needs >= 3 vertices")
     elif frame == M.MAV_FRAME_MISSION:
         if cmd not in MISSION_FRAME_COMMANDS:
             raise ItemRefused(M.MAV_MISSION_UNSUPPORTED, f"unsupported command {cmd}")
-        x, y = (int(msg.x), int(msg.y)) if is_int else (int(round(msg.x)), int(round(msg.y)))
+        if is_int:
+            x, y = int(msg.x), int(msg.y)
+        elif math.isfinite(msg.x) and math.isfinite(msg.y):
+            x, y = int(round(msg.x)), int(round(msg.y))
+        else:
+            raise ItemRefused(M.MAV_MISSION_INVALID_PARAM5_X, "x/y not finite")
         if cmd == M.MAV_CMD_DO_JUMP and not (math.isfinite(params[0]) and params[0] >= 0):
             raise ItemRefused(M.MAV_MISSION_INVALID_PARAM1, "DO_JUMP target not a mission index")
+        if cmd == M.MAV_CMD_DO_JUMP and not math.isfinite(params[1]):
+            raise ItemRefused(M.MAV_MISSION_INVALID_PARAM2, "DO_JUMP repeat count not finite")
     else:
         raise ItemRefused(M.MAV_MISSION_UNSUPPORTED_FRAME, f"unsupported frame {frame}")
     if (cmd in (M.MAV_CMD_NAV_ROI, M.MAV_CMD_DO_SET_ROI)) and int(params[0]) not in (

@@ -166,6 +166,10 @@ class MissionProtocol:
         )
         self._out.append(cls(t.partner[0], t.partner[1], t.seq, t.mission_type))
 
+    def _stored(self, mission_type: int) -> tuple[MissionItem, ...]:
+        """The list of a type; none for a type PX4 does not know (its count is 0 there)."""
+        return self.store.items(mission_type) if mission_type in MISSION_TYPES else ()
+
     @staticmethod
     def _src(msg) -> tuple[int, int]:
         return (msg.get_srcSystem(), msg.get_srcComponent())
@@ -265,10 +269,10 @@ class MissionProtocol:
     def _start_download(self, msg) -> None:
         t, mtype = self.t, int(msg.mission_type)
         if self.state == SENDLIST and mtype != t.mission_type:
-            if t.seq != self.store.count(t.mission_type):
+            if t.seq != len(self._stored(t.mission_type)):
                 self._busy_download(msg)
                 return
-        count = self.store.count(mtype) if mtype in MISSION_TYPES else 0
+        count = len(self._stored(mtype))
         self.t = Transfer(mtype, 0, count, self._src(msg), True, -1, [], self._now, self._now)
         self.state = SENDLIST
         self._out.append(M.MAVLink_mission_count_message(*self.t.partner, count, mtype))
@@ -296,7 +300,7 @@ class MissionProtocol:
             self._refuse(f"WPM: REJ. CMD: Req. WP was unexpected ({seq})")
             return
         t.int_mode = msg.get_type() == "MISSION_REQUEST_INT"
-        stored = self.store.items(t.mission_type)
+        stored = self._stored(t.mission_type)
         if seq >= len(stored):  # the list shrank meanwhile
             self._to_idle()
             self._ack(t.partner, M.MAV_MISSION_ERROR)
