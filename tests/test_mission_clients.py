@@ -1,12 +1,19 @@
 """Missions with a real client: MAVSDK-Python (PyPI ``mavsdk`` 4.x) uploads a mission to a
 ``simbridge`` subprocess, arms, starts it, follows its progress to "finished" and downloads it
-back (equal to the upload); then clears it. Real time x2 (MAVSDK's timeouts are wall-clock)."""
+back (equal to the upload); then clears it. Real time x2 (MAVSDK's timeouts are wall-clock).
+MAVProxy (PyPI ``mavproxy``, the test extra) ``wp load`` of a QGC WPL file and ``wp list``."""
 
 from __future__ import annotations
 
 import asyncio
 import math
+import os
+import queue
+import subprocess
+import sys
+import threading
 import time
+from pathlib import Path
 
 import pytest
 
@@ -172,3 +179,101 @@ def test_mavsdk_mission_upload_start_progress_finished_download_equals_upload_cl
     ] == [(round(p.latitude_deg, 7), round(p.longitude_deg, 7)) for p in up.polygons[0].points]
     c = back.circles[0]
     assert c.fence_type == FenceType.EXCLUSION and abs(c.radius - 5.0) < 1e-4
+
+
+# ------------------------------------------------------------------ MAVProxy
+WPL = """QGC WPL 110
+0\t1\t0\t16\t0\t0\t0\t0\t47.397742\t8.545594\t488.0\t1
+1\t0\t3\t22\t0\t0\t0\t0\t0\t0\t3.0\t1
+2\t0\t3\t16\t0\t0\t0\t0\t47.3978\t8.5456\t5.0\t1
+3\t0\t3\t21\t0\t0\t0\t0\t47.3978\t8.5457\t0.0\t1
+"""
+
+
+def mavproxy_exe() -> str:
+    """MAVProxy from the test extra (next to this interpreter), or $MAVPROXY."""
+    exe = os.environ.get("MAVPROXY") or str(Path(sys.executable).with_name("mavproxy.py"))
+    assert Path(exe).exists(), f"MAVProxy not found at {exe}: pip install -e '.[test]'"
+    return exe
+
+
+class Console:
+    """A MAVProxy process driven through its stdin, its output read by a thread."""
+
+    def __init__(self, args: list[str], cwd: Path):
+        self.proc = subprocess.Popen(
+            args,
+            cwd=cwd,
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
+        self.lines: queue.Queue = queue.Queue()
+        self.seen: list[str] = []
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            self.lines.put(line.rstrip("\n"))
+
+    def send(self, cmd: str) -> None:
+        self.proc.stdin.write(cmd + "\n")
+        self.proc.stdin.flush()
+
+    def expect(self, text: str, timeout_s: float) -> list[str]:
+        """The lines up to the first one containing ``text``."""
+        got: list[str] = []
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            try:
+                line = self.lines.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            got.append(line)
+            self.seen.append(line)
+            if text in line:
+                return got
+        raise AssertionError(f"MAVProxy never said {text!r}; it said: {self.seen[-30:]}")
+
+    def close(self) -> None:
+        try:
+            self.send("exit")
+            self.proc.wait(timeout=10)
+        except (OSError, subprocess.TimeoutExpired):
+            self.proc.kill()
+            self.proc.wait()
+
+
+def test_mavproxy_wp_load_then_wp_list_reads_the_items_back(tmp_path):
+    (tmp_path / "mission.txt").write_text(WPL)
+    gcs, gport = udp_client()
+    gcs.close()  # MAVProxy listens on the GCS port itself
+    api, aport = udp_client()
+    sb = Simbridge("--vehicle", "paper_quad", gcs_port=gport, api_port=aport)
+    con = Console(
+        [mavproxy_exe(), f"--master=udpin:127.0.0.1:{gport}", "--cmd=set requireexit True"],
+        tmp_path,
+    )
+    try:
+        con.expect("online system 1", 20.0)
+        con.send("wp load mission.txt")
+        con.expect("Sent all 4 waypoints", 20.0)
+        ack = con.expect("Got MISSION_ACK", 10.0)[-1]
+        con.send("wp list")
+        listed = con.expect("Saved 4 waypoints", 20.0)
+    finally:
+        con.close()
+        api.close()
+        rc, err = sb.stop()
+    assert rc == 0, err
+    assert "ACCEPTED" in ack
+    rows = [line.split() for line in listed if line[:3] in ("16 ", "22 ", "21 ")]
+    assert [int(r[0]) for r in rows] == [16, 22, 16, 21]
+    assert [float(r[4]) for r in rows] == [488.0, 3.0, 5.0, 0.0]
+    assert [(float(r[2]), float(r[3])) for r in rows[2:]] == [
+        (pytest.approx(47.3978, abs=1e-7), pytest.approx(8.5456, abs=1e-7)),
+        (pytest.approx(47.3978, abs=1e-7), pytest.approx(8.5457, abs=1e-7)),
+    ]
+    saved = (tmp_path / "way.txt").read_text().splitlines()
+    assert len(saved) == 5 and saved[0].startswith("QGC WPL 110")
