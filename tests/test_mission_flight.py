@@ -197,3 +197,39 @@ def test_mission_start_param1_is_the_first_item(first):
         assert acks(out)[0].result == M.MAV_RESULT_DENIED and not core.armed
         return
     assert acks(out)[0].result == M.MAV_RESULT_ACCEPTED and core.missions.executor.current == 1
+
+
+def test_hold_pauses_the_mission_and_mission_mode_resumes_the_current_item():
+    core = make_core()
+    cl = Client(core)
+    upload(
+        cl,
+        [
+            item(core, 0, M.MAV_CMD_NAV_TAKEOFF, alt=3.0),
+            item(core, 1, M.MAV_CMD_NAV_WAYPOINT, 12.0, 0.0, 3.0),
+            item(core, 2, M.MAV_CMD_NAV_LAND, 12.0, 0.0),
+        ],
+    )
+    start(core, cl)
+    fly(core, 30.0, until=lambda c: float(c.x[0]) > 4.0)  # on the way to waypoint 1
+    assert acks(cl.command(176, 1, 4, 3))[0].result == M.MAV_RESULT_ACCEPTED  # Hold
+    log = fly(core, 8.0)
+    held = [p for t, p, _, _ in log if t > log[-1][0] - 1.5]
+    assert max(p[0] for p in held) - min(p[0] for p in held) < 0.1  # stopped
+    assert float(core.x[0]) < 11.0 and core.missions.executor.current == 1
+    assert acks(cl.command(176, 1, 4, 4))[0].result == M.MAV_RESULT_ACCEPTED  # resume
+    log = fly(core, 60.0, until=lambda c: not c.armed)
+    seen = first_reached(log)
+    assert sorted(seen, key=seen.get) == [1, 2] and not core.armed
+    assert abs(float(core.x[0]) - 12.0) < 0.5
+
+
+def test_a_list_uploaded_on_one_link_is_the_vehicles_on_both():
+    core = make_core()
+    cl = Client(core)
+    from tests.mission_helpers import download
+
+    items = [item(core, 0, M.MAV_CMD_NAV_WAYPOINT, 3.0, 0.0, 3.0)]
+    upload(cl, items, link=GCS)
+    (got,) = download(cl)  # on the API link
+    assert (got.x, got.y, got.z) == (items[0].x, items[0].y, items[0].z)
