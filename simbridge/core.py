@@ -27,6 +27,9 @@ validation), flight_control / control / position_control (the cascade), streams,
 outbox; they share the state records of ``simbridge.autopilot.state``. This module only wires
 them: the event API, message dispatch and the 1 kHz step.
 
+The stored mission, fence and rally lists: ``missions.items(mission_type)``
+(``simbridge.autopilot.mission``, docs/missions.md).
+
 Rejection kinds: see ``simbridge.autopilot.outbox``. (Why this module is ~440 lines: the
 event API documented here, the two dispatch tables and the read-only views of the records that
 the adapters and tests use; the behaviour itself lives in ``simbridge.autopilot``.)

@@ -224,7 +224,8 @@ class MissionExecutor:
                     self.current = int(it.param1)
                     self._phase = "start"
                     continue
-            elif it.command == M.MAV_CMD_DO_CHANGE_SPEED:
+            elif it.command == M.MAV_CMD_DO_CHANGE_SPEED and it.param1 in (0.0, 1.0):
+                # air or ground speed: the cruise speed (climb/descent types: not for MC)
                 if it.param2 > 0:
                     self.cruise_m_s = float(it.param2)
                 elif it.param2 == -1:
