@@ -8,6 +8,7 @@ never replaces them (modules and the stream snapshot keep references), only thei
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -104,6 +105,8 @@ class NavigatorState:
     yaw_hold: float = 0.0  # heading an offboard position setpoint without yaw keeps
     rally: tuple = ()  # the rally points Return may choose (rally.RallyPoint; Vehicle.set_rally)
     rtl_dest: tuple | None = None  # Return's destination, NED, chosen while it climbs
+    # AUTO_MISSION's executor (``simbridge.autopilot.mission.MissionExecutor``; set by the core)
+    mission: Any = None
 
 
 @dataclass
