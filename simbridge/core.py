@@ -40,9 +40,10 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as M
 
-from .autopilot import messages, receiver
+from .autopilot import ftp, messages, receiver
 from .autopilot.commander import CMDR_DIV, Commander
 from .autopilot.flight_control import RATE_DIV, FlightControl
+from .autopilot.guided import GuidedCommands
 from .autopilot.messages import BUILDERS, STREAM_IDS, STREAM_NAMES, Site, Snapshot
 from .autopilot.outbox import (
     API,
@@ -75,6 +76,7 @@ from .protocol.px4 import Mode
 from .sensors import Telemetry, TelemetryConfig
 
 UNIX_EPOCH_2026_US = 1_767_225_600_000_000
+INT32_MAX = 2**31 - 1
 # the two state streams a lockstep quantum ends with unless switched off (before ODOMETRY)
 LOCKSTEP_TWO_STREAMS = (
     (M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, messages.attitude_quaternion),
@@ -251,6 +253,8 @@ class VehicleCore:
             "PARAM_SET": (self.param_server.set, True),
             "TIMESYNC": (self._on_timesync, False),
             "MISSION_REQUEST_LIST": (self._on_mission_request_list, True),
+            "SET_POSITION_TARGET_GLOBAL_INT": (self._on_set_position_target_global_int, True),
+            "FILE_TRANSFER_PROTOCOL": (self._on_file_transfer_protocol, True),
             "HEARTBEAT": (lambda link, msg: None, False),
         }
         c, st = self.commander, self.streams
@@ -262,7 +266,21 @@ class VehicleCore:
             M.MAV_CMD_NAV_TAKEOFF,
             M.MAV_CMD_NAV_LAND,
             M.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+            M.MAV_CMD_DO_REPOSITION,  # Commander::handle_command (mode), then the navigator
+            M.MAV_CMD_DO_ORBIT,
+            M.MAV_CMD_DO_CHANGE_SPEED,  # the navigator's, in its cycle
         }
+        self.guided = GuidedCommands(
+            self.vs,
+            self.arming,
+            self.nav,
+            self.params,
+            self.outbox,
+            site,
+            cfg.gps,
+            self.commander.request_mode,
+        )
+        g = self.guided
         self._next_rate_step = 0  # the rate loop's next physics step
         self._last_rate_step: int | None = None
         self._commands = {
@@ -276,6 +294,10 @@ class VehicleCore:
             M.MAV_CMD_REQUEST_MESSAGE: st.cmd_request_message,
             M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: st.cmd_request_autopilot_capabilities,
             M.MAV_CMD_GET_HOME_POSITION: st.cmd_get_home_position,
+            M.MAV_CMD_REQUEST_PROTOCOL_VERSION: st.cmd_request_protocol_version,
+            M.MAV_CMD_DO_REPOSITION: g.cmd_reposition,
+            M.MAV_CMD_DO_ORBIT: g.cmd_orbit,
+            M.MAV_CMD_DO_CHANGE_SPEED: g.cmd_change_speed,
         }
 
     # ==================================================================================
@@ -431,13 +453,17 @@ class VehicleCore:
     # ==================================================================================
     # commands
     # ==================================================================================
+    # p: param1..7 as PX4's vehicle_command (COMMAND_INT's x/y in degrees, as
+    # mavlink_receiver.cpp divides them by 1e7), then the frame (COMMAND_LONG: GLOBAL, AMSL)
     def _on_command_long(self, link, msg) -> None:
         p = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7]
-        self._command(link, msg, msg.command, p)
+        self._command(link, msg, msg.command, p + [M.MAV_FRAME_GLOBAL])
 
     def _on_command_int(self, link, msg) -> None:
-        p = [msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z]
-        self._command(link, msg, msg.command, p)
+        lat = math.nan if msg.x == INT32_MAX else msg.x * 1e-7  # INT32_MAX: not given
+        lon = math.nan if msg.y == INT32_MAX else msg.y * 1e-7
+        p = [msg.param1, msg.param2, msg.param3, msg.param4, lat, lon, msg.z]
+        self._command(link, msg, msg.command, p + [msg.frame])
 
     def _command(self, link, msg, command: int, p: list) -> None:
         handler = self._commands.get(command)
@@ -492,6 +518,31 @@ class VehicleCore:
 
     def _on_set_position_target_local_ned(self, link, msg) -> None:
         self._setpoint(link, receiver.position_target_local_ned(msg, self.vs.x))
+
+    def _on_set_position_target_global_int(self, link, msg) -> None:
+        site = self.snapshot.site
+        self._setpoint(
+            link,
+            receiver.position_target_global_int(
+                msg,
+                self.vs.x,
+                lambda lat, lon, alt: messages.ned_of(site, lat, lon, alt),
+                self.vs.home_ned[2],
+            ),
+        )
+
+    def _on_file_transfer_protocol(self, link, msg) -> None:
+        """MAVLink FTP: an empty file system's answers (``autopilot.ftp``)."""
+        if msg.target_network != 0:
+            return
+        payload = ftp.reply(msg.payload)
+        if payload is not None:
+            self.outbox.emit(
+                link,
+                M.MAVLink_file_transfer_protocol_message(
+                    0, msg.get_srcSystem(), msg.get_srcComponent(), list(payload)
+                ),
+            )
 
     def _on_set_actuator_control_target(self, link, msg) -> None:
         self._setpoint(link, receiver.actuator_control_target(msg))

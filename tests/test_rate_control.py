@@ -176,10 +176,10 @@ def test_params_round_trip_over_the_core_and_change_the_loop_at_run_time():
     core.advance(2)
     rate = core.control.cascade.rate
     assert rate.gains.p[0] == pytest.approx(0.2) and rate.allocator.airmode == 1
-    # refused: out of PX4's range, and the read-only loop rate
+    # out of PX4's range: stored, as PX4's param_set (issue 13); the read-only loop rate refused
     out = cl.set_param("MC_ROLLRATE_P", 0.9)
-    assert core.params["MC_ROLLRATE_P"] == pytest.approx(0.1)
-    assert of_type(out, "PARAM_VALUE")[0].param_value == pytest.approx(0.1)
+    assert core.params["MC_ROLLRATE_P"] == pytest.approx(0.9)
+    assert of_type(out, "PARAM_VALUE")[0].param_value == pytest.approx(0.9)
     cl.set_param("IMU_GYRO_RATEMAX", 1000, M.MAV_PARAM_TYPE_INT32)
     assert core.params["IMU_GYRO_RATEMAX"] == 500
 

@@ -512,11 +512,14 @@ def test_bad_setpoints_are_rejected_counted_reported_once_and_never_reach_physic
 def test_bad_params_are_rejected_with_the_current_value_echoed():
     core = make_core()
     cl = Client(core)
-    for value in (float("nan"), 1e9, -5.0):
+    out = cl.set_param("COM_OF_LOSS_T", float("nan"))
+    assert of_type(out, "PARAM_VALUE")[0].param_value == 1.0
+    assert core.rejections["param_rejected"] == 1
+    # out of range: stored and echoed, as PX4's param_set (no range check; issue 13)
+    for value in (1e9, -5.0):
         out = cl.set_param("COM_OF_LOSS_T", value)
-        pv = of_type(out, "PARAM_VALUE")[0]
-        assert pv.param_value == 1.0
-    assert core.rejections["param_rejected"] == 3
+        assert of_type(out, "PARAM_VALUE")[0].param_value == value
+    assert core.rejections["param_out_of_range"] == 2
     out = cl.set_param("NO_SUCH_PARAM", 1.0)
     assert of_type(out, "PARAM_VALUE") == [] and core.rejections["unknown_param"] == 1
     out = cl.set_param("MAV_SYS_ID", 3, M.MAV_PARAM_TYPE_INT32)
@@ -528,7 +531,7 @@ def test_param_list_read_set_with_int_params_bytewise():
     core = make_core("iris_x")
     cl = Client(core)
     out = cl.send(M.MAVLink_param_request_list_message(1, 1))
-    pv = of_type(out, "PARAM_VALUE")
+    pv = [p for p in of_type(out, "PARAM_VALUE") if p.param_id != "_HASH_CHECK"]
     names = [p.param_id for p in pv]
     for required in (
         "COM_OF_LOSS_T",

@@ -87,6 +87,7 @@ MODE_REQUIRES: dict[Mode, tuple[str, ...]] = {
     Mode.MANUAL: ("rc",),
     Mode.ALTCTL: (),
     Mode.POSCTL: (),
+    Mode.ORBIT: (),  # local position only (mode_requirements.cpp); a lat/lon centre: guided.py
     Mode.AUTO_TAKEOFF: ("global_position",),
     Mode.AUTO_LOITER: ("global_position",),
     Mode.AUTO_MISSION: ("mission", "global_position"),

@@ -9,6 +9,7 @@ separate messages that are read together.
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -50,6 +51,10 @@ STREAM_NAMES_ORDER = (
     "EXTENDED_SYS_STATE",
     "HOME_POSITION",
     "HIL_STATE_QUATERNION",
+    # streams of no link by default that MAVSDK's set_rate_* asks for (issue 13)
+    "RC_CHANNELS",
+    "SCALED_IMU",
+    "ACTUATOR_OUTPUT_STATUS",
 )
 STREAM_IDS = {name: getattr(M, "MAVLINK_MSG_ID_" + name) for name in STREAM_NAMES_ORDER}
 STREAM_NAMES = {v: k for k, v in STREAM_IDS.items()}
@@ -135,7 +140,7 @@ def base_mode(s: Snapshot) -> int:
     guided = M.MAV_MODE_FLAG_STABILIZE_ENABLED | M.MAV_MODE_FLAG_GUIDED_ENABLED
     if m in AUTO_MODES or m is Mode.OFFBOARD:
         b |= M.MAV_MODE_FLAG_AUTO_ENABLED | guided
-    elif m is Mode.POSCTL:
+    elif m in (Mode.POSCTL, Mode.ORBIT):
         b |= M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | guided
     elif m in (Mode.ALTCTL, Mode.STABILIZED, Mode.MANUAL):
         b |= M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
@@ -254,6 +259,15 @@ def geo(site: Site, n: float, e: float, d: float) -> tuple[int, int, int]:
     lon = site.home_lon_deg + math.degrees(e / (EARTH_R_M * math.cos(lat0)))
     alt_mm = int(round((site.home_alt_m - d) * 1000))
     return int(round(lat * 1e7)), int(round(lon * 1e7)), alt_mm
+
+
+def ned_of(site: Site, lat_deg: float, lon_deg: float, alt_amsl_m: float):
+    """(lat deg, lon deg, alt m AMSL) -> local NED about the site's home: the inverse of
+    ``geo``'s flat earth (what a go-to, an orbit centre or a global setpoint means)."""
+    lat0 = math.radians(site.home_lat_deg)
+    n = math.radians(lat_deg - site.home_lat_deg) * EARTH_R_M
+    e = math.radians(lon_deg - site.home_lon_deg) * EARTH_R_M * math.cos(lat0)
+    return n, e, site.home_alt_m - alt_amsl_m
 
 
 def _cm(v) -> int:
@@ -492,6 +506,100 @@ def autopilot_version(s: Snapshot):
         0x5442,
         uid,
     )
+
+
+def rc_channels(s: Snapshot):
+    """PX4's RC_CHANNELS (``streams/RC_CHANNELS.hpp``) of a vehicle without RC: no channel
+    (chancount 0, every channel UINT16_MAX = unused), RSSI 255 = unknown. PX4 sends nothing
+    without ``input_rc``; simbridge answers the stream so that a client sees "no RC" (MAVSDK's
+    ``rc_status``: available only with channels) instead of silence."""
+    return M.MAVLink_rc_channels_message(_ms(s), 0, *([0xFFFF] * 18), 255)
+
+
+def _imu_body(s: Snapshot) -> tuple[tuple, tuple, tuple]:
+    """(specific force m/s^2, rates rad/s, magnetic field gauss), body FRD, of ``meas``."""
+    m = s.meas
+    ax, ay, az = s.vs.acc_ned
+    q = _q(m)
+    acc = to_body(q, (ax, ay, az - s.site.gravity_m_s2))
+    return acc, (float(m[10]), float(m[11]), float(m[12])), to_body(q, MAG_NED_GAUSS)
+
+
+def _i16(v: float) -> int:
+    return max(-32768, min(32767, int(round(v))))
+
+
+IMU_TEMPERATURE_CDEG = 2000  # 20 degC, HIGHRES_IMU's temperature
+
+
+def scaled_imu(s: Snapshot):
+    """SCALED_IMU (``streams/SCALED_IMU.hpp``): the IMU of HIGHRES_IMU in MAVLink's integer
+    units: acceleration mG, rates mrad/s, field mgauss, temperature cdegC."""
+    acc, gyro, mag = _imu_body(s)
+    return M.MAVLink_scaled_imu_message(
+        _ms(s),
+        *(_i16(a / STANDARD_G_M_S2 * 1000.0) for a in acc),
+        *(_i16(w * 1000.0) for w in gyro),
+        *(_i16(b * 1000.0) for b in mag),
+        IMU_TEMPERATURE_CDEG,
+    )
+
+
+def actuator_output_status(s: Snapshot):
+    """ACTUATOR_OUTPUT_STATUS (``streams/ACTUATOR_OUTPUT_STATUS.hpp``: ``actuator_outputs``):
+    the 4 motor outputs as SERVO_OUTPUT_RAW's PWM (us), bit i of ``active`` for each."""
+    if s.arming.armed:
+        pwm = [1000.0 + 1000.0 * u for u in s.ctl.motor_u]
+    else:
+        pwm = [900.0] * 4
+    return M.MAVLink_actuator_output_status_message(
+        s.vs.time_us, (1 << len(pwm)) - 1, pwm + [0.0] * (32 - len(pwm))
+    )
+
+
+class ProtocolVersion(M.MAVLink_message):
+    """PROTOCOL_VERSION (300), which pymavlink's common dialect lacks: version, min and max
+    MAVLink version x100, the spec's and the library's git hashes (8 bytes each; zeros here).
+    Wire layout and CRC extra (217) of ``mavlink_msg_protocol_version.h``."""
+
+    id = 300
+    msgname = "PROTOCOL_VERSION"
+    fieldnames = [
+        "version",
+        "min_version",
+        "max_version",
+        "spec_version_hash",
+        "library_version_hash",
+    ]
+    ordered_fieldnames = fieldnames
+    crc_extra = 217
+    unpacker = struct.Struct("<HHH8B8B")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, version: int = 200, min_version: int = 100, max_version: int = 200):
+        M.MAVLink_message.__init__(self, ProtocolVersion.id, ProtocolVersion.msgname)
+        self._fieldnames = ProtocolVersion.fieldnames
+        self._instance_field = None
+        self._instance_offset = -1
+        self.version, self.min_version, self.max_version = version, min_version, max_version
+        self.spec_version_hash = [0] * 8
+        self.library_version_hash = [0] * 8
+
+    def pack(self, mav, force_mavlink1: bool = False) -> bytes:
+        body = self.unpacker.pack(
+            self.version,
+            self.min_version,
+            self.max_version,
+            *self.spec_version_hash,
+            *self.library_version_hash,
+        )
+        return self._pack(mav, self.crc_extra, body, force_mavlink1=force_mavlink1)
+
+
+def protocol_version(s: Snapshot | None = None) -> ProtocolVersion:
+    """PX4's ``Mavlink::send_protocol_version``: MAVLink 2 (200), from 100 to 200."""
+    return ProtocolVersion()
 
 
 BUILDERS: dict[int, Callable[[Snapshot], object]] = {

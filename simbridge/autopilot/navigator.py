@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 
 from ..protocol.px4 import Mode
+from . import guided
 from .params import ParamTable
 from .position_control import NAN, Limits, PositionSetpoint
 from .state import NavigatorState
@@ -31,6 +32,9 @@ def on_mode_entered(nav: NavigatorState, mode: Mode, pos_ned, yaw: float, home_n
     Return starts with its climb."""
     nav.hold = (float(pos_ned[0]), float(pos_ned[1]), float(pos_ned[2]), yaw)
     nav.yaw_hold = yaw
+    nav.reposition_speed_m_s = NAN
+    nav.reposition_face_target = False
+    nav.orbit = None
     if mode is Mode.AUTO_TAKEOFF:
         nav.target_z = home_ned[2] - nav.takeoff_alt_m
     if mode is Mode.AUTO_RTL:
@@ -59,6 +63,10 @@ def setpoint(nav: NavigatorState, mode: Mode, P: ParamTable, pos, vel, home_ned)
         return PositionSetpoint((hx, hy, NAN), (NAN, NAN, P["MPC_LAND_SPEED"])), hyaw, None
     if mode is Mode.AUTO_RTL:
         return rtl_setpoint(nav, P, pos, vel, home_ned)
+    if mode is Mode.ORBIT and nav.orbit is not None:
+        return guided.orbit_setpoint(nav.orbit, P, pos)
+    if nav.reposition_speed_m_s == nav.reposition_speed_m_s:  # a DO_REPOSITION in Hold
+        return guided.reposition_setpoint(nav, P, pos)
     return PositionSetpoint((hx, hy, hz)), hyaw, None  # Hold-like
 
 

@@ -9,6 +9,8 @@ next control or commander tick. ``docs/simbridge.md`` renders the same table.
 from __future__ import annotations
 
 import math
+import struct
+import zlib
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -233,8 +235,9 @@ class ParamTable:
     def index(self, name: str) -> int:
         return self.specs.index(self._by_name[name])
 
-    def set(self, name: str, value) -> str | None:
-        """Set a value; returns None on success or the reason it was refused."""
+    def set(self, name: str, value, strict: bool = True) -> str | None:
+        """Set a value; returns None on success or the reason it was refused. ``strict``
+        False is PX4's PARAM_SET rule (``set_rule``): a value outside the range is stored."""
         s = self._by_name.get(name)
         if s is None:
             return "unknown parameter"
@@ -248,19 +251,52 @@ class ParamTable:
             value = int(value)
         else:
             value = float(value)
-        if not (s.lo <= value <= s.hi):
+        if strict and not (s.lo <= value <= s.hi):
             return f"out of range [{s.lo:g}, {s.hi:g}]"
         self._values[name] = value
         self.version += 1
         return None
 
+    def hash_check(self) -> int:
+        """PX4's ``_HASH_CHECK`` (``parameters.cpp`` ``param_hash_check``): CRC32 over every
+        used parameter's name and its 4 value bytes, in index order, with NuttX's
+        ``crc32part`` (reflected 0xEDB88320, start 0, no final inversion; zlib's CRC32 is the
+        same with inversion on both ends). QGC caches the parameters under this value."""
+        crc = 0
+        for s in self.specs:
+            v = self._values[s.name]
+            raw = struct.pack("<i", v) if s.type == INT32 else struct.pack("<f", v)
+            for chunk in (s.name.encode("ascii"), raw):
+                crc = zlib.crc32(chunk, crc ^ 0xFFFFFFFF) ^ 0xFFFFFFFF
+        return crc
+
 
 FLOAT32_MAX = 3.4028234663852886e38
 
 
+HASH_PARAM = "_HASH_CHECK"
+UINT32 = mavlink.MAV_PARAM_TYPE_UINT32
+
+
+def out_of_range_text(name: str, value, lo: float, hi: float) -> str:
+    """The STATUSTEXT of a stored out-of-range set (PX4 stores it silently)."""
+    return f"param {name}: {value:g} outside [{lo:g}, {hi:g}], set anyway as PX4 does"
+
+
 class ParamServer:
     """PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET over one ``ParamTable``;
-    ``on_set(name)`` runs after an accepted set (e.g. THR_MDL_FAC re-builds the thrust curve)."""
+    ``on_set(name)`` runs after an accepted set (e.g. THR_MDL_FAC re-builds the thrust curve).
+
+    PARAM_SET as PX4's ``MavlinkParametersManager::handle_message`` (mavlink_parameters.cpp):
+    PX4 has no range check in ``param_set`` (@min/@max are metadata for the ground station),
+    so a finite value outside the range is stored and echoed (a STATUSTEXT says so, PX4 says
+    nothing); PX4 has no read-only parameters either, but simbridge's few (the loop rate, the
+    system id, the airframe: fixed by the simulation) are refused with PARAM_ERROR
+    READ_ONLY, and a non-finite value with PARAM_ERROR VALUE_OUT_OF_RANGE (PX4 would store a
+    NaN), both with the old value echoed; an unknown name gets PARAM_ERROR DOES_NOT_EXIST as
+    PX4 sends it. ``_HASH_CHECK`` leads every list (PX4's ``send_one``, ``PARAM_HASH``) and
+    answers a read by that name; a PARAM_SET of it only stops a list in progress in PX4: here
+    the list is sent at once, so it does nothing."""
 
     def __init__(self, table: ParamTable, outbox: Outbox, on_set: Callable[[str], None]):
         self.table = table
@@ -276,7 +312,24 @@ class ParamServer:
             text_bytes(name), f, s.type, len(t), t.index(name)
         )
 
+    def hash_msg(self):
+        """PARAM_VALUE ``_HASH_CHECK``: UINT32 bytewise in the float, index -1 (65535)."""
+        h = self.table.hash_check()
+        f = struct.unpack("<f", struct.pack("<I", h))[0]
+        return mavlink.MAVLink_param_value_message(
+            text_bytes(HASH_PARAM), f, UINT32, len(self.table), 0xFFFF
+        )
+
+    def _error(self, link: int, msg, name: str, index: int, error: int) -> None:
+        self.outbox.emit(
+            link,
+            mavlink.MAVLink_param_error_message(
+                msg.get_srcSystem(), msg.get_srcComponent(), text_bytes(name), index, error
+            ),
+        )
+
     def request_list(self, link: int, msg) -> None:
+        self.outbox.emit(link, self.hash_msg())
         for s in self.table.specs:
             self.outbox.emit(link, self.value_msg(s.name))
 
@@ -285,20 +338,28 @@ class ParamServer:
         if msg.param_index >= 0:
             if msg.param_index >= len(t):
                 self.outbox.reject("unknown_param", f"param index {msg.param_index} does not exist")
+                self._error(link, msg, "", msg.param_index, mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST)
                 return
             name = t.specs[msg.param_index].name
         else:
             name = str(msg.param_id)
+            if name == HASH_PARAM:
+                self.outbox.emit(link, self.hash_msg())
+                return
             if name not in t:
                 self.outbox.reject("unknown_param", f"param {name!r} does not exist")
+                self._error(link, msg, name, -1, mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST)
                 return
         self.outbox.emit(link, self.value_msg(name))
 
     def set(self, link: int, msg) -> None:
         t = self.table
         name = str(msg.param_id)
+        if name == HASH_PARAM:
+            return
         if name not in t:
             self.outbox.reject("unknown_param", f"param {name!r} does not exist")
+            self._error(link, msg, name, -1, mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST)
             return
         s = t.spec(name)
         v = float(msg.param_value)
@@ -312,9 +373,18 @@ class ParamServer:
                 value, err = 0, "not a float32"
         else:
             value = v
-        err = err or t.set(name, value)
+        err = err or t.set(name, value, strict=False)
         if err:
             self.outbox.reject("param_rejected", f"param {name}: {err}")
+            code = (
+                mavlink.MAV_PARAM_ERROR_READ_ONLY
+                if s.readonly
+                else mavlink.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE
+            )
+            self._error(link, msg, name, -1, code)
         else:
+            if not s.lo <= t[name] <= s.hi:
+                why = out_of_range_text(name, t[name], s.lo, s.hi)
+                self.outbox.reject("param_out_of_range", why)
             self.on_set(name)
         self.outbox.emit(link, self.value_msg(name))

@@ -10,6 +10,7 @@ quaternion or a frame / group this vehicle cannot follow is refused.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as M
@@ -176,6 +177,82 @@ def position_target_local_ned(msg, x) -> Setpoint | Rejection:
             if pos[i] == pos[i]:
                 pos[i] += float(x[i])
     sp = PositionSetpoint(tuple(pos), tuple(vel), tuple(acc), yaw, yawspeed)
+    return Setpoint("position", pos=sp, type_mask=mask)
+
+
+GLOBAL_AMSL_FRAMES = (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT)
+GLOBAL_RELATIVE_FRAMES = (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+GLOBAL_TERRAIN_FRAMES = (M.MAV_FRAME_GLOBAL_TERRAIN_ALT, M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT)
+
+
+@dataclass(frozen=True)
+class _LocalView:
+    """A global setpoint's fields in local NED, as ``_fields`` reads them."""
+
+    x: float
+    y: float
+    z: float
+    vx: float
+    vy: float
+    vz: float
+    afx: float
+    afy: float
+    afz: float
+
+
+def position_target_global_int(
+    msg, x, to_ned: Callable[[float, float, float], tuple], home_z_ned_m: float
+) -> Setpoint | Rejection:
+    """SET_POSITION_TARGET_GLOBAL_INT as ``handle_message_set_position_target_global_int``
+    (mavlink_receiver.cpp): lat/lon degE7 and altitude projected into local NED
+    (``to_ned(lat_deg, lon_deg, alt_amsl_m)``: the vehicle's flat earth about its home),
+    altitude AMSL in GLOBAL(_INT), above home (``home_z_ned_m``) in GLOBAL_RELATIVE_ALT(_INT);
+    velocity and acceleration NED; the type_mask bits and checks of the local message.
+    Refused: the terrain frames (no terrain estimate: PX4 uses the distance to the ground,
+    simbridge has no rangefinder), only one of lat/lon, any other frame."""
+    name = "global setpoint"
+    frame = int(msg.coordinate_frame)
+    if frame in GLOBAL_TERRAIN_FRAMES:
+        return Rejection("unsupported_frame", f"{name}: terrain frame {frame}: no terrain")
+    if frame not in GLOBAL_AMSL_FRAMES + GLOBAL_RELATIVE_FRAMES:
+        return Rejection("unsupported_frame", f"{name}: frame {frame} unsupported")
+    mask = int(msg.type_mask)
+    if mask & 512 and (mask & 0x1C0) != 0x1C0:
+        return Rejection("unsupported_setpoint", f"{name}: force setpoints unsupported")
+    if bool(mask & 1) != bool(mask & 2):
+        return Rejection("unsupported_setpoint", f"{name}: lat and lon go together")
+    lat, lon, alt = msg.lat_int * 1e-7, msg.lon_int * 1e-7, float(msg.alt)
+    if not mask & 1 and not (abs(lat) <= 90.0 and abs(lon) <= 180.0):
+        return Rejection("out_of_range", f"{name}: lat/lon {lat:g}, {lon:g} invalid")
+    if not mask & 4 and not math.isfinite(alt):
+        return Rejection("nan_setpoint", f"{name}: non-finite alt")
+    n, e, d = to_ned(lat, lon, 0.0)
+    if frame in GLOBAL_RELATIVE_FRAMES:
+        d = home_z_ned_m - alt
+    else:
+        d = to_ned(lat, lon, alt)[2] if math.isfinite(alt) else NAN
+    view = _LocalView(n, e, d, msg.vx, msg.vy, msg.vz, msg.afx, msg.afy, msg.afz)
+    vals = _fields(view, mask, name)
+    if isinstance(vals, Rejection):
+        return vals
+    return _position_setpoint(msg, mask, vals, name)
+
+
+def _position_setpoint(msg, mask: int, vals: dict, name: str) -> Setpoint | Rejection:
+    """The yaw / yaw rate of a position-target message and the setpoint (NED, absolute)."""
+    yaw = NAN
+    yawspeed = NAN
+    if not mask & 1024:
+        if not math.isfinite(msg.yaw):
+            return Rejection("nan_setpoint", f"{name}: non-finite yaw")
+        yaw = math.remainder(float(msg.yaw), math.tau)
+    if not mask & 2048:
+        if not math.isfinite(msg.yaw_rate):
+            return Rejection("nan_setpoint", f"{name}: non-finite yaw rate")
+        if abs(msg.yaw_rate) > MAX_RATE_RAD_S:
+            return Rejection("out_of_range", f"{name}: yaw rate out of range")
+        yawspeed = float(msg.yaw_rate)
+    sp = PositionSetpoint(tuple(vals["pos"]), tuple(vals["vel"]), tuple(vals["acc"]), yaw, yawspeed)
     return Setpoint("position", pos=sp, type_mask=mask)
 
 

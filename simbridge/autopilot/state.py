@@ -102,6 +102,12 @@ class NavigatorState:
     rtl_phase: str = "climb"  # "climb" -> "return" -> "land"
     takeoff_alt_m: float = 2.5
     yaw_hold: float = 0.0  # heading an offboard position setpoint without yaw keeps
+    # the ground station's guided commands (``guided``; reset on every mode entry but the
+    # cruise speed, which DO_CHANGE_SPEED sets and PX4 keeps until a new one)
+    reposition_speed_m_s: float = float("nan")  # DO_REPOSITION in Hold: xy speed, NaN: none
+    reposition_face_target: bool = False  # yaw NaN: face the target (PX4 MPC_YAW_MODE 0)
+    orbit: object | None = None  # guided.Orbit in Mode.ORBIT
+    cruise_speed_m_s: float = -1.0  # DO_CHANGE_SPEED ground speed; <= 0: MPC_XY_CRUISE
 
 
 @dataclass

@@ -212,10 +212,18 @@ class Streams:
         mid = int(p[0])
         if mid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             followups.append(messages.autopilot_version(self.snapshot))
+        elif mid == messages.ProtocolVersion.id:  # QGC asks for it on connect
+            followups.append(messages.protocol_version(self.snapshot))
         elif mid in BUILDERS:
             followups.append(BUILDERS[mid](self.measure()))
         else:
             return M.MAV_RESULT_DENIED
+        return M.MAV_RESULT_ACCEPTED
+
+    def cmd_request_protocol_version(self, link: int, p: list, followups: list) -> int:
+        """MAV_CMD_REQUEST_PROTOCOL_VERSION (519): ACCEPTED, then PROTOCOL_VERSION (PX4
+        ``mavlink_receiver.cpp`` -> ``Mavlink::send_protocol_version``)."""
+        followups.append(messages.protocol_version(self.snapshot))
         return M.MAV_RESULT_ACCEPTED
 
     def cmd_request_autopilot_capabilities(self, link: int, p: list, followups: list) -> int:

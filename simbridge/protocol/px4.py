@@ -15,6 +15,7 @@ class Mode(enum.Enum):
     MANUAL = (1, 0, "Manual")
     ALTCTL = (2, 0, "Altitude")
     POSCTL = (3, 0, "Position")
+    ORBIT = (3, 1, "Orbit")  # PX4_CUSTOM_SUB_MODE_POSCTL_ORBIT: NAVIGATION_STATE_ORBIT
     AUTO_TAKEOFF = (4, 2, "Takeoff")
     AUTO_LOITER = (4, 3, "Hold")
     AUTO_MISSION = (4, 4, "Mission")
