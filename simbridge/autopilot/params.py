@@ -280,7 +280,7 @@ UINT32 = mavlink.MAV_PARAM_TYPE_UINT32
 
 def out_of_range_text(name: str, value, lo: float, hi: float) -> str:
     """The STATUSTEXT of a stored out-of-range set (PX4 stores it silently)."""
-    return f"param {name}: {value:g} outside [{lo:g}, {hi:g}], set anyway as PX4 does"
+    return f"{name}={value:g} outside [{lo:g}, {hi:g}], stored"  # one STATUSTEXT chunk
 
 
 class ParamServer:
