@@ -86,7 +86,8 @@ def test_param_set_out_of_range_is_stored_as_px4_and_refusals_carry_param_error(
     cl = Client(core)
     # PX4's param_set has no range check: stored, echoed, and simbridge says so once
     out = cl.set_param("MPC_XY_VEL_MAX", 25.0)  # PX4 metadata range [0.5, 20]
-    assert of_type(out, "PARAM_VALUE")[0].param_value == 25.0 and core.params["MPC_XY_VEL_MAX"] == 25
+    assert of_type(out, "PARAM_VALUE")[0].param_value == 25.0
+    assert core.params["MPC_XY_VEL_MAX"] == 25.0
     assert of_type(out, "PARAM_ERROR") == []
     assert "MPC_XY_VEL_MAX=25 outside [0.5, 20], stored" in texts(out)
     # read-only in simbridge (fixed by the simulation): PARAM_ERROR READ_ONLY, old value echoed
