@@ -89,6 +89,8 @@ async def _session(api_port: int) -> dict:
         # a set outside PX4's metadata range: stored and echoed, as PX4 (was: TIMEOUT)
         res["param_out_of_range"] = await _outcome(param.set_param_float("MPC_XY_CRUISE", 25.0))
         res["param_back"] = await param.get_param_float("MPC_XY_CRUISE")
+        # read-only in simbridge: refused with PARAM_ERROR READ_ONLY and the old value echoed
+        res["param_readonly"] = await _outcome(param.set_param_int("IMU_GYRO_RATEMAX", 1000), 8.0)
         await param.set_param_float("MPC_XY_CRUISE", 5.0)
         # take off, then go to a place 15 m north, 8 m east, 5 m above home
         await action.set_takeoff_altitude(3.0)
@@ -154,6 +156,8 @@ def test_mavsdk_goto_orbit_speed_streams_and_params_against_simbridge():
     assert res["scaled_imu_z"] == pytest.approx(-9.8, abs=0.3)  # specific force, FRD
     assert res["rc_available"] is False and res["outputs"] == 0b1111
     assert res["param_out_of_range"][0] == "ok" and res["param_back"] == pytest.approx(25.0)
+    what, seconds = res["param_readonly"]  # MAVSDK reads PARAM_ERROR: no retries to TIMEOUT
+    assert "READ_ONLY" in what and seconds < 1.0, res["param_readonly"]
     assert res["mode_after_goto"] is FlightMode.HOLD
     assert res["set_current_speed"][0] == "ok"
     lo, hi = res["orbit_radius"]

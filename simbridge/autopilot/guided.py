@@ -53,6 +53,9 @@ ORBIT_DEFAULT_VEL_M_S = 1.0
 ORBIT_ON_CIRCLE_M = 0.5  # the approach ends within this of the circle
 FACE_TARGET_MIN_M = 1.0  # closer than this a go-to keeps its heading (no yaw spin at arrival)
 YAW_BEHAVIOURS = (0, 1, 2, 3, 4)
+# a target farther than this from home, or an altitude farther than this from home's, is
+# refused: the bound of a local setpoint (receiver.MAX_POS_M); PX4 would fly any distance
+MAX_DISTANCE_M = 1.0e4
 RELATIVE_ALT_FRAMES = (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
 
 
@@ -154,13 +157,34 @@ class GuidedCommands:
             return self.vs.home_ned[2] - alt
         return self.site.home_alt_m - alt
 
+    def _bad_target(self, what: str, p: list) -> str | None:
+        """Why a lat/lon in param5/6 cannot be flown to, or None (NaN: none given)."""
+        if not finite(p[4], p[5]):
+            return None
+        if not self.gps:
+            return f"{what} rejected: no global position"
+        if not (abs(p[4]) <= 90.0 and abs(p[5]) <= 180.0):
+            return f"{what} rejected: lat/lon {p[4]:g}, {p[5]:g} invalid"
+        n, e, _ = ned_of(self.site, p[4], p[5], 0.0)
+        if math.hypot(n, e) > MAX_DISTANCE_M:
+            return f"{what} rejected: {math.hypot(n, e) / 1000:.0f} km away"
+        return None
+
+    def _bad_alt(self, what: str, p: list) -> str | None:
+        frame = int(p[7]) if len(p) > 7 else M.MAV_FRAME_GLOBAL
+        if math.isfinite(p[6]) and abs(self._alt_ned(p[6], frame)) > MAX_DISTANCE_M:
+            return f"{what} rejected: altitude {p[6]:g} m out of range"
+        return None
+
     def cmd_reposition(self, link: int, p: list, followups: list) -> int:
         frame = int(p[7]) if len(p) > 7 else M.MAV_FRAME_GLOBAL
         has_ll = finite(p[4], p[5])
-        if has_ll and not self.gps:
-            return self._deny("Reposition rejected: no global position")
-        if has_ll and not (abs(p[4]) <= 90.0 and abs(p[5]) <= 180.0):
-            return self._deny(f"Reposition rejected: lat/lon {p[4]:g}, {p[5]:g} invalid")
+        bad = self._bad_target("Reposition", p) or self._bad_alt("Reposition", p)
+        if bad:
+            return self._deny(bad)
+        if not finite(p[1]):
+            self.outbox.reject("bad_command_param", "DO_REPOSITION: non-finite param2")
+            return M.MAV_RESULT_DENIED
         if int(p[1]) & M.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE:
             result = self.request_mode(Mode.AUTO_LOITER)
             if result != M.MAV_RESULT_ACCEPTED:
@@ -208,8 +232,9 @@ class GuidedCommands:
                 return self._deny(f"Orbit rejected: yaw behaviour {p[2]:g} unknown")
             behaviour = int(p[2])
         has_ll = finite(p[4], p[5])
-        if has_ll and not self.gps:
-            return self._deny("Orbit rejected: no global position")
+        bad = self._bad_target("Orbit", p) or self._bad_alt("Orbit", p)
+        if bad:
+            return self._deny(bad)
         if has_ll:
             cn, ce, _ = ned_of(self.site, p[4], p[5], 0.0)
         elif prev:
