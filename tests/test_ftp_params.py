@@ -99,16 +99,20 @@ def test_param_set_out_of_range_is_stored_as_px4_and_refusals_carry_param_error(
     out = cl.set_param("MPC_XY_VEL_MAX", float("nan"))
     assert of_type(out, "PARAM_ERROR")[0].error == M.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE
     assert of_type(out, "PARAM_VALUE")[0].param_value == 25.0
+    # an int32 outside its range (an enumeration here) is refused
+    out = cl.set_param("COM_OBL_RC_ACT", 9, M.MAV_PARAM_TYPE_INT32)
+    assert of_type(out, "PARAM_ERROR")[0].error == M.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE
+    assert core.params["COM_OBL_RC_ACT"] == 0
     out = cl.set_param("NO_SUCH_PARAM", 1.0)
     assert of_type(out, "PARAM_ERROR")[0].error == M.MAV_PARAM_ERROR_DOES_NOT_EXIST
     assert of_type(out, "PARAM_VALUE") == []
     out = cl.send(M.MAVLink_param_request_read_message(1, 1, b"", 999))
     assert of_type(out, "PARAM_ERROR")[0].param_index == 999
-    assert core.rejections["param_rejected"] == 2 and core.rejections["unknown_param"] == 2
+    assert core.rejections["param_rejected"] == 3 and core.rejections["unknown_param"] == 2
 
 
-@pytest.mark.parametrize("name", ["MPC_THR_HOVER", "COM_OBL_RC_ACT"])
-def test_an_out_of_range_set_flies_on(name):
+@pytest.mark.parametrize("name", ["MPC_THR_HOVER", "MPC_XY_VEL_MAX", "MC_ROLLRATE_P"])
+def test_an_out_of_range_float_flies_on(name):
     """A stored out-of-range value never takes the vehicle down (the fuzz rule)."""
     core = make_core("iris_x")
     cl = Client(core)

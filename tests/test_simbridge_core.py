@@ -516,7 +516,7 @@ def test_bad_params_are_rejected_with_the_current_value_echoed():
     assert of_type(out, "PARAM_VALUE")[0].param_value == 1.0
     assert core.rejections["param_rejected"] == 1
     # out of range: stored and echoed, as PX4's param_set (no range check; issue 13)
-    for value in (1e9, -5.0):
+    for value in (1e5, -5.0):
         out = cl.set_param("COM_OF_LOSS_T", value)
         assert of_type(out, "PARAM_VALUE")[0].param_value == value
     assert core.rejections["param_out_of_range"] == 2

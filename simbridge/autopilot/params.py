@@ -209,6 +209,11 @@ def specs(
     )
 
 
+# no parameter's range comes near this: a larger float is garbage, not a setting, and is refused
+# even where PX4 would store it (the one bound kept on out-of-range floats; fuzz: 3.4e38)
+FLOAT_SANE_MAX = 1.0e6
+
+
 class ParamTable:
     """Name -> value with PX4's index order (sorted by name, as PX4's param list is)."""
 
@@ -253,6 +258,8 @@ class ParamTable:
             value = float(value)
         if strict and not (s.lo <= value <= s.hi):
             return f"out of range [{s.lo:g}, {s.hi:g}]"
+        if not strict and abs(value) > FLOAT_SANE_MAX:
+            return f"beyond +-{FLOAT_SANE_MAX:g}"
         self._values[name] = value
         self.version += 1
         return None
@@ -287,16 +294,18 @@ class ParamServer:
     """PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET over one ``ParamTable``;
     ``on_set(name)`` runs after an accepted set (e.g. THR_MDL_FAC re-builds the thrust curve).
 
-    PARAM_SET as PX4's ``MavlinkParametersManager::handle_message`` (mavlink_parameters.cpp):
-    PX4 has no range check in ``param_set`` (@min/@max are metadata for the ground station),
-    so a finite value outside the range is stored and echoed (a STATUSTEXT says so, PX4 says
-    nothing); PX4 has no read-only parameters either, but simbridge's few (the loop rate, the
-    system id, the airframe: fixed by the simulation) are refused with PARAM_ERROR
-    READ_ONLY, and a non-finite value with PARAM_ERROR VALUE_OUT_OF_RANGE (PX4 would store a
-    NaN), both with the old value echoed; an unknown name gets PARAM_ERROR DOES_NOT_EXIST as
-    PX4 sends it. ``_HASH_CHECK`` leads every list (PX4's ``send_one``, ``PARAM_HASH``) and
-    answers a read by that name; a PARAM_SET of it only stops a list in progress in PX4: here
-    the list is sent at once, so it does nothing."""
+    PARAM_SET as PX4's ``MavlinkParametersManager::handle_message`` (mavlink_parameters.cpp).
+    PX4's ``param_set`` has no range check (@min/@max are metadata for the ground station):
+    a finite float outside the range is stored and echoed (a STATUSTEXT says so; PX4 says
+    nothing). Deviations that keep the simulation meaningful: an int32 outside its range is
+    refused (simbridge's are enumerations and ids), so are a float beyond +-1e6 and a
+    non-finite value (PX4 would store a NaN), all with PARAM_ERROR VALUE_OUT_OF_RANGE; PX4 has
+    no read-only parameters, simbridge's three (loop rate, system id, airframe: fixed by the
+    simulation) get PARAM_ERROR READ_ONLY. Every refusal of a known name echoes the old value;
+    an unknown name gets PARAM_ERROR DOES_NOT_EXIST, as PX4 sends it. ``_HASH_CHECK`` leads
+    every list (PX4's ``send_one``, ``PARAM_HASH``) and answers a read by that name; a
+    PARAM_SET of it only stops a list in progress in PX4: here the list goes out at once, so
+    it does nothing."""
 
     def __init__(self, table: ParamTable, outbox: Outbox, on_set: Callable[[str], None]):
         self.table = table
@@ -373,7 +382,10 @@ class ParamServer:
                 value, err = 0, "not a float32"
         else:
             value = v
-        err = err or t.set(name, value, strict=False)
+        # a float outside its range is stored, as PX4; an int32 stays range-checked: they are
+        # enumerations and ids here (COM_OBL_RC_ACT, MC_AIRMODE, ...), and a value outside
+        # them (a float's bit pattern, often) has no behaviour to simulate
+        err = err or t.set(name, value, strict=s.type == INT32)
         if err:
             self.outbox.reject("param_rejected", f"param {name}: {err}")
             code = (
