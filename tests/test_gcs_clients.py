@@ -1,8 +1,9 @@
 """The real ground-station clients against a real simbridge (issue 13 item 7, not missions):
-MAVSDK-Python (goto, orbit, set_current_speed, set_rate_* for the streams it asks for, a
-parameter set outside PX4's range) and MAVProxy 1.8 (parameter download at connect and
-``param fetch``, the mode change that works). Wall-clock bounds only where the clients' own
-timeouts are what is tested; MAVSDK runs the vehicle at x2 real time."""
+MAVSDK-Python (goto, orbit, set_current_speed, offboard global setpoints, set_rate_* for the
+streams it asks for, parameter sets outside PX4's range and of a read-only one) and MAVProxy
+1.8 (parameter download at connect and ``param fetch``, the mode change that works).
+Wall-clock bounds only where the clients' own timeouts are what is tested; MAVSDK runs the
+vehicle at x2 real time."""
 
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ import MAVProxy  # noqa: F401 - the test extra installs it; without it this modu
 import pytest
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync, OrbitYawBehavior
+from mavsdk.asyncio.plugins.offboard import OffboardAsync, PositionGlobalYaw
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 
@@ -65,6 +67,7 @@ async def _session(api_port: int) -> dict:
         await sdk.add_any_connection(f"udpin://127.0.0.1:{api_port}")
         system = await sdk.first_autopilot(timeout_s=10.0)
         tel, action, param = TelemetryAsync(system), ActionAsync(system), ParamAsync(system)
+        offboard = OffboardAsync(system)
 
         async def armable():
             h = await tel.health()
@@ -130,6 +133,21 @@ async def _session(api_port: int) -> dict:
             await asyncio.sleep(0.2)
         res["orbit_radius"] = (min(radii), max(radii))
         res["orbit_speed"] = sum(speeds) / len(speeds)
+        # offboard with global setpoints only (was: dropped, "no setpoint stream")
+        glat, glon = _offset(home.latitude_deg, home.longitude_deg, 5.0, -4.0)
+        rel = PositionGlobalYaw.AltitudeType.REL_HOME
+        await offboard.set_position_global(PositionGlobalYaw(glat, glon, 4.0, 90.0, rel))
+        res["offboard_start"] = await _outcome(offboard.start())
+
+        async def at_global():
+            p = await tel.position()
+            d = _dist_m(glat, glon, p.latitude_deg, p.longitude_deg)
+            return d < 0.3 and abs(p.relative_altitude_m - 4.0) < 0.3
+
+        await _wait(at_global, 20.0, "global offboard target")
+        res["mode_global"] = FlightMode(int(await tel.flight_mode()))
+        res["heading_global"] = (await tel.heading()).heading_deg
+        await offboard.stop()
         await action.land()
 
         async def disarmed():
@@ -163,6 +181,8 @@ def test_mavsdk_goto_orbit_speed_streams_and_params_against_simbridge():
     lo, hi = res["orbit_radius"]
     assert 5.5 < lo and hi < 6.5, res["orbit_radius"]
     assert res["orbit_speed"] == pytest.approx(2.0, abs=0.3)
+    assert res["offboard_start"][0] == "ok" and res["mode_global"] is FlightMode.OFFBOARD
+    assert res["heading_global"] == pytest.approx(90.0, abs=3.0)
 
 
 class _MAVProxy:
