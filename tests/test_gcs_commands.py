@@ -194,3 +194,28 @@ def test_protocol_version_by_command_and_by_request_message_frames_as_mavlink_2(
     assert int.from_bytes(frame[-2:], "little") == crc.crc
     # our own codec has no PROTOCOL_VERSION: it calls it what it is, not a bad frame
     assert LinkCodec(1, 1).decode(frame).messages == []
+
+
+def test_what_qgc_requests_on_connect_is_answered_at_once_each_with_one_ack():
+    """QGC's initial connection (AUTOPILOT_VERSION, PROTOCOL_VERSION, component metadata,
+    available modes, home): one ACK each at receipt, the message after it when there is one;
+    what simbridge does not serve is DENIED (PX4's ``handle_request_message_command`` when no
+    stream sent it), so QGC moves on instead of waiting for retries."""
+    core = make_core()
+    cl = Client(core)
+    expected = {
+        M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: (M.MAV_RESULT_ACCEPTED, "AUTOPILOT_VERSION"),
+        300: (M.MAV_RESULT_ACCEPTED, "PROTOCOL_VERSION"),
+        M.MAVLINK_MSG_ID_HOME_POSITION: (M.MAV_RESULT_ACCEPTED, "HOME_POSITION"),
+        397: (M.MAV_RESULT_DENIED, None),  # COMPONENT_METADATA (not in pymavlink common)
+        395: (M.MAV_RESULT_DENIED, None),  # COMPONENT_INFORMATION
+        435: (M.MAV_RESULT_DENIED, None),  # AVAILABLE_MODES
+    }
+    for mid, (result, name) in expected.items():
+        msg = M.MAVLink_command_long_message(
+            1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0, mid, 0, 0, 0, 0, 0, 0
+        )
+        out = cl.send(msg)  # at receipt: no vehicle time needed
+        assert [a.result for a in acks(out)] == [result], mid
+        others = [m.get_type() for _, m in out if m.get_type() not in ("COMMAND_ACK", "STATUSTEXT")]
+        assert others == ([name] if name else []), (mid, others)
