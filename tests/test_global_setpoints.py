@@ -125,3 +125,11 @@ def test_every_mavsdk_offboard_setpoint_type_is_flown_or_refused_with_a_statuste
         assert accepted and core.offboard_sp.kind == expect, texts(out)
     else:
         assert not accepted and any(expect in t for t in texts(out)), texts(out)
+
+
+def test_autopilot_version_announces_global_setpoints():
+    core = make_core()
+    out = Client(core).command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+    (av,) = [m for _, m in out if m.get_type() == "AUTOPILOT_VERSION"]
+    assert av.capabilities & M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
+    assert not av.capabilities & M.MAV_PROTOCOL_CAPABILITY_FTP  # FTP is only NAKs (ftp.py)
