@@ -525,7 +525,6 @@ class VehicleCore:
             link,
             receiver.position_target_global_int(
                 msg,
-                self.vs.x,
                 lambda lat, lon, alt: messages.ned_of(site, lat, lon, alt),
                 self.vs.home_ned[2],
             ),

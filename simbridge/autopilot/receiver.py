@@ -201,7 +201,7 @@ class _LocalView:
 
 
 def position_target_global_int(
-    msg, x, to_ned: Callable[[float, float, float], tuple], home_z_ned_m: float
+    msg, to_ned: Callable[[float, float, float], tuple], home_z_ned_m: float
 ) -> Setpoint | Rejection:
     """SET_POSITION_TARGET_GLOBAL_INT as ``handle_message_set_position_target_global_int``
     (mavlink_receiver.cpp): lat/lon degE7 and altitude projected into local NED
