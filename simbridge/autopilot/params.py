@@ -9,6 +9,8 @@ next control or commander tick. ``docs/simbridge.md`` renders the same table.
 from __future__ import annotations
 
 import math
+import struct
+import zlib
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -250,6 +252,9 @@ MISSION_SPECS = (
         "MIS_YAW_TMT", REAL32, -1.0, -1.0, 20.0, "s to reach a waypoint's heading (-1: no timeout)"
     ),
 )
+# no parameter's range comes near this: a larger float is garbage, not a setting, and is refused
+# even where PX4 would store it (the one bound kept on out-of-range floats; fuzz: 3.4e38)
+FLOAT_SANE_MAX = 1.0e6
 
 
 class ParamTable:
@@ -278,8 +283,9 @@ class ParamTable:
     def index(self, name: str) -> int:
         return self.specs.index(self._by_name[name])
 
-    def set(self, name: str, value) -> str | None:
-        """Set a value; returns None on success or the reason it was refused."""
+    def set(self, name: str, value, strict: bool = True) -> str | None:
+        """Set a value; returns None on success or the reason it was refused. ``strict``
+        False is PX4's PARAM_SET rule (``set_rule``): a value outside the range is stored."""
         s = self._by_name.get(name)
         if s is None:
             return "unknown parameter"
@@ -293,19 +299,56 @@ class ParamTable:
             value = int(value)
         else:
             value = float(value)
-        if not (s.lo <= value <= s.hi):
+        if strict and not (s.lo <= value <= s.hi):
             return f"out of range [{s.lo:g}, {s.hi:g}]"
+        if not strict and abs(value) > FLOAT_SANE_MAX:
+            return f"beyond +-{FLOAT_SANE_MAX:g}"
         self._values[name] = value
         self.version += 1
         return None
+
+    def hash_check(self) -> int:
+        """PX4's ``_HASH_CHECK`` (``parameters.cpp`` ``param_hash_check``): CRC32 over every
+        used parameter's name and its 4 value bytes, in index order, with NuttX's
+        ``crc32part`` (reflected 0xEDB88320, start 0, no final inversion; zlib's CRC32 is the
+        same with inversion on both ends). QGC caches the parameters under this value."""
+        crc = 0
+        for s in self.specs:
+            v = self._values[s.name]
+            raw = struct.pack("<i", v) if s.type == INT32 else struct.pack("<f", v)
+            for chunk in (s.name.encode("ascii"), raw):
+                crc = zlib.crc32(chunk, crc ^ 0xFFFFFFFF) ^ 0xFFFFFFFF
+        return crc
 
 
 FLOAT32_MAX = 3.4028234663852886e38
 
 
+HASH_PARAM = "_HASH_CHECK"
+UINT32 = mavlink.MAV_PARAM_TYPE_UINT32
+
+
+def out_of_range_text(name: str, value, lo: float, hi: float) -> str:
+    """The STATUSTEXT of a stored out-of-range set (PX4 stores it silently)."""
+    return f"{name}={value:g} outside [{lo:g}, {hi:g}], stored"  # one STATUSTEXT chunk
+
+
 class ParamServer:
     """PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET over one ``ParamTable``;
-    ``on_set(name)`` runs after an accepted set (e.g. THR_MDL_FAC re-builds the thrust curve)."""
+    ``on_set(name)`` runs after an accepted set (e.g. THR_MDL_FAC re-builds the thrust curve).
+
+    PARAM_SET as PX4's ``MavlinkParametersManager::handle_message`` (mavlink_parameters.cpp).
+    PX4's ``param_set`` has no range check (@min/@max are metadata for the ground station):
+    a finite float outside the range is stored and echoed (a STATUSTEXT says so; PX4 says
+    nothing). Deviations that keep the simulation meaningful: an int32 outside its range is
+    refused (simbridge's are enumerations and ids), so are a float beyond +-1e6 and a
+    non-finite value (PX4 would store a NaN), all with PARAM_ERROR VALUE_OUT_OF_RANGE; PX4 has
+    no read-only parameters, simbridge's three (loop rate, system id, airframe: fixed by the
+    simulation) get PARAM_ERROR READ_ONLY. Every refusal of a known name echoes the old value;
+    an unknown name gets PARAM_ERROR DOES_NOT_EXIST, as PX4 sends it. ``_HASH_CHECK`` leads
+    every list (PX4's ``send_one``, ``PARAM_HASH``) and answers a read by that name; a
+    PARAM_SET of it only stops a list in progress in PX4: here the list goes out at once, so
+    it does nothing."""
 
     def __init__(self, table: ParamTable, outbox: Outbox, on_set: Callable[[str], None]):
         self.table = table
@@ -321,7 +364,24 @@ class ParamServer:
             text_bytes(name), f, s.type, len(t), t.index(name)
         )
 
+    def hash_msg(self):
+        """PARAM_VALUE ``_HASH_CHECK``: UINT32 bytewise in the float, index -1 (65535)."""
+        h = self.table.hash_check()
+        f = struct.unpack("<f", struct.pack("<I", h))[0]
+        return mavlink.MAVLink_param_value_message(
+            text_bytes(HASH_PARAM), f, UINT32, len(self.table), 0xFFFF
+        )
+
+    def _error(self, link: int, msg, name: str, index: int, error: int) -> None:
+        self.outbox.emit(
+            link,
+            mavlink.MAVLink_param_error_message(
+                msg.get_srcSystem(), msg.get_srcComponent(), text_bytes(name), index, error
+            ),
+        )
+
     def request_list(self, link: int, msg) -> None:
+        self.outbox.emit(link, self.hash_msg())
         for s in self.table.specs:
             self.outbox.emit(link, self.value_msg(s.name))
 
@@ -330,20 +390,28 @@ class ParamServer:
         if msg.param_index >= 0:
             if msg.param_index >= len(t):
                 self.outbox.reject("unknown_param", f"param index {msg.param_index} does not exist")
+                self._error(link, msg, "", msg.param_index, mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST)
                 return
             name = t.specs[msg.param_index].name
         else:
             name = str(msg.param_id)
+            if name == HASH_PARAM:
+                self.outbox.emit(link, self.hash_msg())
+                return
             if name not in t:
                 self.outbox.reject("unknown_param", f"param {name!r} does not exist")
+                self._error(link, msg, name, -1, mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST)
                 return
         self.outbox.emit(link, self.value_msg(name))
 
     def set(self, link: int, msg) -> None:
         t = self.table
         name = str(msg.param_id)
+        if name == HASH_PARAM:
+            return
         if name not in t:
             self.outbox.reject("unknown_param", f"param {name!r} does not exist")
+            self._error(link, msg, name, -1, mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST)
             return
         s = t.spec(name)
         v = float(msg.param_value)
@@ -357,9 +425,21 @@ class ParamServer:
                 value, err = 0, "not a float32"
         else:
             value = v
-        err = err or t.set(name, value)
+        # a float outside its range is stored, as PX4; an int32 stays range-checked: they are
+        # enumerations and ids here (COM_OBL_RC_ACT, MC_AIRMODE, ...), and a value outside
+        # them (a float's bit pattern, often) has no behaviour to simulate
+        err = err or t.set(name, value, strict=s.type == INT32)
         if err:
             self.outbox.reject("param_rejected", f"param {name}: {err}")
+            code = (
+                mavlink.MAV_PARAM_ERROR_READ_ONLY
+                if s.readonly
+                else mavlink.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE
+            )
+            self._error(link, msg, name, -1, code)
         else:
+            if not s.lo <= t[name] <= s.hi:
+                why = out_of_range_text(name, t[name], s.lo, s.hi)
+                self.outbox.reject("param_out_of_range", why)
             self.on_set(name)
         self.outbox.emit(link, self.value_msg(name))

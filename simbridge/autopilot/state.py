@@ -107,6 +107,12 @@ class NavigatorState:
     rtl_dest: tuple | None = None  # Return's destination, NED, chosen while it climbs
     # AUTO_MISSION's executor (``simbridge.autopilot.mission.MissionExecutor``; set by the core)
     mission: Any = None
+    # the ground station's guided commands (``guided``; reset on every mode entry but the
+    # cruise speed, which DO_CHANGE_SPEED sets and PX4 keeps until a new one)
+    reposition_speed_m_s: float = float("nan")  # DO_REPOSITION in Hold: xy speed, NaN: none
+    reposition_face_target: bool = False  # yaw NaN: face the target (PX4 MPC_YAW_MODE 0)
+    orbit: object | None = None  # guided.Orbit in Mode.ORBIT
+    cruise_speed_m_s: float = -1.0  # DO_CHANGE_SPEED ground speed; <= 0: MPC_XY_CRUISE
 
 
 @dataclass

@@ -21,12 +21,13 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import common as M
 
 from ...model.quat import yaw_of
+from ..guided import cruise_speed
 from ..messages import EARTH_R_M, Site
 from ..mission_item import MISSION, MissionItem
 from ..navigator import limits
 from ..params import ParamTable
 from ..position_control import NAN, PositionSetpoint
-from ..state import LandState, VehicleState
+from ..state import LandState, NavigatorState, VehicleState
 from .items import GLOBAL_FRAMES, RELATIVE_FRAMES
 from .store import MissionStore
 
@@ -84,8 +85,10 @@ class MissionExecutor:
         params: ParamTable,
         request_rtl: Callable[[], None],
         text: Callable[[int, str], None],
+        nav: NavigatorState,
     ):
         self.store, self.site, self.vs, self.land, self.params = store, site, vs, land, params
+        self.nav = nav  # its cruise speed is the one DO_CHANGE_SPEED sets, item or command
         self.request_rtl, self.text = request_rtl, text
         self.version = -1
         self.check = Check(False, "no mission")
@@ -95,7 +98,6 @@ class MissionExecutor:
         self.active = False  # in AUTO_MISSION now
         self.reached: list[int] = []
         self.jumps: dict[int, int] = {}  # DO_JUMP seq -> jumps done
-        self.cruise_m_s: float | None = None  # DO_CHANGE_SPEED
         self._phase = "start"
         self._since_us = 0
         self._hold = (0.0, 0.0, 0.0)
@@ -116,7 +118,7 @@ class MissionExecutor:
         self.current = start if 0 <= start < len(items) else 0
         self.finished = self.started = False
         self.jumps.clear()
-        self.cruise_m_s = None
+        self.nav.cruise_speed_m_s = -1.0
         self._phase = "start"
         self.recheck(announce=True)
 
@@ -227,9 +229,9 @@ class MissionExecutor:
             elif it.command == M.MAV_CMD_DO_CHANGE_SPEED and it.param1 in (0.0, 1.0):
                 # air or ground speed: the cruise speed (climb/descent types: not for MC)
                 if it.param2 > 0:
-                    self.cruise_m_s = float(it.param2)
+                    self.nav.cruise_speed_m_s = float(it.param2)
                 elif it.param2 == -1:
-                    self.cruise_m_s = None
+                    self.nav.cruise_speed_m_s = -1.0
             elif it.command == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:  # PX4 switches to Return
                 self.reached.append(self.current)
                 self.current += 1
@@ -293,8 +295,7 @@ class MissionExecutor:
                     return PositionSetpoint((hx, hy, z)), self._yaw, None
                 self._phase = "goto"
             return PositionSetpoint((hx, hy, z)), self._yaw, limits(P, up=P["MPC_TKO_SPEED"])
-        cruise = self.cruise_m_s or P["MPC_XY_CRUISE"]
-        lim = limits(P, xy=cruise)
+        lim = limits(P, xy=cruise_speed(self.nav, P))
         dist_xy = math.hypot(tx - pos[0], ty - pos[1])
         if cmd == M.MAV_CMD_NAV_LAND:
             if self._phase == "goto":

@@ -19,7 +19,7 @@ from ..messages import Site
 from ..mission_item import MISSION, MissionItem
 from ..outbox import LINKS, Outbox
 from ..params import ParamTable
-from ..state import ArmingState, CommanderState, LandState, VehicleState
+from ..state import ArmingState, CommanderState, LandState, NavigatorState, VehicleState
 from .executor import MissionExecutor
 from .protocol import MissionProtocol
 from .store import MissionStore
@@ -42,11 +42,12 @@ class Missions:
         params: ParamTable,
         outbox: Outbox,
         request_rtl: Callable[[], None],
+        nav: NavigatorState,
     ):
         self.vs, self.arming, self.cmdr, self.land, self.outbox = vs, arming, cmdr, land, outbox
         self.store = MissionStore()
         self.executor = MissionExecutor(
-            self.store, site, vs, land, params, request_rtl, outbox.text
+            self.store, site, vs, land, params, request_rtl, outbox.text, nav
         )
         ex = self.executor
         self.protocols = [
