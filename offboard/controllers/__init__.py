@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+from offboard.blas import limit_blas_threads
 from simbridge.model.config import ConfigError, available
 from simbridge.model.vehicle import VehicleParams
 
@@ -34,7 +35,9 @@ def build_controller(
     """The controller for a loaded config record (no environment read: injection only as
     the record says). ``px4pos`` always flies ``Control.POSITION`` (``control`` ignored: a
     campaign or the CLI passes its motors/rates default); ``Control.POSITION`` for any other
-    controller is a ConfigError naming ``--control``."""
+    controller is a ConfigError naming ``--control``. Limits BLAS to one thread
+    (``offboard.blas``: numpy may have been imported before ``offboard``)."""
+    limit_blas_threads()
     control = Control.parse(control)
     if isinstance(cfg, PX4PosConfig):
         from .px4pos import PX4Position

@@ -9,6 +9,7 @@ here are the defaults of a key left out.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from importlib.util import find_spec
 
 from simbridge.model.config import Reader, open_config
 
@@ -149,6 +150,30 @@ class TrackingConfig:
     inject_failure: Injection = field(default_factory=Injection)  # off unless configured
     source: str = ""
     adaptation: AdaptationConfig = field(default_factory=AdaptationConfig)
+    solver: str = "osqp"  # the condensed QP's backend (QP_SOLVERS; tracking/solvers.py)
+
+
+# the condensed QP's backends (``tracking/solvers.py``) -> the Python module each needs (all
+# but OSQP from the ``solvers`` extra)
+QP_SOLVERS = {
+    "osqp": "osqp",
+    "daqp": "daqp",
+    "proxqp": "proxsuite",
+    "piqp": "piqp",
+    "qpalm": "qpalm",
+    "clarabel": "clarabel",
+}
+
+
+def _qp_solver(r: Reader, qp_form: str) -> str:
+    solver = r.string("solver", "osqp", choices=tuple(QP_SOLVERS))
+    if solver != "osqp" and qp_form != "condensed":
+        raise r.fail("solver", f"{solver} needs qp_form: condensed (the sparse form is OSQP's)")
+    if find_spec(QP_SOLVERS[solver]) is None:
+        raise r.fail(
+            "solver", f"{solver}: package {QP_SOLVERS[solver]!r} not installed (the solvers extra)"
+        )
+    return solver
 
 
 # keys of the rate-loop model configs had before the model came from the vehicle's parameters
@@ -232,6 +257,7 @@ def parse_tracking(r: Reader) -> TrackingConfig:
         injection,
         r.source,
         adaptation,
+        solver=_qp_solver(r, qp_form),
     )
 
 

@@ -120,7 +120,9 @@ class TrackingMPC:
             self.u_scale = np.array([1.0, self.rate_scale, self.rate_scale, self.rate_scale])
             self.u_lo = np.array([self.thr_min, -self.rate_lim, -self.rate_lim, -self.rate_lim])
             self.u_hi = np.array([1.0, self.rate_lim, self.rate_lim, self.rate_lim])
-        self.qp = make_qp(self.qp_form, self.q_diag, self.r_diag, self.terminal, self.N)
+        self.qp = make_qp(
+            self.qp_form, self.q_diag, self.r_diag, self.terminal, self.N, cfg.solver
+        )
         if faults is not None and faults.active:
             self.qp = FailingSolver(self.qp, faults)
         self.observer = DisturbanceObserver(p, self.period_s, cfg.observer, cfg.adaptation)
@@ -471,7 +473,7 @@ class TrackingMPC:
         self.last_solution = res.x
         self.last_inputs = res.inputs
         if not res.ok:
-            return self._fallback(t0, f"osqp: {res.status}", ff[0])
+            return self._fallback(t0, f"{self.cfg.solver}: {res.status}", ff[0])
         du = res.inputs[:NU]
         ua = ff[0] + du * self.u_scale
         uc = np.clip(ua, self.u_lo, self.u_hi)

@@ -11,7 +11,8 @@ Both forms solve the same problem over N stages of the LTV error model
   sparsity pattern and only its values change (``Ax``).
 
 Both set OSQP ``scaling=0``: no matrix re-scaling on every value update (measured 35 %
-faster here).
+faster here). The condensed form is a box-constrained dense QP that any QP solver takes: its
+backend is the config's ``solver`` (``solvers.py``; OSQP by default).
 """
 
 from __future__ import annotations
@@ -22,14 +23,9 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-NX, NU = 12, 4
+from .solvers import OSQP_USABLE, make_backend
 
-# what the MPC accepts: an inexact or iteration-capped solution is still a usable plan
-_USABLE = (
-    osqp.SolverStatus.OSQP_SOLVED,
-    osqp.SolverStatus.OSQP_SOLVED_INACCURATE,
-    osqp.SolverStatus.OSQP_MAX_ITER_REACHED,
-)
+NX, NU = 12, 4
 
 
 @dataclass(frozen=True)
@@ -49,7 +45,7 @@ class QPResult:
 
 
 def _result(res, n_states: int) -> QPResult:
-    ok = res.info.status_val in _USABLE and bool(np.all(np.isfinite(res.x)))
+    ok = res.info.status_val in OSQP_USABLE and bool(np.all(np.isfinite(res.x)))
     return QPResult(res.x, res.info.status, ok, n_states)
 
 
@@ -60,34 +56,24 @@ def _weights(q_diag: np.ndarray, r_diag: np.ndarray, terminal: float, N: int):
 
 
 class CondensedQP:
-    def __init__(self, q_diag: np.ndarray, r_diag: np.ndarray, terminal: float, N: int):
+    """``solver``: the backend's name (``solvers.BACKENDS``); ``settings``: its options."""
+
+    def __init__(
+        self,
+        q_diag: np.ndarray,
+        r_diag: np.ndarray,
+        terminal: float,
+        N: int,
+        solver: str = "osqp",
+        **settings,
+    ):
         self.N = N
         nU = N * NU
         self.nv = nU
         self._Qbar, self._Rbar = _weights(q_diag, r_diag, terminal, N)
-        iu = np.triu_indices(nU)
-        order = np.lexsort((iu[0], iu[1]))  # CSC order of the upper triangle: by column, then row
-        self._tri_r, self._tri_c = iu[0][order], iu[1][order]
-        P = sp.csc_matrix((np.ones(len(order)), (self._tri_r, self._tri_c)), shape=(nU, nU))
-        P.sort_indices()
         self._Gam = np.zeros((N, NX, nU))
         self._xf = np.empty((N, NX))
-        self._solver = osqp.OSQP()
-        self._solver.setup(
-            P=P,
-            q=np.zeros(nU),
-            A=sp.identity(nU, format="csc"),
-            l=-np.ones(nU),
-            u=np.ones(nU),
-            eps_abs=1e-3,
-            eps_rel=1e-3,
-            scaling=0,
-            max_iter=200,
-            warm_starting=True,
-            polishing=False,
-            verbose=False,
-            check_termination=5,
-        )
+        self.backend = make_backend(solver, nU, **settings)
 
     def reset(self) -> None:
         """Nothing to forget: the warm start carries over, as it always did."""
@@ -124,8 +110,8 @@ class CondensedQP:
         H = Gs.T @ QG
         H[np.diag_indices_from(H)] += self._Rbar
         f = QG.T @ xf.ravel()
-        self._solver.update(Px=H[self._tri_r, self._tri_c], q=f, l=lb, u=ub)
-        return _result(self._solver.solve(raise_error=False), 0)
+        sol = self.backend.solve(H, f, lb, ub)
+        return QPResult(sol.x, sol.status, sol.ok, 0)
 
 
 class SparseQP:
@@ -212,7 +198,15 @@ class SparseQP:
 
 
 def make_qp(
-    form: str, q_diag: np.ndarray, r_diag: np.ndarray, terminal: float, N: int
+    form: str,
+    q_diag: np.ndarray,
+    r_diag: np.ndarray,
+    terminal: float,
+    N: int,
+    solver: str = "osqp",
 ) -> CondensedQP | SparseQP:
-    """``form``: ``condensed`` or ``sparse`` (the config's ``qp_form``)."""
-    return (SparseQP if form == "sparse" else CondensedQP)(q_diag, r_diag, terminal, N)
+    """``form``: ``condensed`` or ``sparse`` (the config's ``qp_form``); ``solver``: the
+    condensed form's backend (the sparse form is OSQP's only: the config refuses others)."""
+    if form == "sparse":
+        return SparseQP(q_diag, r_diag, terminal, N)
+    return CondensedQP(q_diag, r_diag, terminal, N, solver)
