@@ -120,9 +120,7 @@ class TrackingMPC:
             self.u_scale = np.array([1.0, self.rate_scale, self.rate_scale, self.rate_scale])
             self.u_lo = np.array([self.thr_min, -self.rate_lim, -self.rate_lim, -self.rate_lim])
             self.u_hi = np.array([1.0, self.rate_lim, self.rate_lim, self.rate_lim])
-        self.qp = make_qp(
-            self.qp_form, self.q_diag, self.r_diag, self.terminal, self.N, cfg.solver
-        )
+        self.qp = make_qp(self.qp_form, self.q_diag, self.r_diag, self.terminal, self.N, cfg.solver)
         if faults is not None and faults.active:
             self.qp = FailingSolver(self.qp, faults)
         self.observer = DisturbanceObserver(p, self.period_s, cfg.observer, cfg.adaptation)
