@@ -237,6 +237,7 @@ class ClarabelBackend:
         st = self._cl.DefaultSettings()
         st.verbose = False
         st.presolve_enable = False  # data updates need the problem unchanged in shape
+        st.max_threads = 1  # one core is the controller's (as the one BLAS thread)
         st.tol_gap_abs = st.tol_gap_rel = st.tol_feas = tol
         self._settings = st
         self._solver = None
