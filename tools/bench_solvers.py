@@ -52,9 +52,9 @@ CANDIDATES: dict[str, tuple[str, dict]] = {
     "osqp as flown (eps 1e-3)": ("osqp", {}),
     "osqp + polish": ("osqp", dict(polishing=True)),
     "osqp eps 1e-4": ("osqp", dict(eps_abs=1e-4, eps_rel=1e-4, max_iter=1000)),
-    "osqp eps 1e-5 + polish": (
+    "osqp eps 1e-6 + polish": (
         "osqp",
-        dict(eps_abs=1e-5, eps_rel=1e-5, max_iter=4000, polishing=True),
+        dict(eps_abs=1e-6, eps_rel=1e-6, max_iter=10000, polishing=True),
     ),
     "osqp fixed rho": ("osqp", dict(adaptive_rho=False)),
     "osqp cold (x = y = 0)": ("osqp", dict(warm_starting=False)),

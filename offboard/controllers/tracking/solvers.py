@@ -135,7 +135,7 @@ class ProxQPBackend:
 
     name = "proxqp"
 
-    def __init__(self, n: int, eps_abs: float = 1e-6):
+    def __init__(self, n: int, eps_abs: float = 1e-8):
         px = _require("proxsuite", "proxsuite").proxqp
         self._qp = px.dense.QP(n, 0, 0, True)
         self._qp.settings.eps_abs = eps_abs
@@ -163,7 +163,7 @@ class PIQPBackend:
 
     name = "piqp"
 
-    def __init__(self, n: int, eps_abs: float = 1e-7, eps_rel: float = 1e-8):
+    def __init__(self, n: int, eps_abs: float = 1e-9, eps_rel: float = 1e-10):
         self._piqp = _require("piqp", "piqp")
         self._s = self._piqp.DenseSolver()
         self._s.settings.eps_abs = eps_abs
@@ -227,7 +227,7 @@ class ClarabelBackend:
 
     name = "clarabel"
 
-    def __init__(self, n: int, tol: float = 1e-8):
+    def __init__(self, n: int, tol: float = 1e-10):
         self._cl = _require("clarabel", "clarabel")
         iu = np.triu_indices(n)
         order = np.lexsort((iu[0], iu[1]))
