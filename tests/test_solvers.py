@@ -84,7 +84,7 @@ def test_osqp_is_the_default_and_the_settings_flown_are_unchanged():
     assert cfg.solver == "osqp"
     c = make_controller("tracking", V)
     assert isinstance(c.qp.backend, OSQPBackend)
-    s = c.qp.backend._solver.settings
+    s = c.qp.backend.settings
     assert (s.eps_abs, s.eps_rel, s.scaling, s.max_iter) == (1e-3, 1e-3, 0, 200)
     assert (s.warm_starting, s.polishing, s.check_termination, s.adaptive_rho) == (1, 0, 5, 1)
 

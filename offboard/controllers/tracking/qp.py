@@ -73,6 +73,8 @@ class CondensedQP:
         self._Qbar, self._Rbar = _weights(q_diag, r_diag, terminal, N)
         self._Gam = np.zeros((N, NX, nU))
         self._xf = np.empty((N, NX))
+        self._QG = np.empty((N * NX, nU))
+        self._diag = np.diag_indices(nU)
         self.backend = make_backend(solver, nU, **settings)
 
     def reset(self) -> None:
@@ -106,9 +108,11 @@ class CondensedQP:
         Gs = G.reshape(N * NX, -1)
         if lag is not None:
             Gs = np.einsum("ajn,jk->akn", G.reshape(N * NX, N, NU), lag).reshape(N * NX, -1)
-        QG = self._Qbar[:, None] * Gs
+            QG = self._Qbar[:, None] * Gs
+        else:  # the buffer: no allocation (same products, same bits)
+            QG = np.multiply(self._Qbar[:, None], Gs, out=self._QG)
         H = Gs.T @ QG
-        H[np.diag_indices_from(H)] += self._Rbar
+        H[self._diag] += self._Rbar
         f = QG.T @ xf.ravel()
         sol = self.backend.solve(H, f, lb, ub)
         return QPResult(sol.x, sol.status, sol.ok, 0)

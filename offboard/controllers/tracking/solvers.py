@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 import osqp
 import scipy.sparse as sp
+from osqp import ext_builtin as ext
 
 # what the MPC accepts from OSQP: an inexact or iteration-capped solution is still a usable plan
 OSQP_USABLE = (
@@ -45,6 +46,10 @@ OSQP_DEFAULTS = dict(
     check_termination=5,
     adaptive_rho=True,
 )
+
+
+# the settings OSQPBackend accepts (osqp.ext_builtin.OSQPSettings' fields)
+OSQP_SETTINGS = frozenset(k for k in dir(ext.OSQPSettings) if not k.startswith("_"))
 
 
 class SolverUnavailable(RuntimeError):
@@ -72,7 +77,13 @@ def _require(module: str, package: str):
 
 
 class OSQPBackend:
-    """OSQP on the full upper triangle (structurally dense, fixed pattern: values updated)."""
+    """OSQP on the full upper triangle (structurally dense, fixed pattern: values updated).
+
+    Drives OSQP's extension solver (``osqp.ext_builtin.OSQPSolver``, what ``osqp.OSQP`` wraps)
+    directly: the wrapper's ``update`` clamps the bounds to OSQP_INFTY (ours are finite) and
+    keeps a derivative cache, its ``solve`` copies every info field into a namespace; that was
+    37 us of a 165 us update + solve (measured, 80 variables). Same calls in the same order,
+    so the same iterates bit for bit."""
 
     name = "osqp"
 
@@ -82,26 +93,31 @@ class OSQPBackend:
         self._r, self._c = iu[0][order], iu[1][order]
         P = sp.csc_matrix((np.ones(len(order)), (self._r, self._c)), shape=(n, n))
         P.sort_indices()
-        self._solver = osqp.OSQP()
-        opts = {**OSQP_DEFAULTS, **settings}
-        self._solver.setup(
-            P=P,
-            q=np.zeros(n),
-            A=sp.identity(n, format="csc"),
-            l=-np.ones(n),
-            u=np.ones(n),
-            verbose=False,
-            **opts,
-        )
-        self._warm = opts["warm_starting"]
+        A = sp.identity(n, format="csc")
+        opts = {**OSQP_DEFAULTS, **settings, "verbose": False}
+        st = ext.OSQPSettings()
+        ext.osqp_set_default_settings(st)
+        for key, value in opts.items():
+            if key not in OSQP_SETTINGS:
+                raise ValueError(f"unknown OSQP setting {key!r}")
+            setattr(st, key, value)
+        self.settings = st
+        ones = np.ones(n)
+        self._solver = ext.OSQPSolver(ext.CSC(P), 0 * ones, ext.CSC(A), -ones, ones, n, n, st)
+        self._warm = bool(opts["warm_starting"])
+        self._zero = np.zeros(n)
 
     def solve(self, H: np.ndarray, f: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> Solution:
-        self._solver.update(Px=H[self._r, self._c], q=f, l=lb, u=ub)
+        s = self._solver
+        s.update_data_vec(q=f, l=lb, u=ub)
+        s.update_data_mat(P_x=H[self._r, self._c], P_i=None, A_x=None, A_i=None)
         if not self._warm:  # OSQP keeps its iterate otherwise; cold = from zero every step
-            self._solver.warm_start(x=np.zeros(len(f)), y=np.zeros(len(f)))
-        res = self._solver.solve(raise_error=False)
-        ok = res.info.status_val in OSQP_USABLE and _finite(res.x)
-        return Solution(res.x, res.info.status, ok)
+            s.warm_start(self._zero, self._zero)
+        s.solve()
+        info = s.info
+        x = s.solution.x  # a fresh array (the solver's own memory is not exposed)
+        ok = info.status_val in OSQP_USABLE and _finite(x)
+        return Solution(x, info.status, ok)
 
 
 class DAQPBackend:
