@@ -7,7 +7,11 @@ QP (same LTV matrices, bounds, weights, initial error) is solved through CVXPY w
 parameters updated in place (DPP, compiled once, OSQP as solver, warm start) and timed; the
 inputs of both are compared. Needs the ``bench`` extra (cvxpy). Prints figures, asserts nothing.
 
-    python -m tools.bench_mpc [--steps 1000] [--cvxpy-steps 100]
+    python -m tools.bench_mpc [--steps 1000] [--cvxpy-steps 100] [--solvers osqp,daqp]
+
+``--solvers`` (default: every backend installed, ``tracking/solvers.py``): the same recorded
+states through one tracking controller per QP backend, stepped side by side (the order
+rotating from step to step), so the whole step's figures per solver come from one run.
 """
 
 from __future__ import annotations
@@ -15,12 +19,15 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from dataclasses import replace
+from importlib.util import find_spec
 
 import numpy as np  # after offboard (tools/__init__.py): one BLAS thread
 from rich.console import Console
 from rich.table import Table
 
-from offboard.controllers import make_controller
+from offboard.controllers import build_controller, make_controller
+from offboard.controllers.config import QP_SOLVERS, load_controller_config
 from offboard.flight.inprocess import fly_inprocess
 from offboard.missions import load_mission
 from simbridge.disturbances import make_disturbance
@@ -50,11 +57,52 @@ def build_cvxpy(N: int, nx: int, nu: int, qd: np.ndarray, rd: np.ndarray, termin
     return prob, dict(A=A, B=B, c=c, x0=x0, lb=lb, ub=ub), U
 
 
+def solver_rows(recs: list, ref, v, names: list[str]) -> list[tuple[str, ...]]:
+    """The whole tracking step (state in -> command out) per QP backend over the same recorded
+    states: one controller per backend, all stepped at each state in a rotating order."""
+    cfg = load_controller_config("tracking")
+    ctrls = []
+    for name in names:
+        c = build_controller(replace(cfg, solver=name), v)
+        c.prepare(ref, 0.0, recs[-1].t_s + 1.0)
+        ctrls.append((name, c, []))
+    for k, r in enumerate(recs):
+        j = k % len(ctrls)
+        for _name, c, times in ctrls[j:] + ctrls[:j]:
+            t0 = time.perf_counter()
+            c.update(k * c.period_s, r.x[:13], ref)
+            times.append(time.perf_counter() - t0)
+    rows = []
+    for name, c, times in ctrls:
+        a = np.array(times) * 1e3
+        rows.append(
+            (
+                f"tracking step, solver: {name}"
+                + (f" ({c.fallbacks} fallbacks)" * (c.fallbacks > 0)),
+                f"{np.median(a):.3f}",
+                f"{np.percentile(a, 99):.3f}",
+                f"{a.max():.3f}",
+                str(len(a)),
+            )
+        )
+    return rows
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--cvxpy-steps", type=int, default=100)
+    ap.add_argument(
+        "--solvers",
+        default=",".join(n for n, mod in QP_SOLVERS.items() if find_spec(mod) is not None),
+        help="QP backends to step side by side ('' = none)",
+    )
     args = ap.parse_args()
+    solvers = [s for s in args.solvers.split(",") if s]
+    for name in solvers:
+        if name not in QP_SOLVERS or find_spec(QP_SOLVERS[name]) is None:
+            print(f"--solvers: {name!r} is not an installed QP backend", file=sys.stderr)
+            return 2
     con = Console()
     v = load_vehicle("paper_quad")
     m = load_mission("helix")
@@ -122,6 +170,8 @@ def main() -> int:
             f"agrees to {np.median(diffs):.1e} (median |du|, normalized W^2), "
             f"max {np.max(diffs):.1e}"
         )
+    if solvers:
+        rows += solver_rows(recs, ref, v, solvers)
     t = Table(title="tracking MPC step, N = 20, 100 Hz (ms)")
     for col in ("formulation", "median", "p99", "max", "steps"):
         t.add_column(col, justify="right" if col != "formulation" else "left")

@@ -3,6 +3,9 @@ name: tracking
 type: tracking
 period_s: 0.01          # 100 Hz
 horizon: 20             # N = 20 stages (0.2 s at 100 Hz)
+# the condensed QP's solver: osqp (default), or daqp, proxqp, piqp, qpalm, clarabel from the
+# `solvers` extra (docs/benchmarks.md, "QP solvers": none is 2x faster at p99 than OSQP here)
+solver: osqp
 weights:
   position: [200.0, 200.0, 200.0]
   velocity: [10.0, 10.0, 10.0]
