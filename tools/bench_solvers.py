@@ -25,18 +25,28 @@ speed-up column is OSQP as flown's CPU p99 over the row's.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np  # after offboard (tools/__init__.py): one BLAS thread
+import osqp
+import scipy.sparse as sp
 from rich.console import Console
 from rich.table import Table
 
 from offboard.controllers import make_controller
 from offboard.controllers.config import QP_SOLVERS
-from offboard.controllers.tracking.solvers import SolverUnavailable, make_backend
+from offboard.controllers.tracking.solvers import (
+    OSQP_DEFAULTS,
+    OSQP_USABLE,
+    Solution,
+    SolverUnavailable,
+    make_backend,
+)
 from offboard.flight.inprocess import fly_inprocess
 from offboard.missions import load_mission
 from simbridge.disturbances import make_disturbance
@@ -64,6 +74,27 @@ CANDIDATES: dict[str, tuple[str, dict]] = {
     "qpalm": ("qpalm", {}),
     "clarabel": ("clarabel", {}),
 }
+
+
+class WrappedOSQP:
+    """The solve as it was before ``solvers.OSQPBackend``: through the ``osqp.OSQP`` Python
+    wrapper (same settings, same iterates): the row that shows what dropping it saved."""
+
+    def __init__(self, n: int):
+        iu = np.triu_indices(n)
+        order = np.lexsort((iu[0], iu[1]))
+        self._r, self._c = iu[0][order], iu[1][order]
+        P = sp.csc_matrix((np.ones(len(order)), (self._r, self._c)), shape=(n, n))
+        P.sort_indices()
+        self._s = osqp.OSQP()
+        ones = np.ones(n)
+        A = sp.identity(n, format="csc")
+        self._s.setup(P=P, q=0 * ones, A=A, l=-ones, u=ones, verbose=False, **OSQP_DEFAULTS)
+
+    def solve(self, H, f, lb, ub) -> Solution:
+        self._s.update(Px=H[self._r, self._c], q=f, l=lb, u=ub)
+        res = self._s.solve(raise_error=False)
+        return Solution(res.x, res.info.status, res.info.status_val in OSQP_USABLE)
 
 
 class Recorder:
@@ -110,6 +141,22 @@ def record_flight(mission: str, control: str, disturbance: str, max_qps: int) ->
     m = load_mission(mission)
     fly_inprocess(m, c, v, make_disturbance(disturbance, v, 0), disturbance_name=disturbance)
     return rec.qps[:max_qps]
+
+
+@contextlib.contextmanager
+def c_stdout_silenced() -> Iterator[None]:
+    """OSQP's C code prints "Polishing not needed ..." on every polished solve without an
+    active set, whatever ``verbose`` says: file descriptor 1 goes to /dev/null meanwhile."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    null = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(null, 1)
+        yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(null)
+        os.close(saved)
 
 
 def replay(qps: list, makers: dict[str, Callable[[], object]], tol: float) -> dict[str, Tally]:
@@ -189,11 +236,13 @@ def main() -> int:
             missing.append(f"{label} ({QP_SOLVERS[backend]})")
             continue
         makers[label] = lambda b=backend, s=settings: make_backend(b, n, **s)
+    makers["osqp via osqp.OSQP wrapper (before)"] = lambda: WrappedOSQP(n)
     total = {label: Tally() for label in makers}
     for name in missions:
         con.print(f"flying {name} ({args.control}, {args.disturbance}) ...", style="dim")
         qps = record_flight(name, args.control, args.disturbance, args.max_qps)
-        tallies = replay(qps, makers, args.tol)
+        with c_stdout_silenced():
+            tallies = replay(qps, makers, args.tol)
         con.print(_table(f"{name}: {len(qps)} QPs", tallies, missing))
         for label, t in tallies.items():
             total[label].merge(t)
