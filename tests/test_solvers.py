@@ -16,6 +16,7 @@ import pytest
 
 from offboard.controllers import build_controller, make_controller
 from offboard.controllers.config import QP_SOLVERS, load_controller_config
+from offboard.controllers.tracking.qp import CondensedQP, make_qp
 from offboard.controllers.tracking.solvers import (
     BACKENDS,
     DAQPBackend,
@@ -134,3 +135,26 @@ def test_a_flight_with_daqp_flies_as_the_one_with_osqp(tmp_path):
         rmse[solver] = fl.report["rmse_m"]["norm"]
     # the same QP to within OSQP's eps 1e-3: the flights agree to a small fraction
     assert abs(rmse["daqp"] - rmse["osqp"]) < 0.1 * rmse["osqp"], rmse
+
+
+def test_the_lag_map_and_the_sparse_form_still_solve_the_same_qp():
+    """The condensed form's motor-lag path (``lag``: identity = no lag) and the sparse form
+    (states kept as variables, OSQP only) give the plain condensed solution."""
+    c = make_controller("tracking", V)
+    c.keep_qp = True
+    ref = load_mission("loop").shifted(0.0)
+    c.prepare(ref, 0.0, 1.0)
+    p = ref.sample(0.0)
+    c.update(0.0, np.concatenate([p.pos + 0.05, p.vel, [1.0, 0, 0, 0], [0, 0, 0.3]]), ref)
+    q = c.last_qp
+    args = (q["Ad"], q["Bd"], q["dx0"], q["c"], q["lb"].ravel(), q["ub"].ravel())
+    tight = dict(eps_abs=1e-9, eps_rel=1e-9, max_iter=100000)
+    plain = CondensedQP(c.q_diag, c.r_diag, c.terminal, c.N, "daqp").solve(*args)
+    lagged = CondensedQP(c.q_diag, c.r_diag, c.terminal, c.N, "daqp").solve(*args, lag=np.eye(c.N))
+    assert plain.ok and lagged.ok
+    np.testing.assert_allclose(lagged.inputs, plain.inputs, atol=1e-9)
+    osqp_tight = CondensedQP(c.q_diag, c.r_diag, c.terminal, c.N, "osqp", **tight).solve(*args)
+    np.testing.assert_allclose(osqp_tight.inputs, plain.inputs, atol=1e-6)
+    sparse = make_qp("sparse", c.q_diag, c.r_diag, c.terminal, c.N).solve(*args)
+    assert sparse.ok
+    assert np.max(np.abs(sparse.inputs[:4] - plain.inputs[:4])) < 2e-2  # OSQP at eps 1e-3
