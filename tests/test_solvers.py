@@ -158,3 +158,13 @@ def test_the_lag_map_and_the_sparse_form_still_solve_the_same_qp():
     sparse = make_qp("sparse", c.q_diag, c.r_diag, c.terminal, c.N).solve(*args)
     assert sparse.ok
     assert np.max(np.abs(sparse.inputs[:4] - plain.inputs[:4])) < 2e-2  # OSQP at eps 1e-3
+
+
+def test_a_configured_solver_not_installed_is_a_config_error_naming_key_and_package(
+    tmp_path, monkeypatch
+):
+    import offboard.controllers.config as config
+
+    monkeypatch.setattr(config, "find_spec", lambda name: None)  # as if nothing were installed
+    with pytest.raises(ConfigError, match=r"solver: proxqp: package 'proxsuite' not installed"):
+        load_controller_config(_yaml(tmp_path, "solver: proxqp\n"))
