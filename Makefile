@@ -16,7 +16,7 @@ STAMP := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -e '.[test,plot,campaign]'
+	$(BIN)/python -m pip install -q -e '.[test,plot,campaign,solvers]'
 	touch $(STAMP)
 
 # docs/benchmarks.md "Test suite": -n 2 = this machine's cores; loadgroup keeps a module whose
