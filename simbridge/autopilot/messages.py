@@ -19,6 +19,7 @@ from pymavlink.dialects.v20 import common as M
 from ..model.quat import to_body, to_euler, yaw_of
 from ..protocol.extension import SIMBRIDGE_ID, encode_record
 from ..protocol.px4 import Mode
+from .geo import EARTH_R_M, geo, ned_of  # noqa: F401 - the one map (geo.py), named here too
 from .position_control import NAN
 from .state import (
     ArmingState,
@@ -58,7 +59,6 @@ STREAM_NAMES_ORDER = (
 )
 STREAM_IDS = {name: getattr(M, "MAVLINK_MSG_ID_" + name) for name in STREAM_NAMES_ORDER}
 STREAM_NAMES = {v: k for k, v in STREAM_IDS.items()}
-EARTH_R_M = 6378137.0
 STANDARD_G_M_S2 = 9.80665  # 1 G of MAVLink's mG fields
 AUTO_MODES = (Mode.AUTO_TAKEOFF, Mode.AUTO_LOITER, Mode.AUTO_MISSION, Mode.AUTO_RTL, Mode.AUTO_LAND)
 
@@ -251,24 +251,6 @@ def local_position_ned(s: Snapshot):
     return M.MAVLink_local_position_ned_message(
         _meas_ms(s), float(m[0]), float(m[1]), float(m[2]), float(m[3]), float(m[4]), float(m[5])
     )
-
-
-def geo(site: Site, n: float, e: float, d: float) -> tuple[int, int, int]:
-    """Local NED about home -> (lat e7, lon e7, alt mm AMSL), flat earth."""
-    lat0 = math.radians(site.home_lat_deg)
-    lat = site.home_lat_deg + math.degrees(n / EARTH_R_M)
-    lon = site.home_lon_deg + math.degrees(e / (EARTH_R_M * math.cos(lat0)))
-    alt_mm = int(round((site.home_alt_m - d) * 1000))
-    return int(round(lat * 1e7)), int(round(lon * 1e7)), alt_mm
-
-
-def ned_of(site: Site, lat_deg: float, lon_deg: float, alt_amsl_m: float):
-    """(lat deg, lon deg, alt m AMSL) -> local NED about the site's home: the inverse of
-    ``geo``'s flat earth (what a go-to, an orbit centre or a global setpoint means)."""
-    lat0 = math.radians(site.home_lat_deg)
-    n = math.radians(lat_deg - site.home_lat_deg) * EARTH_R_M
-    e = math.radians(lon_deg - site.home_lon_deg) * EARTH_R_M * math.cos(lat0)
-    return n, e, site.home_alt_m - alt_amsl_m
 
 
 def _cm(v) -> int:

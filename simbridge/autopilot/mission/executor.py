@@ -21,8 +21,9 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import common as M
 
 from ...model.quat import yaw_of
+from ..geo import ne_of
 from ..guided import cruise_speed
-from ..messages import EARTH_R_M, Site
+from ..messages import Site
 from ..mission_item import MISSION, MissionItem
 from ..navigator import limits
 from ..params import ParamTable
@@ -161,12 +162,10 @@ class MissionExecutor:
 
     # ------------------------------------------------------------------ geometry
     def item_ned(self, it: MissionItem) -> tuple[float, float, float]:
-        """The item's position in the local frame (the inverse of ``messages.geo``); a
+        """The item's position in the local frame (``geo.ne_of``, the inverse of ``geo.geo``); a
         relative altitude is above home, an AMSL one above the local origin's altitude."""
         s = self.site
-        lat0 = math.radians(s.home_lat_deg)
-        n = math.radians(it.lat_deg - s.home_lat_deg) * EARTH_R_M
-        e = math.radians(it.lon_deg - s.home_lon_deg) * EARTH_R_M * math.cos(lat0)
+        n, e = ne_of(s.home_lat_deg, s.home_lon_deg, it.lat_deg, it.lon_deg)
         if it.frame in RELATIVE_FRAMES:
             d = self.vs.home_ned[2] - it.z
         else:
