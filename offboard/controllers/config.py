@@ -103,6 +103,10 @@ class ObserverConfig:
     torque_time_constant_s: float = 0.1  # default: time_constant_s
     thrust_gain_time_constant_s: float = 0.0  # 0 = no thrust-gain estimate
     thrust_gain_excitation: float = 0.2  # x weight: the thrust-vector change that gates it
+    # offset-free target (tracking/target.py): "none" (estimates only in the affine term),
+    # "thrust" (force along the thrust axis and torque into the feedforward), "full" (and
+    # the force across it into an attitude target)
+    steady_target: str = "none"
 
 
 @dataclass(frozen=True)
@@ -193,6 +197,7 @@ def parse_tracking(r: Reader) -> TrackingConfig:
         torque_time_constant_s=dob.number("torque_time_constant_s", tau, gt=0.0),
         thrust_gain_time_constant_s=dob.number("thrust_gain_time_constant_s", 0.0, ge=0.0),
         thrust_gain_excitation=dob.number("thrust_gain_excitation", 0.2, ge=0.0),
+        steady_target=dob.string("steady_target", "none", choices=("none", "thrust", "full")),
     )
     delay = r.number("state_delay_s", 0.0, ge=0.0)
     qp_form = r.string("qp_form", "condensed", choices=("condensed", "sparse"))

@@ -19,6 +19,7 @@ class EulerMPC(TrackingMPC):
     singular and the hover model is wrong."""
 
     kind = "euler"
+    attitude_target = False  # Euler-angle differences: target.py's offsets do not apply
 
     def _linearize(self, fr):
         """The base linearization at hover for every stage: R = 1, w = 0, T = m g. At hover

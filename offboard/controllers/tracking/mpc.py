@@ -41,6 +41,7 @@ from .predict import MotorsPredictor, RatesPredictor
 from .qp import NU, NX, make_qp
 from .ratemodel import RateLoopModel
 from .refcache import Chunk, ReferenceCache
+from .target import attitude_target, axial_force, shift_states
 
 CHUNK = 400
 GRID_TOL_S = 2e-4  # a state this far off the time grid moves the grid (see _step_index)
@@ -68,6 +69,7 @@ class TrackingMPC:
     ``faults``: solver-failure injection (``offboard.controllers.faults``); None = off."""
 
     kind = "tracking"
+    attitude_target = True  # the attitude error is the body rotation vector (target.py)
 
     def __init__(
         self,
@@ -454,6 +456,10 @@ class TrackingMPC:
                 if self.control == Control.MOTORS
                 else np.outer(dT / self.T_max, [1.0, 0.0, 0.0, 0.0])
             )
+        if self.adapt is None:
+            Ad_s = Ad[j : j + N]
+        if self.cfg.observer.steady_target != "none":
+            ff, cdist, dx0 = self._steady_target(fr, j, N, ff, cdist, dx0, Ad_s)
         lb = ((self.u_lo - ff) / self.u_scale).ravel()
         ub = ((self.u_hi - ff) / self.u_scale).ravel()
         if self.keep_qp:  # for tools/bench_mpc.py: the same QP handed to another modelling tool
@@ -465,8 +471,6 @@ class TrackingMPC:
                 lb=lb.reshape(N, NU).copy(),
                 ub=ub.reshape(N, NU).copy(),
             )
-        if self.adapt is None:
-            Ad_s = Ad[j : j + N]
         res = self.qp.solve(Ad_s, Bd[j : j + N], dx0, cdist, lb, ub, lag=lag)
         self.last_solution = res.x
         self.last_inputs = res.inputs
@@ -480,6 +484,31 @@ class TrackingMPC:
         if self.adapt is not None:
             self.adapt.commanded(uc)
         return self._command(uc, saturated, status, t0)
+
+    def _steady_target(self, fr, j: int, N: int, ff, cdist, dx0, Ad_s):
+        """Offset-free target (``target.py``): the estimated force along the thrust axis and
+        (motors) the estimated torque into the feedforward, the force across it into an
+        attitude target (``steady_target: full``; not for the Euler baseline, whose attitude
+        error is not the body rotation vector). Returns (ff, cdist, dx0)."""
+        dt, m = self.period_s, self.m
+        R = fr.R[j : j + N + 1]
+        fa = axial_force(R[:N], self.d_force)
+        cdist = cdist.copy()
+        cdist[:, 3:6] -= (dt / m) * fa[:, None] * R[:N, :, 2]
+        if self.control == Control.MOTORS:
+            ff = ff + np.outer(fa / self.thrust_gain, self.G_inv[:, 0])
+            ff = ff + self.G_inv[:, 1:4] @ -self.d_torque
+            cdist[:, 9:12] -= dt * self.d_torque / self.I
+        else:
+            ff = ff + np.outer(fa / (self.thrust_gain * self.T_max), [1.0, 0.0, 0.0, 0.0])
+        if self.cfg.observer.steady_target == "full" and self.attitude_target:
+            f_perp = (m / dt) * cdist[:, 3:6]
+            f_perp = np.vstack([f_perp, f_perp[-1:]])
+            T = fr.thrust_N[j : j + N + 1]
+            xt = np.zeros((N + 1, NX))
+            xt[:, 6:9] = attitude_target(R, f_perp, T, 0.1 * self.vehicle.weight_N)
+            dx0, cdist = shift_states(Ad_s, cdist, dx0, xt)
+        return ff, cdist, dx0
 
     def _command(self, uc: np.ndarray, saturated: bool, status: str, t0: float) -> Command:
         if self.control == Control.MOTORS:
