@@ -42,12 +42,12 @@ def attitude_target(
     """Body-frame attitude offsets (n, 3) that tilt each stage's thrust ``thrust_N`` (n,) to
     hold against the world force ``f_perp`` (n, 3) across its axis. The velocity row of the
     error model is ``(T / m) R [e3]x d_theta``, so ``e3 x d_theta = -R^T f / T``:
-    ``d_theta_x = f_b,y / T``, ``d_theta_y = -f_b,x / T``."""
+    ``d_theta_x = -f_b,y / T``, ``d_theta_y = f_b,x / T``."""
     fb = np.einsum("nji,nj->ni", R, f_perp)
     T = np.maximum(thrust_N, min_thrust_N)
     th = np.zeros_like(fb)
-    th[:, 0] = fb[:, 1] / T
-    th[:, 1] = -fb[:, 0] / T
+    th[:, 0] = -fb[:, 1] / T
+    th[:, 1] = fb[:, 0] / T
     return np.clip(th, -MAX_TILT_RAD, MAX_TILT_RAD)
 
 
