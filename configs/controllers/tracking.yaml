@@ -22,6 +22,11 @@ observer:
   # a gentle flight it is not observable and would take up vertical gusts
   thrust_gain_time_constant_s: 0.3
   thrust_gain_excitation: 0.2
+  # offset-free target (docs/adaptation.md section 2): the estimated force along the thrust
+  # axis and the torque into the feedforward, the force across it into an attitude target,
+  # so that holding against them costs nothing in the QP (none: only the affine term; the
+  # penalized input and attitude left a steady error: helix, mass +20 %: 1.25 -> 0.11 mm)
+  steady_target: full
 rates_interface:
   # body-rate setpoint bound: the loop's reference needs 8.3 rad/s at the top (thrust
   # direction turns fastest where the thrust is smallest); PX4's acro maximum is 720 deg/s
