@@ -16,6 +16,7 @@ from simbridge.model.vehicle import VehicleParams
 from .base import Command, Control, Controller
 from .config import (
     GeometricConfig,
+    NmpcConfig,
     PaperConfig,
     PX4PosConfig,
     TrackingConfig,
@@ -27,7 +28,7 @@ CONTROLS = tuple(c.value for c in Control)
 
 
 def build_controller(
-    cfg: PaperConfig | TrackingConfig | PX4PosConfig | GeometricConfig,
+    cfg: PaperConfig | TrackingConfig | PX4PosConfig | GeometricConfig | NmpcConfig,
     vehicle: VehicleParams,
     control: Control | str = Control.MOTORS,
 ) -> Controller:
@@ -52,6 +53,10 @@ def build_controller(
         from .geometric import GeometricController
 
         return GeometricController(vehicle, cfg, control)
+    if isinstance(cfg, NmpcConfig):
+        from .nmpc import NonlinearMPC
+
+        return NonlinearMPC(vehicle, cfg, control)
     if cfg.type == "euler":
         from .tracking import EulerMPC
 

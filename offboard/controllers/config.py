@@ -8,13 +8,13 @@ here are the defaults of a key left out.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from simbridge.model.config import Reader, open_config
 
 from .faults import Injection
 
-TYPES = ("paper", "tracking", "euler", "px4pos", "geometric")
+TYPES = ("paper", "tracking", "euler", "px4pos", "geometric", "nmpc")
 
 Vec3 = tuple[float, float, float]
 
@@ -359,7 +359,57 @@ def parse_geometric(r: Reader) -> GeometricConfig:
     )
 
 
-ControllerConfig = PaperConfig | TrackingConfig | PX4PosConfig | GeometricConfig
+# --------------------------------------------------------------------------------- nmpc
+NMPC_SOLVERS = ("osqp",)  # acados: not installable here (docs/controllers.md, the NMPC)
+
+
+@dataclass(frozen=True)
+class NmpcConfig:
+    """``type: nmpc`` (``offboard.controllers.nmpc``): the tracking settings (weights, horizon,
+    observer, rates interface, latency) in ``tracking``, read from the same top-level keys,
+    and the real-time iteration's own under ``nmpc:``."""
+
+    tracking: TrackingConfig
+    integrator_steps: int = 1  # RK4 steps per period in the prediction model (motors)
+    solver: str = "osqp"
+    eps: float = 1e-3  # OSQP eps_abs = eps_rel
+    max_iter: int = 200
+
+    @property
+    def name(self) -> str:
+        return self.tracking.name
+
+    @property
+    def type(self) -> str:
+        return "nmpc"
+
+    @property
+    def period_s(self) -> float:
+        return self.tracking.period_s
+
+
+def parse_nmpc(r: Reader) -> NmpcConfig:
+    tracking = parse_tracking(Reader({**r.data, "type": "tracking"}, r.source))
+    if tracking.adaptation.enabled:
+        raise r.fail("adaptation.enabled", "not supported by type nmpc (set it false)")
+    if r.has("qp_form") and tracking.qp_form != "condensed":
+        raise r.fail("qp_form", "type nmpc solves the condensed QP only")
+    if r.has("inject_failure"):
+        raise r.fail("inject_failure", "not supported by type nmpc")
+    n = r.sub("nmpc", {})
+    for k in n.data:
+        if k not in ("integrator_steps", "solver", "eps", "max_iter"):
+            raise n.fail(str(k), "unknown key; valid: integrator_steps, solver, eps, max_iter")
+    return NmpcConfig(
+        tracking=replace(tracking, name=r.string("name", "nmpc"), type="nmpc"),
+        integrator_steps=n.integer("integrator_steps", 1, ge=1),
+        solver=n.string("solver", "osqp", choices=NMPC_SOLVERS),
+        eps=n.number("eps", 1e-3, gt=0.0),
+        max_iter=n.integer("max_iter", 200, ge=1),
+    )
+
+
+ControllerConfig = PaperConfig | TrackingConfig | PX4PosConfig | GeometricConfig | NmpcConfig
 
 
 def parse_controller(r: Reader) -> ControllerConfig:
@@ -369,6 +419,8 @@ def parse_controller(r: Reader) -> ControllerConfig:
         return parse_px4pos(r)
     if kind == "geometric":
         return parse_geometric(r)
+    if kind == "nmpc":
+        return parse_nmpc(r)
     return parse_paper(r) if kind == "paper" else parse_tracking(r)
 
 

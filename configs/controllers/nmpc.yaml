@@ -1,0 +1,30 @@
+# Nonlinear MPC by real-time iteration (offboard/controllers/nmpc): the full quaternion model,
+# linearized each step along the previous solution shifted one step; the tracking MPC's
+# weights, horizon, observer, feedforward and rates interface (the same keys as tracking.yaml).
+name: nmpc
+type: nmpc
+period_s: 0.01          # 100 Hz
+horizon: 20             # N = 20 stages (0.2 s at 100 Hz)
+weights:
+  position: [200.0, 200.0, 200.0]
+  velocity: [10.0, 10.0, 10.0]
+  attitude: [2.0, 2.0, 2.0]
+  rates: [0.05, 0.05, 0.05]
+  input: 1.0            # on dW^2 / W_max^2 per motor
+  terminal_factor: 10.0
+observer:
+  enabled: true
+  time_constant_s: 0.1
+  torque_time_constant_s: 1.0
+  thrust_gain_time_constant_s: 0.3
+  thrust_gain_excitation: 0.2
+rates_interface:
+  rate_limit_rad_s: 12.0
+  rate_input_scale_rad_s: 6.0
+  thrust_min: 0.02
+  thrust_input_weight_factor: 4.0
+nmpc:
+  integrator_steps: 1   # RK4 steps of the prediction model per period (motors)
+  solver: osqp          # the condensed QP; acados is not installable here (docs/controllers.md)
+  eps: 0.001            # OSQP eps_abs = eps_rel
+  max_iter: 200

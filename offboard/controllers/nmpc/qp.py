@@ -1,0 +1,122 @@
+"""The NMPC's real-time-iteration QP, condensed, built once, values updated each step.
+
+Around the guess (states ``xbar``, inputs ``ubar``: the previous solution shifted one step)
+the deviations obey the linearized shooting model
+
+    dx_{k+1} = A_k dx_k + B_k du_k + d_k,   dx_0 = x0 [-] xbar_0 (0 here: xbar_0 = x0)
+
+with ``d_k = F(xbar_k, ubar_k) [-] xbar_{k+1}`` the gaps of the guess. The cost is the tracking
+MPC's, taken at the guess plus the deviation:
+
+    sum_k |e_{k+1} + dx_{k+1}|^2_Q  (Q x terminal at the last stage)  +  |o_k + du_k|^2_R
+
+with ``e`` the guess's error against the reference and ``o`` its inputs' offset from the
+feedforward (normalized). The states are eliminated (``dx = xf + Gam du``): the 4 N inputs are
+the only variables, their bounds the only constraints (an identity: fixed sparsity; the dense
+Hessian's values change, ``update(Px=...)``), as ``tracking.qp.CondensedQP`` does. OSQP warm
+starts from the previous step's primal and dual solution.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from ..tracking.qp import NU, NX
+
+# an inexact or iteration-capped solution is still a usable plan (as the tracking MPC's)
+_USABLE = (
+    osqp.SolverStatus.OSQP_SOLVED,
+    osqp.SolverStatus.OSQP_SOLVED_INACCURATE,
+    osqp.SolverStatus.OSQP_MAX_ITER_REACHED,
+)
+
+
+@dataclass(frozen=True)
+class RTISolution:
+    du: np.ndarray  # (N, 4) normalized input deviations
+    dx: np.ndarray  # (N, 12) state deviations at stages 1..N
+    status: str
+    ok: bool
+
+
+class CondensedRTI:
+    def __init__(
+        self,
+        q_diag: np.ndarray,
+        r_diag: np.ndarray,
+        terminal: float,
+        N: int,
+        eps: float = 1e-3,
+        max_iter: int = 200,
+    ):
+        self.N = N
+        nU = N * NU
+        Q = np.tile(q_diag, N)
+        Q[-NX:] *= terminal
+        self._Q = Q
+        self._R = np.tile(r_diag, N)
+        iu = np.triu_indices(nU)
+        order = np.lexsort((iu[0], iu[1]))  # CSC order of the upper triangle
+        self._tri_r, self._tri_c = iu[0][order], iu[1][order]
+        P = sp.csc_matrix((np.ones(len(order)), (self._tri_r, self._tri_c)), shape=(nU, nU))
+        P.sort_indices()
+        self._Gam = np.zeros((N, NX, nU))
+        self._xf = np.empty((N, NX))
+        self._solver = osqp.OSQP()
+        self._solver.setup(
+            P=P,
+            q=np.zeros(nU),
+            A=sp.identity(nU, format="csc"),
+            l=-np.ones(nU),
+            u=np.ones(nU),
+            eps_abs=eps,
+            eps_rel=eps,
+            scaling=0,
+            max_iter=max_iter,
+            warm_starting=True,
+            polishing=False,
+            verbose=False,
+            check_termination=5,
+        )
+
+    def reset(self) -> None:
+        """Nothing to forget: the warm start carries over (the guess is the controller's)."""
+
+    def solve(
+        self,
+        A: np.ndarray,
+        B: np.ndarray,
+        gaps: np.ndarray,
+        err: np.ndarray,
+        u_off: np.ndarray,
+        lb: np.ndarray,
+        ub: np.ndarray,
+    ) -> RTISolution:
+        """``A`` (N, 12, 12), ``B`` (N, 12, 4), ``gaps`` and ``err`` (N, 12), ``u_off``,
+        ``lb``, ``ub`` (N, 4), all of the stages from now."""
+        N = self.N
+        G, xf = self._Gam, self._xf
+        x = np.zeros(NX)
+        mm = np.matmul
+        for k in range(N):
+            x = mm(A[k], x)
+            x += gaps[k]
+            xf[k] = x
+            if k:
+                mm(A[k], G[k - 1], out=G[k])  # columns of later inputs are still zero
+            G[k, :, NU * k : NU * (k + 1)] = B[k]
+        Gs = G.reshape(N * NX, -1)
+        QG = self._Q[:, None] * Gs
+        H = Gs.T @ QG
+        H[np.diag_indices_from(H)] += self._R
+        f = QG.T @ (xf.ravel() + err.ravel()) + self._R * u_off.ravel()
+        self._solver.update(Px=H[self._tri_r, self._tri_c], q=f, l=lb.ravel(), u=ub.ravel())
+        res = self._solver.solve(raise_error=False)
+        ok = res.info.status_val in _USABLE and bool(np.all(np.isfinite(res.x)))
+        du = res.x if ok else np.zeros(N * NU)
+        dx = (xf.ravel() + Gs @ du).reshape(N, NX)
+        return RTISolution(du.reshape(N, NU), dx, res.info.status, ok)

@@ -1,0 +1,175 @@
+"""Nonlinear MPC by real-time iteration (controller type ``nmpc``; motors or rates interface).
+
+The tracking MPC (``tracking/mpc.py``) linearizes along the reference: its model is exact only
+on the reference, and the ZOH of a feedforward that moves within the period is not in it
+(circle_fast: 0.74 mm with the observer, 0.74 without). Here, as in acados' SQP-RTI (one
+Gauss-Newton step per sample, Diehl et al. 2005), the model is the full quaternion rigid body
+(``model.py``: RK4 over the period, inputs held), and each step
+
+1. takes the previous solution shifted one step as the guess (its last input carried with the
+   feedforward's change; from the reference and the feedforward when there is none),
+2. starts the guess at the state seen (after latency prediction, as ``tracking``),
+3. integrates every shooting node one period (vectorized over the horizon): the gaps,
+4. linearizes at the guess's nodes (the error-state Jacobians of ``tracking``, evaluated at
+   the guess's attitude, thrust and rates rather than the reference's),
+5. solves the condensed QP in the deviations (``qp.py``), and keeps guess + deviation.
+
+Everything else is the tracking MPC's, reused by inheritance and unchanged: the flatness
+feedforward and its cache, the disturbance observer (its force and torque enter the model as
+known terms, its thrust gain scales the model's thrust), the latency predictor, the rates
+interface's PX4 rate-loop model, the explicit fallback.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from types import SimpleNamespace
+
+import numpy as np
+
+from offboard.controllers.base import Command, Control
+from offboard.controllers.config import NmpcConfig
+from offboard.missions import Reference
+from simbridge.model.vehicle import VehicleParams
+
+from ..tracking.mpc import TrackingMPC
+from .model import MotorsModel, RatesModel, boxminus, boxplus, dcm_many
+from .qp import CondensedRTI
+
+
+@dataclass
+class _Guess:
+    """The last solution: states at stages 1..N and inputs at 0..N-1 of step ``i``."""
+
+    i: int
+    ref: Reference
+    x: np.ndarray  # (N, 13)
+    u: np.ndarray  # (N, 4) absolute (W^2, or thrust fraction and rad/s)
+    ff_last: np.ndarray  # the feedforward at its last stage
+
+
+class NonlinearMPC(TrackingMPC):
+    """``control="motors"``: inputs W^2 per motor; ``"rates"``: thrust fraction and body-rate
+    setpoints through the modelled PX4 rate loop (``set_rate_params`` as ``tracking``)."""
+
+    kind = "nmpc"
+
+    def __init__(
+        self, vehicle: VehicleParams, cfg: NmpcConfig, control: Control | str = Control.MOTORS
+    ):
+        self.nmpc = cfg
+        super().__init__(vehicle, cfg.tracking, control)
+        self.qp = CondensedRTI(
+            self.q_diag,
+            self.r_diag,
+            self.terminal,
+            self.N,
+            eps=cfg.eps,
+            max_iter=cfg.max_iter,
+        )
+        self._make_model()
+
+    def _make_model(self) -> None:
+        if self.control == Control.MOTORS:
+            self._model = MotorsModel(self.vehicle, self.period_s, self.nmpc.integrator_steps)
+        else:
+            self._model = RatesModel(self.vehicle, self.period_s, self.rate_model)
+
+    def set_rate_params(self, params: Mapping[str, float]) -> None:
+        super().set_rate_params(params)
+        self._make_model()
+
+    def reset(self) -> None:
+        super().reset()
+        self._guess: _Guess | None = None
+        self.cold_starts = 0
+
+    def describe(self) -> dict:
+        d = super().describe()
+        d["solver"] = self.nmpc.solver
+        d["integrator_steps"] = self.nmpc.integrator_steps
+        return d
+
+    # -- the guess ---------------------------------------------------------------------
+    def _initial_guess(self, i: int, ref: Reference, fr, j: int, ff: np.ndarray):
+        """The previous solution shifted one step, or the reference and feedforward."""
+        N = self.N
+        g = self._guess
+        xbar = np.empty((N + 1, 13))
+        if g is not None and g.i == i - 1 and (g.ref is ref or g.ref == ref):
+            xbar[1:N] = g.x[1:]
+            ubar = np.empty((N, 4))
+            ubar[: N - 1] = g.u[1:]
+            ubar[N - 1] = g.u[-1] + (ff[N - 1] - g.ff_last)
+            return xbar, np.clip(ubar, self.u_lo, self.u_hi)
+        self.cold_starts += 1
+        s = slice(j + 1, j + N + 1)
+        xbar[1:] = np.column_stack([fr.pos[s], fr.vel[s], fr.q[s], fr.omega[s]])
+        return xbar, np.clip(ff, self.u_lo, self.u_hi)
+
+    def _jacobians(self, xbar: np.ndarray, ubar: np.ndarray, gain: float):
+        """The tracking MPC's error-state linearization, at the guess's nodes."""
+        if self.control == Control.MOTORS:
+            thrust = gain * (ubar @ self.G[0])
+        else:
+            thrust = gain * self.T_max * ubar[:, 0]
+        node = SimpleNamespace(
+            t=np.arange(len(xbar)), R=dcm_many(xbar[:, 6:10]), thrust_N=thrust, omega=xbar[:, 10:13]
+        )
+        return self._linearize(node)
+
+    def _step_model(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        o = self.observer
+        if self.control == Control.MOTORS:
+            return self._model.step(x, u, o.d_force, o.d_torque, o.thrust_gain)
+        return self._model.step(x, u, o.d_force, o.d_torque, o.thrust_gain, self.T_max)
+
+    # -- the step ----------------------------------------------------------------------
+    def update(self, t_s: float, x: np.ndarray, ref: Reference) -> Command:
+        t0 = time.perf_counter()
+        i = self._step_index(t_s)
+        c = self._refs.lookup(ref, i)
+        if c is None:
+            c = self._chunk(ref, i)
+        fr, j, N = c.fr, i - c.i0, self.N
+        self._observe(x)
+        if self.delay_steps and np.all(np.isfinite(x)):
+            x = self._predict(x, self._commands_in_flight())
+        ff = c.ff[j : j + N]
+        if not np.all(np.isfinite(x)):
+            self._guess = None
+            return self._fallback(t0, "non-finite state", ff[0])
+        gain = self.thrust_gain
+        if gain != 1.0:  # the feedforward that makes the reference force with this gain
+            dT = fr.thrust_N[j : j + N] * (1.0 / gain - 1.0)
+            ff = ff + (
+                np.outer(dT, self.G_inv[:, 0])
+                if self.control == Control.MOTORS
+                else np.outer(dT / self.T_max, [1.0, 0.0, 0.0, 0.0])
+            )
+        xbar, ubar = self._initial_guess(i, ref, fr, j, ff)
+        xbar[0] = x
+        xn = self._step_model(xbar[:N], ubar)
+        xbar[N] = xn[N - 1]  # the guess's last node: where its last input takes it
+        gaps = boxminus(xn, xbar[1:])
+        s = slice(j + 1, j + N + 1)
+        xref = np.column_stack([fr.pos[s], fr.vel[s], fr.q[s], fr.omega[s]])
+        err = boxminus(xbar[1:], xref)
+        A, B = self._jacobians(xbar[:N], ubar, gain)
+        sc = self.u_scale
+        sol = self.qp.solve(
+            A, B, gaps, err, (ubar - ff) / sc, (self.u_lo - ubar) / sc, (self.u_hi - ubar) / sc
+        )
+        self.last_inputs = sol.du.ravel()
+        if not sol.ok:
+            self._guess = None
+            return self._fallback(t0, f"osqp: {sol.status}", ff[0])
+        ua = ubar + sol.du * sc
+        u_new = np.clip(ua, self.u_lo, self.u_hi)
+        self._guess = _Guess(i, ref, boxplus(xbar[1:], sol.dx), u_new, ff[N - 1].copy())
+        uc = u_new[0]
+        saturated = bool(np.any(np.abs(uc - ua[0]) > 1e-6 * sc))
+        self._cmds.append(uc)
+        return self._command(uc, saturated, "ok", t0)
