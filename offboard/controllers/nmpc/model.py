@@ -74,9 +74,7 @@ def boxminus(xa: np.ndarray, xb: np.ndarray) -> np.ndarray:
     qb = xb[:, 6:10] * np.array([1.0, -1.0, -1.0, -1.0])
     dq = qmul_many(qb, xa[:, 6:10])
     dq *= np.where(dq[:, :1] < 0.0, -1.0, 1.0)  # q and -q: the shorter way
-    return np.column_stack(
-        [xa[:, 0:6] - xb[:, 0:6], 2.0 * dq[:, 1:4], xa[:, 10:13] - xb[:, 10:13]]
-    )
+    return np.column_stack([xa[:, 0:6] - xb[:, 0:6], 2.0 * dq[:, 1:4], xa[:, 10:13] - xb[:, 10:13]])
 
 
 def boxplus(x: np.ndarray, d: np.ndarray) -> np.ndarray:
@@ -104,8 +102,8 @@ class MotorsModel:
         self.I = np.asarray(p.inertia_kg_m2, float)
         self.kt = np.asarray(p.drag_translational_N_s_m, float)
         self.kr = np.asarray(p.drag_rotational_N_m_s, float)
-        I = self.I
-        self._gyro_k = np.array([I[1] - I[2], I[2] - I[0], I[0] - I[1]])
+        ix, iy, iz = self.I
+        self._gyro_k = np.array([iy - iz, iz - ix, ix - iy])
 
     def thrust(self, w2: np.ndarray, gain: float) -> np.ndarray:
         """Collective thrust (n,) of the inputs (n, 4), with the thrust gain."""
@@ -178,11 +176,7 @@ class RatesModel:
         w0 = x[:, 10:13]
         ext = tau_ext / self.I
         w1 = self.phi * w0 + self.gam * u[:, 1:4] + self.gam_g * (self._gyro(w0) + ext)
-        w1 = (
-            self.phi * w0
-            + self.gam * u[:, 1:4]
-            + self.gam_g * (self._gyro(0.5 * (w0 + w1)) + ext)
-        )
+        w1 = self.phi * w0 + self.gam * u[:, 1:4] + self.gam_g * (self._gyro(0.5 * (w0 + w1)) + ext)
         wm = 0.5 * (w0 + w1)
         q0 = x[:, 6:10]
         q_mid = qmul_many(q0, exp_many(0.5 * dt * wm))

@@ -1,0 +1,137 @@
+"""The ``nmpc`` controller: RTI nonlinear MPC on the full quaternion model (issue 15 item 2)."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from offboard.controllers import make_controller
+from offboard.controllers.nmpc.model import MotorsModel, boxminus, boxplus, exp_many
+from offboard.flight.inprocess import fly_inprocess
+from offboard.missions import load_mission
+from simbridge.disturbances import make_disturbance
+from simbridge.model.config import ConfigError
+from simbridge.model.vehicle import load_vehicle
+from simbridge.physics import Plant
+
+V = load_vehicle("paper_quad")
+CONFIG = Path(__file__).resolve().parents[1] / "configs" / "controllers" / "nmpc.yaml"
+
+
+def _fly(mission: str, controller: str, control: str = "motors", dist: str = "none") -> dict:
+    return fly_inprocess(
+        load_mission(mission),
+        make_controller(controller, V, control),
+        V,
+        make_disturbance(dist, V, 0),
+        disturbance_name=dist,
+    ).report
+
+
+def test_config_describes_an_nmpc_with_the_tracking_weights():
+    c = make_controller("nmpc", V)
+    d = c.describe()
+    assert (d["type"], d["name"], d["horizon"], d["solver"]) == ("nmpc", "nmpc", 20, "osqp")
+    t = make_controller("tracking", V)
+    assert np.array_equal(c.q_diag, t.q_diag) and np.array_equal(c.r_diag, t.r_diag)
+
+
+@pytest.mark.parametrize(
+    "edit, key",
+    [
+        ("  solver: osqp", "nmpc.solver"),
+        ("  integrator_steps: 1", "nmpc.integrator_steps"),
+        ("  max_iter: 200", "nmpc.max_iter"),
+    ],
+)
+def test_bad_nmpc_keys_name_the_file_and_key(tmp_path, edit, key):
+    bad = {"nmpc.solver": "  solver: acados", "nmpc.integrator_steps": "  integrator_steps: 0"}
+    bad["nmpc.max_iter"] = "  max_iter: 1.5"
+    text = CONFIG.read_text()
+    assert edit in text
+    p = tmp_path / "bad.yaml"
+    p.write_text(text.replace(edit, bad[key]))
+    with pytest.raises(ConfigError) as e:
+        make_controller(str(p), V)
+    assert key in str(e.value) and "bad.yaml" in str(e.value)
+
+
+def test_adaptation_is_refused_by_name(tmp_path):
+    p = tmp_path / "ad.yaml"
+    p.write_text(CONFIG.read_text() + "adaptation:\n  enabled: true\n")
+    with pytest.raises(ConfigError, match="adaptation.enabled"):
+        make_controller(str(p), V)
+
+
+def test_model_period_matches_the_plant_at_1khz():
+    """The prediction model (RK4 over 10 ms) against the truth plant (RK4 at 1 kHz), at a
+    tilted, turning state under uneven motors: within micrometres and microradians."""
+    plant = Plant(V, 1e-3)
+    x = plant.hover_state((0.0, 0.0, -2.0))
+    x[3:6] = [2.0, -1.0, 0.5]
+    x[6:10] = exp_many(np.array([[0.3, -0.2, 0.5]]))[0]
+    x[10:13] = [1.0, -2.0, 0.7]
+    w = np.array([420.0, 380.0, 400.0, 350.0])
+    xp = x.copy()
+    for _ in range(10):
+        xp = plant.step(xp, w)
+    xm = MotorsModel(V, 0.01, 1).step(x[None, :13], (w**2)[None, :], np.zeros(3), np.zeros(3))
+    e = boxminus(xm, xp[None, :13])[0]
+    assert np.max(np.abs(e[0:3])) < 1e-6 and np.max(np.abs(e[6:9])) < 1e-5
+    assert np.max(np.abs(e[3:6])) < 1e-5 and np.max(np.abs(e[9:12])) < 1e-4
+    # and it is the nonlinear model: a linear extrapolation of the rates is off by far more
+    assert np.max(np.abs(xm[0, 10:13] - x[10:13])) > 1e-2
+
+
+def test_boxplus_inverts_boxminus():
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(5, 13))
+    a[:, 6:10] /= np.linalg.norm(a[:, 6:10], axis=1)[:, None]
+    d = rng.normal(scale=0.05, size=(5, 12))
+    b = boxplus(a, d)
+    assert np.allclose(boxminus(b, a), d, atol=2e-3)  # exact to first order in d_theta
+    assert np.allclose(
+        boxminus(b, a)[:, [0, 1, 2, 3, 4, 5, 9, 10, 11]], d[:, [*range(6), 9, 10, 11]]
+    )
+
+
+def test_the_guess_is_the_previous_solution_shifted_one_step():
+    c = make_controller("nmpc", V)
+    m = load_mission("circle_fast")
+    c.prepare(m, 0.0, 1.0)
+    plant = Plant(V, 1e-3)
+    fr = c._refs.lookup(m, 0).fr
+    x = plant.hover_state()
+    x[0:3], x[3:6], x[6:10], x[10:13] = fr.pos[0], fr.vel[0], fr.q[0], fr.omega[0]
+    x[0] += 0.05  # off the reference: the linearization point is not the reference
+    c.update(0.0, x[:13], m)
+    g = c._guess
+    assert c.cold_starts == 1 and g.i == 0
+    xbar, ubar = c._initial_guess(1, m, fr, 1, c._refs.lookup(m, 1).ff[1:21])
+    assert np.array_equal(ubar[:-1], np.clip(g.u[1:], c.u_lo, c.u_hi))
+    assert np.array_equal(xbar[1:20], g.x[1:])
+    # the guess's states are not the reference's: the 5 cm offset decays along it
+    assert abs(g.x[0, 0] - fr.pos[1, 0]) > 0.02
+    # a step that skips one, or another reference, starts cold again
+    c.update(0.02, x[:13], m)
+    assert c.cold_starts == 2
+
+
+def test_circle_fast_motors_beats_the_issue_target_and_tracking():
+    r = _fly("circle_fast", "nmpc")
+    assert r["completed"] and r["fallback_steps"] == 0
+    assert r["rmse_m"]["norm"] <= 0.05e-3, r["rmse_m"]
+    t = _fly("circle_fast", "tracking")
+    assert t["rmse_m"]["norm"] >= 10 * r["rmse_m"]["norm"]
+
+
+def test_loop_motors_turns_over_within_half_a_millimetre():
+    r = _fly("loop", "nmpc")
+    assert r["completed"] and r["fallback_steps"] == 0
+    assert r["rmse_m"]["norm"] <= 0.5e-3, r["rmse_m"]
+
+
+def test_rates_interface_flies_circle_fast():
+    r = _fly("circle_fast", "nmpc", "rates")
+    assert r["completed"] and r["fallback_steps"] == 0
+    assert r["rmse_m"]["norm"] <= 1.46e-3, r["rmse_m"]  # tracking@rates: 1.46 mm (README)
