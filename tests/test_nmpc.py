@@ -135,3 +135,23 @@ def test_rates_interface_flies_circle_fast():
     r = _fly("circle_fast", "nmpc", "rates")
     assert r["completed"] and r["fallback_steps"] == 0
     assert r["rmse_m"]["norm"] <= 1.46e-3, r["rmse_m"]  # tracking@rates: 1.46 mm (README)
+
+
+def test_motors_jacobians_are_the_tracking_linearization_at_the_nodes():
+    """The written-out Jacobians (fast path) equal ``TrackingMPC._linearize`` evaluated at the
+    same nodes (reference path), the thrust gain aside."""
+    c = make_controller("nmpc", V)
+    rng = np.random.default_rng(1)
+    x = rng.normal(size=(6, 13))
+    x[:, 6:10] /= np.linalg.norm(x[:, 6:10], axis=1)[:, None]
+    u = rng.uniform(0.2, 0.8, size=(6, 4)) * c.w2max
+    from types import SimpleNamespace
+
+    from offboard.controllers.nmpc.model import dcm_many
+
+    node = SimpleNamespace(
+        t=x[:, 0], R=dcm_many(x[:, 6:10]), thrust_N=u @ c.G[0], omega=x[:, 10:13]
+    )
+    Ad0, Bd0 = c._linearize(node)
+    Ad, Bd = c._model.jacobians(x, u, 1.0, c.period_s)
+    assert np.allclose(Ad, Ad0, rtol=0, atol=1e-12) and np.allclose(Bd, Bd0, rtol=0, atol=1e-12)

@@ -1,5 +1,6 @@
 #!/usr/bin/env python3
-"""Tracking-MPC step timing, and the same QP written with CVXPY, side by side in one run.
+"""Tracking-MPC step timing, and the same QP written with CVXPY, side by side in one run;
+the ``nmpc`` controller beside ``tracking`` on the same states and in the same flights.
 
 Replays the states of an in-process helix flight (with wind) through the tracking MPC and
 times each step (state in -> motor command out). For a subset of those steps the identical
@@ -7,7 +8,14 @@ QP (same LTV matrices, bounds, weights, initial error) is solved through CVXPY w
 parameters updated in place (DPP, compiled once, OSQP as solver, warm start) and timed; the
 inputs of both are compared. Needs the ``bench`` extra (cvxpy). Prints figures, asserts nothing.
 
+The same recorded states are also replayed through every controller of ``--controllers``
+(default ``tracking,nmpc``) interleaved, step by step, so that the load of a shared machine
+falls on all alike (the ratio is the figure to read). Then every controller flies every
+mission of ``--missions`` in-process (``motors``, no disturbance, ``--seed``) with its steps
+timed by one wrapper (``Timed``): one table of RMSE and median / p99 / max step.
+
     python -m tools.bench_mpc [--steps 1000] [--cvxpy-steps 100]
+        [--controllers tracking,nmpc] [--missions circle_fast,helix,loop] [--control motors]
 """
 
 from __future__ import annotations
@@ -20,7 +28,7 @@ import numpy as np  # after offboard (tools/__init__.py): one BLAS thread
 from rich.console import Console
 from rich.table import Table
 
-from offboard.controllers import make_controller
+from offboard.controllers import Command, make_controller
 from offboard.flight.inprocess import fly_inprocess
 from offboard.missions import load_mission
 from simbridge.disturbances import make_disturbance
@@ -50,11 +58,97 @@ def build_cvxpy(N: int, nx: int, nu: int, qd: np.ndarray, rd: np.ndarray, termin
     return prob, dict(A=A, B=B, c=c, x0=x0, lb=lb, ub=ub), U
 
 
+class Timed:
+    """One wrapper timing every controller alike: wall time of ``update`` (state in ->
+    command out), whatever the controller reports of itself."""
+
+    def __init__(self, inner):
+        self.inner = inner
+        self.name, self.control, self.period_s = inner.name, inner.control, inner.period_s
+        self.times_s: list[float] = []
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+    def prepare(self, ref, t0_s: float, t1_s: float) -> None:
+        self.inner.prepare(ref, t0_s, t1_s)
+
+    def update(self, t_s: float, x: np.ndarray, ref) -> Command:
+        t0 = time.perf_counter()
+        cmd = self.inner.update(t_s, x, ref)
+        self.times_s.append(time.perf_counter() - t0)
+        return cmd
+
+    def set_state_delay(self, delay_s: float) -> None:
+        self.inner.set_state_delay(delay_s)
+
+    def set_max_thrust(self, T_max_N: float) -> None:
+        self.inner.set_max_thrust(T_max_N)
+
+    def set_rate_params(self, params) -> None:
+        self.inner.set_rate_params(params)
+
+    def describe(self) -> dict:
+        return self.inner.describe()
+
+    def estimates(self) -> dict:
+        return self.inner.estimates()
+
+
+def _stats(times_s) -> tuple[str, str, str]:
+    a = np.asarray(times_s) * 1e3
+    return f"{np.median(a):.3f}", f"{np.percentile(a, 99):.3f}", f"{a.max():.3f}"
+
+
+def replay_rows(v, m, recs, names: list[str], control: str) -> list[tuple[str, ...]]:
+    """The recorded states through each controller, interleaved step by step."""
+    ref = m.shifted(0.0)
+    ctrls = [Timed(make_controller(n, v, control)) for n in names]
+    for c in ctrls:
+        c.prepare(ref, 0.0, m.duration_s + 1.0)
+    for k, r in enumerate(recs):
+        for c in ctrls:
+            c.update(k * c.period_s, r.x[:13], ref)
+    base = np.median(ctrls[0].times_s)
+    return [
+        (c.name, *_stats(c.times_s), f"{np.median(c.times_s) / base:.2f}", str(len(c.times_s)))
+        for c in ctrls
+    ]
+
+
+def flight_rows(v, missions: list[str], names: list[str], control: str, seed: int):
+    """Each controller flies each mission in-process, timed by ``Timed``."""
+    rows = []
+    for mission in missions:
+        m = load_mission(mission)
+        for n in names:
+            c = Timed(make_controller(n, v, control))
+            rep = fly_inprocess(m, c, v, make_disturbance("none", v, seed), seed=seed).report
+            rmse = f"{rep['rmse_m']['norm'] * 1e3:.4g}" if rep["completed"] else "aborted"
+            rows.append((mission, n, rmse, *_stats(c.times_s), str(len(c.times_s))))
+    return rows
+
+
+def _table(title: str, cols: tuple[str, ...], rows, left: int = 1) -> Table:
+    t = Table(title=title)
+    for i, col in enumerate(cols):
+        t.add_column(col, justify="left" if i < left else "right")
+    for r in rows:
+        t.add_row(*r)
+    return t
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--cvxpy-steps", type=int, default=100)
+    ap.add_argument("--controllers", default="tracking,nmpc")
+    ap.add_argument("--missions", default="circle_fast,helix,loop")
+    ap.add_argument("--control", default="motors", choices=("motors", "rates"))
+    ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
+    names = [n for n in args.controllers.split(",") if n]
+    missions = [n for n in args.missions.split(",") if n]
     con = Console()
     v = load_vehicle("paper_quad")
     m = load_mission("helix")
@@ -130,6 +224,25 @@ def main() -> int:
     con.print(t)
     if ratio_note:
         con.print(ratio_note)
+    if names:
+        cols = ("controller", "median", "p99", "max", "median / first", "steps")
+        con.print(
+            _table(
+                f"the same states, interleaved ({args.control}, ms)",
+                cols,
+                replay_rows(v, m, recs, names, args.control),
+            )
+        )
+    if names and missions:
+        cols = ("mission", "controller", "RMSE mm", "median", "p99", "max", "steps")
+        con.print(
+            _table(
+                f"in-process flights ({args.control}, no disturbance, seed {args.seed}; step ms)",
+                cols,
+                flight_rows(v, missions, names, args.control, args.seed),
+                left=2,
+            )
+        )
     return 0
 
 

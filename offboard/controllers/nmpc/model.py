@@ -104,24 +104,33 @@ class MotorsModel:
         self.kr = np.asarray(p.drag_rotational_N_m_s, float)
         ix, iy, iz = self.I
         self._gyro_k = np.array([iy - iz, iz - ix, ix - iy])
+        self._inv_I = 1.0 / self.I
+        self.w2max = p.omega_max_rad_s**2
 
     def thrust(self, w2: np.ndarray, gain: float) -> np.ndarray:
         """Collective thrust (n,) of the inputs (n, 4), with the thrust gain."""
         return gain * (w2 @ self.G[0])
 
     def _deriv(self, x, T, tau, hr, f_ext, tau_ext):
-        v, q, w = x[:, 3:6], x[:, 6:10], x[:, 10:13]
-        b3 = _body_z(q)
-        acc = (-T[:, None] * b3 - self.kt * v + f_ext) / self.m
-        acc[:, 2] += self.g
-        p_, q_, r_ = w[:, 0], w[:, 1], w[:, 2]
-        k = self._gyro_k
+        """Time derivative of states stored by rows (13, n): each quantity a contiguous row."""
+        _, _, _, vx, vy, vz, qw, qx, qy, qz, p_, q_, r_ = x
+        out = np.empty_like(x)
+        out[0:3] = x[3:6]
+        im, kt = 1.0 / self.m, self.kt
+        # body z axis in NED (third column of R(q)); thrust along -z
+        out[3] = (-T * (2.0 * (qx * qz + qw * qy)) - kt[0] * vx + f_ext[0]) * im
+        out[4] = (-T * (2.0 * (qy * qz - qw * qx)) - kt[1] * vy + f_ext[1]) * im
+        out[5] = (-T * (1.0 - 2.0 * (qx * qx + qy * qy)) - kt[2] * vz + f_ext[2]) * im + self.g
+        out[6] = -0.5 * (qx * p_ + qy * q_ + qz * r_)
+        out[7] = 0.5 * (qw * p_ + qy * r_ - qz * q_)
+        out[8] = 0.5 * (qw * q_ + qz * p_ - qx * r_)
+        out[9] = 0.5 * (qw * r_ + qx * q_ - qy * p_)
+        k, kr, iI = self._gyro_k, self.kr, self._inv_I
         # -w x I w - w x (0, 0, J_r omega_r) + tau - k_r w (eq. 8)
-        gyro = np.column_stack([k[0] * q_ * r_ - q_ * hr, k[1] * p_ * r_ + p_ * hr, k[2] * p_ * q_])
-        dw = (gyro + tau - self.kr * w + tau_ext) / self.I
-        zero = np.zeros((len(x), 1))
-        dq = 0.5 * qmul_many(q, np.hstack([zero, w]))
-        return np.hstack([v, acc, dq, dw])
+        out[10] = (k[0] * q_ * r_ - q_ * hr + tau[0] - kr[0] * p_ + tau_ext[0]) * iI[0]
+        out[11] = (k[1] * p_ * r_ + p_ * hr + tau[1] - kr[1] * q_ + tau_ext[1]) * iI[1]
+        out[12] = (k[2] * p_ * q_ + tau[2] - kr[2] * r_ + tau_ext[2]) * iI[2]
+        return out
 
     def step(
         self,
@@ -134,17 +143,69 @@ class MotorsModel:
         """States (n, 13) after one period under W^2 inputs (n, 4)."""
         u = np.maximum(u, 0.0)
         T = self.thrust(u, gain)
-        tau = u @ self.G[1:4].T
-        hr = self.Jr * (np.sqrt(u) @ self.spins)
+        tau = self.G[1:4] @ u.T
+        hr = self.Jr * (self.spins @ np.sqrt(u).T)
         h = self.h
+        xt = np.ascontiguousarray(x.T)
+        f, d = self._deriv, (T, tau, hr, f_ext, tau_ext)
         for _ in range(self.substeps):
-            k1 = self._deriv(x, T, tau, hr, f_ext, tau_ext)
-            k2 = self._deriv(x + (0.5 * h) * k1, T, tau, hr, f_ext, tau_ext)
-            k3 = self._deriv(x + (0.5 * h) * k2, T, tau, hr, f_ext, tau_ext)
-            k4 = self._deriv(x + h * k3, T, tau, hr, f_ext, tau_ext)
-            x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-            x[:, 6:10] /= np.linalg.norm(x[:, 6:10], axis=1)[:, None]
-        return x
+            k1 = f(xt, *d)
+            k2 = f(xt + (0.5 * h) * k1, *d)
+            k3 = f(xt + (0.5 * h) * k2, *d)
+            k4 = f(xt + h * k3, *d)
+            k2 += k3
+            k2 *= 2.0
+            k2 += k1
+            k2 += k4
+            xt = xt + (h / 6.0) * k2
+            xt[6:10] /= np.sqrt(np.einsum("ij,ij->j", xt[6:10], xt[6:10]))
+        return xt.T.copy()
+
+    def jacobians(self, x: np.ndarray, u: np.ndarray, gain: float, dt: float):
+        """The error-state Jacobians of one period at the nodes (x (n, 13), W^2 u (n, 4)):
+        ``Ad`` (n, 12, 12), ``Bd`` (n, 12, 4) for inputs normalized by W_max^2, from the
+        continuous ``A``, ``B`` by the second-order series (as ``tracking``'s linearization,
+        whose equations these are, written out for the horizon's few nodes)."""
+        n = len(x)
+        q, w = x[:, 6:10], x[:, 10:13]
+        R = dcm_many(q)
+        T = self.thrust(u, gain)
+        A = np.zeros((n, 12, 12))
+        i3 = np.arange(3)
+        A[:, i3, 3 + i3] = 1.0
+        A[:, 3 + i3, 3 + i3] = -self.kt / self.m
+        # d(-T/m R e3)/d(theta) = T/m R [e3]x: columns R e2, -R e1, 0
+        Tm = (T / self.m)[:, None]
+        A[:, 3:6, 6] = Tm * R[:, :, 1]
+        A[:, 3:6, 7] = -Tm * R[:, :, 0]
+        wx, wy, wz = w[:, 0], w[:, 1], w[:, 2]
+        # -[w]x on the attitude error, identity from the rates error
+        A[:, 6, 7], A[:, 6, 8], A[:, 7, 6] = wz, -wy, -wz
+        A[:, 7, 8], A[:, 8, 6], A[:, 8, 7] = wx, wy, -wx
+        A[:, 6 + i3, 9 + i3] = 1.0
+        # d/dw of (-w x I w - k_r w) / I
+        ix, iy, iz = self.I
+        kr, iI = self.kr, self._inv_I
+        A[:, 9, 9] = -kr[0] * iI[0]
+        A[:, 9, 10] = (iy - iz) * wz * iI[0]
+        A[:, 9, 11] = (iy - iz) * wy * iI[0]
+        A[:, 10, 9] = (iz - ix) * wz * iI[1]
+        A[:, 10, 10] = -kr[1] * iI[1]
+        A[:, 10, 11] = (iz - ix) * wx * iI[1]
+        A[:, 11, 9] = (ix - iy) * wy * iI[2]
+        A[:, 11, 10] = (ix - iy) * wx * iI[2]
+        A[:, 11, 11] = -kr[2] * iI[2]
+        Bc = np.zeros((n, 12, 4))
+        Gs = self.G * self.w2max
+        Bc[:, 3:6, :] = (-gain / self.m) * R[:, :, 2, None] * Gs[0][None, None, :]
+        Bc[:, 9:12, :] = (Gs[1:4] * iI[:, None])[None]
+        AA = A @ A
+        Ad = A * dt
+        Ad += AA * (0.5 * dt * dt)
+        Ad[:, np.arange(12), np.arange(12)] += 1.0
+        Bd = Bc * dt
+        Bd += (A @ Bc) * (0.5 * dt * dt)
+        return Ad, Bd
 
 
 class RatesModel:

@@ -41,6 +41,7 @@ class RTISolution:
     dx: np.ndarray  # (N, 12) state deviations at stages 1..N
     status: str
     ok: bool
+    iterations: int
 
 
 class CondensedRTI:
@@ -119,4 +120,4 @@ class CondensedRTI:
         ok = res.info.status_val in _USABLE and bool(np.all(np.isfinite(res.x)))
         du = res.x if ok else np.zeros(N * NU)
         dx = (xf.ravel() + Gs @ du).reshape(N, NX)
-        return RTISolution(du.reshape(N, NU), dx, res.info.status, ok)
+        return RTISolution(du.reshape(N, NU), dx, res.info.status, ok, int(res.info.iter))

@@ -110,13 +110,15 @@ class NonlinearMPC(TrackingMPC):
         return xbar, np.clip(ff, self.u_lo, self.u_hi)
 
     def _jacobians(self, xbar: np.ndarray, ubar: np.ndarray, gain: float):
-        """The tracking MPC's error-state linearization, at the guess's nodes."""
+        """The tracking MPC's error-state linearization, at the guess's nodes (motors: the
+        same equations written out for the horizon, ``MotorsModel.jacobians``)."""
         if self.control == Control.MOTORS:
-            thrust = gain * (ubar @ self.G[0])
-        else:
-            thrust = gain * self.T_max * ubar[:, 0]
+            return self._model.jacobians(xbar, ubar, gain, self.period_s)
         node = SimpleNamespace(
-            t=np.arange(len(xbar)), R=dcm_many(xbar[:, 6:10]), thrust_N=thrust, omega=xbar[:, 10:13]
+            t=xbar[:, 0],
+            R=dcm_many(xbar[:, 6:10]),
+            thrust_N=gain * self.T_max * ubar[:, 0],
+            omega=xbar[:, 10:13],
         )
         return self._linearize(node)
 
@@ -153,16 +155,18 @@ class NonlinearMPC(TrackingMPC):
         xbar[0] = x
         xn = self._step_model(xbar[:N], ubar)
         xbar[N] = xn[N - 1]  # the guess's last node: where its last input takes it
-        gaps = boxminus(xn, xbar[1:])
         s = slice(j + 1, j + N + 1)
         xref = np.column_stack([fr.pos[s], fr.vel[s], fr.q[s], fr.omega[s]])
-        err = boxminus(xbar[1:], xref)
+        # one call for both: the gaps (xn against the guess), the guess against the reference
+        ge = boxminus(np.vstack([xn, xbar[1:]]), np.vstack([xbar[1:], xref]))
+        gaps, err = ge[:N], ge[N:]
         A, B = self._jacobians(xbar[:N], ubar, gain)
         sc = self.u_scale
         sol = self.qp.solve(
             A, B, gaps, err, (ubar - ff) / sc, (self.u_lo - ubar) / sc, (self.u_hi - ubar) / sc
         )
         self.last_inputs = sol.du.ravel()
+        self.last_iterations = sol.iterations
         if not sol.ok:
             self._guess = None
             return self._fallback(t0, f"osqp: {sol.status}", ff[0])
