@@ -1,5 +1,6 @@
 """The ``nmpc`` controller: RTI nonlinear MPC on the full quaternion model (issue 15 item 2)."""
 
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -155,3 +156,12 @@ def test_motors_jacobians_are_the_tracking_linearization_at_the_nodes():
     Ad0, Bd0 = c._linearize(node)
     Ad, Bd = c._model.jacobians(x, u, 1.0, c.period_s)
     assert np.allclose(Ad, Ad0, rtol=0, atol=1e-12) and np.allclose(Bd, Bd0, rtol=0, atol=1e-12)
+
+
+def test_the_acados_peer_without_acados_is_a_config_error_naming_the_key(monkeypatch):
+    monkeypatch.setitem(sys.modules, "acados", None)  # as on a machine without the extra
+    with pytest.raises(ConfigError) as e:
+        make_controller("nmpc_acados", V)
+    assert "nmpc.solver" in str(e.value) and "comma-deps-acados" in str(e.value)
+    with pytest.raises(ConfigError, match="--control"):
+        make_controller("nmpc_acados", V, "rates")

@@ -53,6 +53,10 @@ def build_controller(
         from .geometric import GeometricController
 
         return GeometricController(vehicle, cfg, control)
+    if isinstance(cfg, NmpcConfig) and cfg.solver == "acados":
+        from .nmpc.acados import AcadosNMPC
+
+        return AcadosNMPC(vehicle, cfg, control)
     if isinstance(cfg, NmpcConfig):
         from .nmpc import NonlinearMPC
 

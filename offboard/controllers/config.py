@@ -360,7 +360,7 @@ def parse_geometric(r: Reader) -> GeometricConfig:
 
 
 # --------------------------------------------------------------------------------- nmpc
-NMPC_SOLVERS = ("osqp",)  # acados: not installable here (docs/controllers.md, the NMPC)
+NMPC_SOLVERS = ("osqp", "acados")  # acados: optional, the issue-15 peer (nmpc/acados.py)
 
 
 @dataclass(frozen=True)
