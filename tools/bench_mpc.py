@@ -60,12 +60,15 @@ def build_cvxpy(N: int, nx: int, nu: int, qd: np.ndarray, rd: np.ndarray, termin
 
 class Timed:
     """One wrapper timing every controller alike: wall time of ``update`` (state in ->
-    command out), whatever the controller reports of itself."""
+    command out), whatever the controller reports of itself, and the thread's CPU time of it
+    (on a loaded machine a longer step is preempted more often: the CPU-time ratio is the
+    one that does not depend on the load)."""
 
     def __init__(self, inner):
         self.inner = inner
         self.name, self.control, self.period_s = inner.name, inner.control, inner.period_s
         self.times_s: list[float] = []
+        self.cpu_s: list[float] = []
 
     def reset(self) -> None:
         self.inner.reset()
@@ -74,9 +77,10 @@ class Timed:
         self.inner.prepare(ref, t0_s, t1_s)
 
     def update(self, t_s: float, x: np.ndarray, ref) -> Command:
-        t0 = time.perf_counter()
+        c0, t0 = time.thread_time(), time.perf_counter()
         cmd = self.inner.update(t_s, x, ref)
         self.times_s.append(time.perf_counter() - t0)
+        self.cpu_s.append(time.thread_time() - c0)
         return cmd
 
     def set_state_delay(self, delay_s: float) -> None:
@@ -109,9 +113,16 @@ def replay_rows(v, m, recs, names: list[str], control: str) -> list[tuple[str, .
     for k, r in enumerate(recs):
         for c in ctrls:
             c.update(k * c.period_s, r.x[:13], ref)
-    base = np.median(ctrls[0].times_s)
+    base, cbase = np.median(ctrls[0].times_s), np.median(ctrls[0].cpu_s)
     return [
-        (c.name, *_stats(c.times_s), f"{np.median(c.times_s) / base:.2f}", str(len(c.times_s)))
+        (
+            c.name,
+            *_stats(c.times_s),
+            f"{np.median(c.times_s) / base:.2f}",
+            *_stats(c.cpu_s)[:2],
+            f"{np.median(c.cpu_s) / cbase:.2f}",
+            str(len(c.times_s)),
+        )
         for c in ctrls
     ]
 
@@ -125,7 +136,8 @@ def flight_rows(v, missions: list[str], names: list[str], control: str, seed: in
             c = Timed(make_controller(n, v, control))
             rep = fly_inprocess(m, c, v, make_disturbance("none", v, seed), seed=seed).report
             rmse = f"{rep['rmse_m']['norm'] * 1e3:.4g}" if rep["completed"] else "aborted"
-            rows.append((mission, n, rmse, *_stats(c.times_s), str(len(c.times_s))))
+            cpu = f"{np.median(c.cpu_s) * 1e3:.3f}"
+            rows.append((mission, n, rmse, *_stats(c.times_s), cpu, str(len(c.times_s))))
     return rows
 
 
@@ -225,7 +237,17 @@ def main() -> int:
     if ratio_note:
         con.print(ratio_note)
     if names:
-        cols = ("controller", "median", "p99", "max", "median / first", "steps")
+        cols = (
+            "controller",
+            "median",
+            "p99",
+            "max",
+            "median / first",
+            "CPU median",
+            "CPU p99",
+            "CPU / first",
+            "steps",
+        )
         con.print(
             _table(
                 f"the same states, interleaved ({args.control}, ms)",
@@ -234,7 +256,7 @@ def main() -> int:
             )
         )
     if names and missions:
-        cols = ("mission", "controller", "RMSE mm", "median", "p99", "max", "steps")
+        cols = ("mission", "controller", "RMSE mm", "median", "p99", "max", "CPU median", "steps")
         con.print(
             _table(
                 f"in-process flights ({args.control}, no disturbance, seed {args.seed}; step ms)",
