@@ -58,7 +58,7 @@ class CondensedRTI:
         nU = N * NU
         Q = np.tile(q_diag, N)
         Q[-NX:] *= terminal
-        self._Q = Q
+        self._sqrtQ = np.sqrt(Q)
         self._R = np.tile(r_diag, N)
         iu = np.triu_indices(nU)
         order = np.lexsort((iu[0], iu[1]))  # CSC order of the upper triangle
@@ -111,10 +111,10 @@ class CondensedRTI:
                 mm(A[k], G[k - 1], out=G[k])  # columns of later inputs are still zero
             G[k, :, NU * k : NU * (k + 1)] = B[k]
         Gs = G.reshape(N * NX, -1)
-        QG = self._Q[:, None] * Gs
-        H = Gs.T @ QG
+        S = self._sqrtQ[:, None] * Gs
+        H = S.T @ S  # numpy's symmetric rank-k update for a.T @ a: half the flops of Gs.T Q Gs
         H[np.diag_indices_from(H)] += self._R
-        f = QG.T @ (xf.ravel() + err.ravel()) + self._R * u_off.ravel()
+        f = S.T @ (self._sqrtQ * (xf.ravel() + err.ravel())) + self._R * u_off.ravel()
         self._solver.update(Px=H[self._tri_r, self._tri_c], q=f, l=lb.ravel(), u=ub.ravel())
         res = self._solver.solve(raise_error=False)
         ok = res.info.status_val in _USABLE and bool(np.all(np.isfinite(res.x)))
