@@ -9,10 +9,11 @@ parameters updated in place (DPP, compiled once, OSQP as solver, warm start) and
 inputs of both are compared. Needs the ``bench`` extra (cvxpy). Prints figures, asserts nothing.
 
 The same recorded states are also replayed through every controller of ``--controllers``
-(default ``tracking,nmpc``) interleaved, step by step, so that the load of a shared machine
-falls on all alike (the ratio is the figure to read). Then every controller flies every
-mission of ``--missions`` in-process (``motors``, no disturbance, ``--seed``) with its steps
-timed by one wrapper (``Timed``): one table of RMSE and median / p99 / max step.
+(default ``tracking,nmpc``, and ``nmpc_acados``, the acados peer, where
+``comma-deps-acados`` is installed: docs/controllers.md) interleaved, step by step, so that
+the load of a shared machine falls on all alike (the ratio is the figure to read). Then every
+controller flies every mission of ``--missions`` in-process (no disturbance, ``--seed``)
+with its steps timed by one wrapper (``Timed``): one table of RMSE and median / p99 / max.
 
     python -m tools.bench_mpc [--steps 1000] [--cvxpy-steps 100]
         [--controllers tracking,nmpc] [--missions circle_fast,helix,loop] [--control motors]
@@ -21,6 +22,7 @@ timed by one wrapper (``Timed``): one table of RMSE and median / p99 / max step.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import sys
 import time
 
@@ -154,7 +156,9 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--cvxpy-steps", type=int, default=100)
-    ap.add_argument("--controllers", default="tracking,nmpc")
+    # the acados peer joins by default where its optional package is installed
+    peer = ",nmpc_acados" if importlib.util.find_spec("acados") is not None else ""
+    ap.add_argument("--controllers", default="tracking,nmpc" + peer)
     ap.add_argument("--missions", default="circle_fast,helix,loop")
     ap.add_argument("--control", default="motors", choices=("motors", "rates"))
     ap.add_argument("--seed", type=int, default=0)
