@@ -165,3 +165,37 @@ def test_the_acados_peer_without_acados_is_a_config_error_naming_the_key(monkeyp
     assert "nmpc.solver" in str(e.value) and "comma-deps-acados" in str(e.value)
     with pytest.raises(ConfigError, match="--control"):
         make_controller("nmpc_acados", V, "rates")
+
+
+def test_condensed_rti_qp_is_the_least_squares_of_the_shooting_model():
+    """Unconstrained (loose bounds), the QP's solution is the least-squares solution of the
+    cost over the linearized shooting model, built here the plain way."""
+    from offboard.controllers.nmpc.qp import CondensedRTI
+
+    rng = np.random.default_rng(2)
+    N, nx, nu = 5, 12, 4
+    qd, rd = rng.uniform(0.5, 2.0, nx), rng.uniform(0.5, 2.0, nu)
+    A = np.eye(nx) + 0.05 * rng.normal(size=(N, nx, nx))
+    B = 0.1 * rng.normal(size=(N, nx, nu))
+    gaps, err, u_off = rng.normal(size=(N, nx)), rng.normal(size=(N, nx)), rng.normal(size=(N, nu))
+    qp = CondensedRTI(qd, rd, 10.0, N, eps=1e-10, max_iter=100000)
+    sol = qp.solve(A, B, gaps, err, u_off, np.full((N, nu), -1e4), np.full((N, nu), 1e4))
+    # dx = xf + Gam du, written out stage by stage
+    Gam = np.zeros((N * nx, N * nu))
+    xf = np.zeros(N * nx)
+    for k in range(N):
+        for j in range(k + 1):
+            M = B[j]
+            for i in range(j + 1, k + 1):
+                M = A[i] @ M
+            Gam[k * nx : (k + 1) * nx, j * nu : (j + 1) * nu] = M
+        prev = xf[(k - 1) * nx : k * nx] if k else np.zeros(nx)
+        xf[k * nx : (k + 1) * nx] = A[k] @ prev + gaps[k]
+    w = np.tile(qd, N)
+    w[-nx:] *= 10.0
+    sq, sr = np.sqrt(w), np.sqrt(np.tile(rd, N))
+    lhs = np.vstack([sq[:, None] * Gam, np.diag(sr)])
+    rhs = -np.concatenate([sq * (xf + err.ravel()), sr * u_off.ravel()])
+    du = np.linalg.lstsq(lhs, rhs, rcond=None)[0]
+    assert sol.ok and np.allclose(sol.du.ravel(), du, atol=1e-5)
+    assert np.allclose(sol.dx.ravel(), xf + Gam @ du, atol=1e-5)

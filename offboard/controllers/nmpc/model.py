@@ -24,19 +24,25 @@ from simbridge.model.vehicle import VehicleParams
 from ..tracking.ratemodel import RateLoopModel
 
 
+def _product_table() -> np.ndarray:
+    """E (16, 4): the Hamilton product as ``(a_j b_k)_jk @ E`` (w, x, y, z)."""
+    E = np.zeros((4, 4, 4))
+    for j, k, i, sgn in (
+        (0, 0, 0, 1), (1, 1, 0, -1), (2, 2, 0, -1), (3, 3, 0, -1),
+        (0, 1, 1, 1), (1, 0, 1, 1), (2, 3, 1, 1), (3, 2, 1, -1),
+        (0, 2, 2, 1), (1, 3, 2, -1), (2, 0, 2, 1), (3, 1, 2, 1),
+        (0, 3, 3, 1), (1, 2, 3, 1), (2, 1, 3, -1), (3, 0, 3, 1),
+    ):  # fmt: skip
+        E[j, k, i] = sgn
+    return E.reshape(16, 4)
+
+
+_E = _product_table()
+
+
 def qmul_many(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton products of (n, 4) stacks (w, x, y, z)."""
-    aw, ax, ay, az = a[:, 0], a[:, 1], a[:, 2], a[:, 3]
-    bw, bx, by, bz = b[:, 0], b[:, 1], b[:, 2], b[:, 3]
-    return np.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        axis=1,
-    )
+    """Hamilton products of (n, 4) stacks (w, x, y, z): one outer product, one matmul."""
+    return (a[:, :, None] * b[:, None, :]).reshape(len(a), 16) @ _E
 
 
 def dcm_many(q: np.ndarray) -> np.ndarray:
@@ -79,12 +85,14 @@ def boxminus(xa: np.ndarray, xb: np.ndarray) -> np.ndarray:
 
 def boxplus(x: np.ndarray, d: np.ndarray) -> np.ndarray:
     """States ``x`` (n, 13) moved by errors ``d`` (n, 12) of their own tangent."""
-    out = np.empty_like(x)
-    out[:, 0:6] = x[:, 0:6] + d[:, 0:6]
-    dq = np.column_stack([np.ones(len(d)), 0.5 * d[:, 6:9]])
+    out = x.copy()
+    out[:, 0:6] += d[:, 0:6]
+    out[:, 10:13] += d[:, 9:12]
+    dq = np.ones((len(d), 4))
+    dq[:, 1:4] = 0.5 * d[:, 6:9]
     q = qmul_many(x[:, 6:10], dq)
-    out[:, 6:10] = q / np.linalg.norm(q, axis=1)[:, None]
-    out[:, 10:13] = x[:, 10:13] + d[:, 9:12]
+    q /= np.sqrt(np.einsum("ij,ij->i", q, q))[:, None]
+    out[:, 6:10] = q
     return out
 
 
@@ -106,30 +114,67 @@ class MotorsModel:
         self._gyro_k = np.array([iy - iz, iz - ix, ix - iy])
         self._inv_I = 1.0 / self.I
         self.w2max = p.omega_max_rad_s**2
+        self._M = self._feature_map()
+        self._JA, self._A0, self._RQ = self._jacobian_map()
+        self._Gs = self.G * self.w2max  # normalized inputs
+        self._Bw = self._Gs[1:4] * self._inv_I[:, None]
+        self._diag = np.arange(12)
 
     def thrust(self, w2: np.ndarray, gain: float) -> np.ndarray:
         """Collective thrust (n,) of the inputs (n, 4), with the thrust gain."""
         return gain * (w2 @ self.G[0])
 
-    def _deriv(self, x, T, tau, hr, f_ext, tau_ext):
-        """Time derivative of states stored by rows (13, n): each quantity a contiguous row."""
-        _, _, _, vx, vy, vz, qw, qx, qy, qz, p_, q_, r_ = x
-        out = np.empty_like(x)
-        out[0:3] = x[3:6]
-        im, kt = 1.0 / self.m, self.kt
-        # body z axis in NED (third column of R(q)); thrust along -z
-        out[3] = (-T * (2.0 * (qx * qz + qw * qy)) - kt[0] * vx + f_ext[0]) * im
-        out[4] = (-T * (2.0 * (qy * qz - qw * qx)) - kt[1] * vy + f_ext[1]) * im
-        out[5] = (-T * (1.0 - 2.0 * (qx * qx + qy * qy)) - kt[2] * vz + f_ext[2]) * im + self.g
-        out[6] = -0.5 * (qx * p_ + qy * q_ + qz * r_)
-        out[7] = 0.5 * (qw * p_ + qy * r_ - qz * q_)
-        out[8] = 0.5 * (qw * q_ + qz * p_ - qx * r_)
-        out[9] = 0.5 * (qw * r_ + qx * q_ - qy * p_)
-        k, kr, iI = self._gyro_k, self.kr, self._inv_I
-        # -w x I w - w x (0, 0, J_r omega_r) + tau - k_r w (eq. 8)
-        out[10] = (k[0] * q_ * r_ - q_ * hr + tau[0] - kr[0] * p_ + tau_ext[0]) * iI[0]
-        out[11] = (k[1] * p_ * r_ + p_ * hr + tau[1] - kr[1] * q_ + tau_ext[1]) * iI[1]
-        out[12] = (k[2] * p_ * q_ + tau[2] - kr[2] * r_ + tau_ext[2]) * iI[2]
+    def _feature_map(self) -> np.ndarray:
+        """M (46, 13): the derivative as ``features @ M + const``, features
+        ``[v, T q q^T, q w^T, w w^T, h_r w, w]`` (3 + 16 + 12 + 9 + 3 + 3): one matmul per
+        evaluation instead of some fifty 20-element operations."""
+        M = np.zeros((46, 13))
+        m, iI = self.m, self._inv_I
+        M[0:3, 0:3] = np.eye(3)  # dp = v
+        M[0:3, 3:6] = np.diag(-self.kt / m)
+        # -T/m R(q) e3, R e3 quadratic in q (unit q: b3_z = w^2 - x^2 - y^2 + z^2)
+        for j, k, i, c in (
+            (1, 3, 0, 1), (3, 1, 0, 1), (0, 2, 0, 1), (2, 0, 0, 1),
+            (2, 3, 1, 1), (3, 2, 1, 1), (0, 1, 1, -1), (1, 0, 1, -1),
+            (0, 0, 2, 1), (1, 1, 2, -1), (2, 2, 2, -1), (3, 3, 2, 1),
+        ):  # fmt: skip
+            M[3 + 4 * j + k, 3 + i] = -c / m
+        # dq = 1/2 q (x) (0, w): rows q_j w_k
+        for j, k, i, c in (
+            (1, 0, 0, -1), (2, 1, 0, -1), (3, 2, 0, -1),
+            (0, 0, 1, 1), (2, 2, 1, 1), (3, 1, 1, -1),
+            (0, 1, 2, 1), (3, 0, 2, 1), (1, 2, 2, -1),
+            (0, 2, 3, 1), (1, 1, 3, 1), (2, 0, 3, -1),
+        ):  # fmt: skip
+            M[19 + 3 * j + k, 6 + i] = 0.5 * c
+        # -w x I w (eq. 8): rows w_j w_k
+        k = self._gyro_k
+        M[31 + 5, 10] = k[0] * iI[0]  # q r
+        M[31 + 2, 11] = k[1] * iI[1]  # p r
+        M[31 + 1, 12] = k[2] * iI[2]  # p q
+        # -w x (0, 0, h_r): (-q h_r, p h_r, 0)
+        M[40 + 1, 10] = -iI[0]
+        M[40 + 0, 11] = iI[1]
+        M[43:46, 10:13] = np.diag(-self.kr * iI)
+        return M
+
+    def _deriv(self, x, T, hr, const):
+        """Time derivative of states (n, 13); ``const`` the input's and external terms."""
+        n = len(x)
+        v, q, w = x[:, 3:6], x[:, 6:10], x[:, 10:13]
+        feats = np.concatenate(
+            [
+                v,
+                (T[:, None, None] * q[:, :, None] * q[:, None, :]).reshape(n, 16),
+                (q[:, :, None] * w[:, None, :]).reshape(n, 12),
+                (w[:, :, None] * w[:, None, :]).reshape(n, 9),
+                hr[:, None] * w,
+                w,
+            ],
+            axis=1,
+        )
+        out = feats @ self._M
+        out += const
         return out
 
     def step(
@@ -143,69 +188,97 @@ class MotorsModel:
         """States (n, 13) after one period under W^2 inputs (n, 4)."""
         u = np.maximum(u, 0.0)
         T = self.thrust(u, gain)
-        tau = self.G[1:4] @ u.T
-        hr = self.Jr * (self.spins @ np.sqrt(u).T)
+        hr = self.Jr * (np.sqrt(u) @ self.spins)
+        const = np.zeros((len(x), 13))
+        const[:, 3:6] = f_ext / self.m
+        const[:, 5] += self.g
+        const[:, 10:13] = (u @ self.G[1:4].T + tau_ext) * self._inv_I
         h = self.h
-        xt = np.ascontiguousarray(x.T)
-        f, d = self._deriv, (T, tau, hr, f_ext, tau_ext)
+        d = (T, hr, const)
+        f = self._deriv
         for _ in range(self.substeps):
-            k1 = f(xt, *d)
-            k2 = f(xt + (0.5 * h) * k1, *d)
-            k3 = f(xt + (0.5 * h) * k2, *d)
-            k4 = f(xt + h * k3, *d)
+            k1 = f(x, *d)
+            k2 = f(x + (0.5 * h) * k1, *d)
+            k3 = f(x + (0.5 * h) * k2, *d)
+            k4 = f(x + h * k3, *d)
             k2 += k3
             k2 *= 2.0
             k2 += k1
             k2 += k4
-            xt = xt + (h / 6.0) * k2
-            xt[6:10] /= np.sqrt(np.einsum("ij,ij->j", xt[6:10], xt[6:10]))
-        return xt.T.copy()
+            x = x + (h / 6.0) * k2
+            x[:, 6:10] /= np.sqrt(np.einsum("ij,ij->i", x[:, 6:10], x[:, 6:10]))[:, None]
+        return x
+
+    def _jacobian_map(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``A = [T q q^T, w] @ JA + A0`` (flattened 12 x 12) and ``R(q) = q q^T @ RQ``: the
+        Jacobian's entries are linear in those features (unit q)."""
+        RQ = _dcm_table()
+        m, iI = self.m, self._inv_I
+        ix, iy, iz = self.I
+        JA = np.zeros((19, 144))
+        for r in range(3):
+            JA[:16, (3 + r) * 12 + 6] = RQ[:, r * 3 + 1] / m  # T/m R [e3]x: R e2, -R e1
+            JA[:16, (3 + r) * 12 + 7] = -RQ[:, r * 3 + 0] / m
+        wx, wy, wz = 16, 17, 18
+        for row, col, feat, c in (
+            (6, 7, wz, 1.0), (6, 8, wy, -1.0), (7, 6, wz, -1.0),  # -[w]x
+            (7, 8, wx, 1.0), (8, 6, wy, 1.0), (8, 7, wx, -1.0),
+            (9, 10, wz, (iy - iz) * iI[0]), (9, 11, wy, (iy - iz) * iI[0]),  # d(-w x I w)/dw
+            (10, 9, wz, (iz - ix) * iI[1]), (10, 11, wx, (iz - ix) * iI[1]),
+            (11, 9, wy, (ix - iy) * iI[2]), (11, 10, wx, (ix - iy) * iI[2]),
+        ):  # fmt: skip
+            JA[feat, row * 12 + col] = c
+        A0 = np.zeros((12, 12))
+        i3 = np.arange(3)
+        A0[i3, 3 + i3] = 1.0
+        A0[3 + i3, 3 + i3] = -self.kt / m
+        A0[6 + i3, 9 + i3] = 1.0
+        A0[9 + i3, 9 + i3] = -self.kr * iI
+        return JA, A0.ravel(), RQ
 
     def jacobians(self, x: np.ndarray, u: np.ndarray, gain: float, dt: float):
         """The error-state Jacobians of one period at the nodes (x (n, 13), W^2 u (n, 4)):
         ``Ad`` (n, 12, 12), ``Bd`` (n, 12, 4) for inputs normalized by W_max^2, from the
         continuous ``A``, ``B`` by the second-order series (as ``tracking``'s linearization,
-        whose equations these are, written out for the horizon's few nodes)."""
+        whose equations these are, written as feature maps for the horizon's few nodes)."""
         n = len(x)
         q, w = x[:, 6:10], x[:, 10:13]
-        R = dcm_many(q)
+        qq = (q[:, :, None] * q[:, None, :]).reshape(n, 16)
         T = self.thrust(u, gain)
-        A = np.zeros((n, 12, 12))
-        i3 = np.arange(3)
-        A[:, i3, 3 + i3] = 1.0
-        A[:, 3 + i3, 3 + i3] = -self.kt / self.m
-        # d(-T/m R e3)/d(theta) = T/m R [e3]x: columns R e2, -R e1, 0
-        Tm = (T / self.m)[:, None]
-        A[:, 3:6, 6] = Tm * R[:, :, 1]
-        A[:, 3:6, 7] = -Tm * R[:, :, 0]
-        wx, wy, wz = w[:, 0], w[:, 1], w[:, 2]
-        # -[w]x on the attitude error, identity from the rates error
-        A[:, 6, 7], A[:, 6, 8], A[:, 7, 6] = wz, -wy, -wz
-        A[:, 7, 8], A[:, 8, 6], A[:, 8, 7] = wx, wy, -wx
-        A[:, 6 + i3, 9 + i3] = 1.0
-        # d/dw of (-w x I w - k_r w) / I
-        ix, iy, iz = self.I
-        kr, iI = self.kr, self._inv_I
-        A[:, 9, 9] = -kr[0] * iI[0]
-        A[:, 9, 10] = (iy - iz) * wz * iI[0]
-        A[:, 9, 11] = (iy - iz) * wy * iI[0]
-        A[:, 10, 9] = (iz - ix) * wz * iI[1]
-        A[:, 10, 10] = -kr[1] * iI[1]
-        A[:, 10, 11] = (iz - ix) * wx * iI[1]
-        A[:, 11, 9] = (ix - iy) * wy * iI[2]
-        A[:, 11, 10] = (ix - iy) * wx * iI[2]
-        A[:, 11, 11] = -kr[2] * iI[2]
+        A = (np.concatenate([T[:, None] * qq, w], axis=1) @ self._JA + self._A0).reshape(n, 12, 12)
+        b3 = qq @ self._RQ[:, 2::3]  # R e3
         Bc = np.zeros((n, 12, 4))
-        Gs = self.G * self.w2max
-        Bc[:, 3:6, :] = (-gain / self.m) * R[:, :, 2, None] * Gs[0][None, None, :]
-        Bc[:, 9:12, :] = (Gs[1:4] * iI[:, None])[None]
-        AA = A @ A
-        Ad = A * dt
-        Ad += AA * (0.5 * dt * dt)
-        Ad[:, np.arange(12), np.arange(12)] += 1.0
-        Bd = Bc * dt
-        Bd += (A @ Bc) * (0.5 * dt * dt)
+        Bc[:, 3:6, :] = (-gain / self.m) * b3[:, :, None] * self._Gs[0]
+        Bc[:, 9:12, :] = self._Bw
+        h2 = 0.5 * dt * dt
+        Ad = A @ A
+        Ad *= h2
+        Ad += A * dt
+        Ad[:, self._diag, self._diag] += 1.0
+        Bd = A @ Bc
+        Bd *= h2
+        Bd += Bc * dt
         return Ad, Bd
+
+
+def _dcm_table() -> np.ndarray:
+    """RQ (16, 9): R(q) flattened as ``(q_j q_k)_jk @ RQ`` for a unit q (the homogeneous
+    form: R_00 = w^2 + x^2 - y^2 - z^2, ...), by polarization of ``dcm_many``'s entries."""
+
+    def hom(q):
+        w, x, y, z = q
+        n2 = w * w + x * x + y * y + z * z
+        return (dcm_many(np.array([q])) - np.eye(3)).ravel()[None, :] + n2 * np.eye(3).ravel()
+
+    e = np.eye(4)
+    RQ = np.zeros((4, 4, 9))
+    for j in range(4):
+        RQ[j, j] = hom(e[j])[0]
+    for j in range(4):
+        for k in range(j + 1, 4):
+            both = hom(e[j] + e[k])[0] - RQ[j, j] - RQ[k, k]
+            RQ[j, k] = RQ[k, j] = 0.5 * both
+    return RQ.reshape(16, 9)
 
 
 class RatesModel:

@@ -65,8 +65,7 @@ class CondensedRTI:
         self._tri_r, self._tri_c = iu[0][order], iu[1][order]
         P = sp.csc_matrix((np.ones(len(order)), (self._tri_r, self._tri_c)), shape=(nU, nU))
         P.sort_indices()
-        self._Gam = np.zeros((N, NX, nU))
-        self._xf = np.empty((N, NX))
+        self._Gam = np.zeros((N, NX, nU + 1))
         self._solver = osqp.OSQP()
         self._solver.setup(
             P=P,
@@ -100,24 +99,28 @@ class CondensedRTI:
         """``A`` (N, 12, 12), ``B`` (N, 12, 4), ``gaps`` and ``err`` (N, 12), ``u_off``,
         ``lb``, ``ub`` (N, 4), all of the stages from now."""
         N = self.N
-        G, xf = self._Gam, self._xf
-        x = np.zeros(NX)
+        nU = N * NU
+        G = self._Gam  # the last column carries the free response of the gaps
         mm = np.matmul
-        for k in range(N):
-            x = mm(A[k], x)
-            x += gaps[k]
-            xf[k] = x
+        for k in range(N):  # dx_{k+1} = A_k dx_k + B_k du_k + d_k, dx_0 = 0
             if k:
                 mm(A[k], G[k - 1], out=G[k])  # columns of later inputs are still zero
+                G[k, :, nU] += gaps[k]
+            else:
+                G[0, :, nU] = gaps[0]
             G[k, :, NU * k : NU * (k + 1)] = B[k]
-        Gs = G.reshape(N * NX, -1)
+        Gs = G.reshape(N * NX, nU + 1)
+        xf = Gs[:, nU].copy()
+        Gs[:, nU] += err.ravel()
         S = self._sqrtQ[:, None] * Gs
-        H = S.T @ S  # numpy's symmetric rank-k update for a.T @ a: half the flops of Gs.T Q Gs
-        H[np.diag_indices_from(H)] += self._R
-        f = S.T @ (self._sqrtQ * (xf.ravel() + err.ravel())) + self._R * u_off.ravel()
+        # numpy's symmetric rank-k update for a.T @ a: the Hessian and the gradient at once
+        Ha = S.T @ S
+        H = Ha[:nU, :nU]
+        H[np.diag_indices(nU)] += self._R
+        f = Ha[:nU, nU] + self._R * u_off.ravel()
         self._solver.update(Px=H[self._tri_r, self._tri_c], q=f, l=lb.ravel(), u=ub.ravel())
         res = self._solver.solve(raise_error=False)
         ok = res.info.status_val in _USABLE and bool(np.all(np.isfinite(res.x)))
         du = res.x if ok else np.zeros(N * NU)
-        dx = (xf.ravel() + Gs @ du).reshape(N, NX)
+        dx = (xf + Gs[:, :nU] @ du).reshape(N, NX)
         return RTISolution(du.reshape(N, NU), dx, res.info.status, ok, int(res.info.iter))
