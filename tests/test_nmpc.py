@@ -199,3 +199,17 @@ def test_condensed_rti_qp_is_the_least_squares_of_the_shooting_model():
     du = np.linalg.lstsq(lhs, rhs, rcond=None)[0]
     assert sol.ok and np.allclose(sol.du.ravel(), du, atol=1e-5)
     assert np.allclose(sol.dx.ravel(), xf + Gam @ du, atol=1e-5)
+
+
+def test_vectorized_quaternion_product_and_dcm_are_the_model_modules():
+    from offboard.controllers.nmpc.model import dcm_many, qmul_many
+    from simbridge.model import quat
+
+    rng = np.random.default_rng(3)
+    a, b = rng.normal(size=(7, 4)), rng.normal(size=(7, 4))
+    a /= np.linalg.norm(a, axis=1)[:, None]
+    ab = qmul_many(a, b)
+    R = dcm_many(a)
+    for i in range(7):
+        assert np.allclose(ab[i], quat.multiply(a[i], b[i]), atol=1e-14)
+        assert np.allclose(R[i], quat.to_dcm(a[i]), atol=1e-14)
