@@ -138,24 +138,30 @@ def test_rates_interface_flies_circle_fast():
     assert r["rmse_m"]["norm"] <= 1.46e-3, r["rmse_m"]  # tracking@rates: 1.46 mm (README)
 
 
-def test_motors_jacobians_are_the_tracking_linearization_at_the_nodes():
-    """The written-out Jacobians (fast path) equal ``TrackingMPC._linearize`` evaluated at the
-    same nodes (reference path), the thrust gain aside."""
-    c = make_controller("nmpc", V)
-    rng = np.random.default_rng(1)
-    x = rng.normal(size=(6, 13))
-    x[:, 6:10] /= np.linalg.norm(x[:, 6:10], axis=1)[:, None]
-    u = rng.uniform(0.2, 0.8, size=(6, 4)) * c.w2max
+@pytest.mark.parametrize("control", ["motors", "rates"])
+def test_jacobians_are_the_tracking_linearization_at_the_nodes(control):
+    """The feature-map Jacobians (fast path) equal ``TrackingMPC._linearize`` evaluated at the
+    same nodes (reference path); rates: also with a D term and 10 loop samples per period."""
     from types import SimpleNamespace
 
     from offboard.controllers.nmpc.model import dcm_many
 
-    node = SimpleNamespace(
-        t=x[:, 0], R=dcm_many(x[:, 6:10]), thrust_N=u @ c.G[0], omega=x[:, 10:13]
-    )
+    c = make_controller("nmpc", V, control)
+    if control == "rates":
+        c.set_rate_params({"IMU_GYRO_RATEMAX": 1000.0, "MC_ROLLRATE_D": 0.001})
+    rng = np.random.default_rng(1)
+    x = rng.normal(size=(6, 13))
+    x[:, 6:10] /= np.linalg.norm(x[:, 6:10], axis=1)[:, None]
+    if control == "motors":
+        u = rng.uniform(0.2, 0.8, size=(6, 4)) * c.w2max
+        thrust = u @ c.G[0]
+    else:
+        u = np.column_stack([rng.uniform(0.2, 0.8, 6), rng.normal(size=(6, 3))])
+        thrust = u[:, 0] * c.T_max
+    node = SimpleNamespace(t=x[:, 0], R=dcm_many(x[:, 6:10]), thrust_N=thrust, omega=x[:, 10:13])
     Ad0, Bd0 = c._linearize(node)
-    Ad, Bd = c._model.jacobians(x, u, 1.0, c.period_s)
-    assert np.allclose(Ad, Ad0, rtol=0, atol=1e-12) and np.allclose(Bd, Bd0, rtol=0, atol=1e-12)
+    Ad, Bd = c._jacobians(x, u, 1.0)
+    assert np.allclose(Ad, Ad0, rtol=0, atol=1e-11) and np.allclose(Bd, Bd0, rtol=0, atol=1e-11)
 
 
 def test_the_acados_peer_without_acados_is_a_config_error_naming_the_key(monkeypatch):

@@ -236,16 +236,23 @@ class MotorsModel:
         A0[9 + i3, 9 + i3] = -self.kr * iI
         return JA, A0.ravel(), RQ
 
+    def continuous_A(self, x: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The continuous error-state A (n, 12, 12) at states x (n, 13) under thrusts T (n,)
+        (N), and the features q q^T (n, 16) it was made from."""
+        n = len(x)
+        q, w = x[:, 6:10], x[:, 10:13]
+        qq = (q[:, :, None] * q[:, None, :]).reshape(n, 16)
+        A = np.concatenate([T[:, None] * qq, w], axis=1) @ self._JA + self._A0
+        return A.reshape(n, 12, 12), qq
+
     def jacobians(self, x: np.ndarray, u: np.ndarray, gain: float, dt: float):
         """The error-state Jacobians of one period at the nodes (x (n, 13), W^2 u (n, 4)):
         ``Ad`` (n, 12, 12), ``Bd`` (n, 12, 4) for inputs normalized by W_max^2, from the
         continuous ``A``, ``B`` by the second-order series (as ``tracking``'s linearization,
         whose equations these are, written as feature maps for the horizon's few nodes)."""
         n = len(x)
-        q, w = x[:, 6:10], x[:, 10:13]
-        qq = (q[:, :, None] * q[:, None, :]).reshape(n, 16)
         T = self.thrust(u, gain)
-        A = (np.concatenate([T[:, None] * qq, w], axis=1) @ self._JA + self._A0).reshape(n, 12, 12)
+        A, qq = self.continuous_A(x, T)
         b3 = qq @ self._RQ[:, 2::3]  # R e3
         Bc = np.zeros((n, 12, 4))
         Bc[:, 3:6, :] = (-gain / self.m) * b3[:, :, None] * self._Gs[0]
@@ -327,3 +334,45 @@ class RatesModel:
         out[:, 6:10] = q1 / np.linalg.norm(q1, axis=1)[:, None]
         out[:, 10:13] = w1
         return out
+
+
+def rates_jacobians(
+    A: np.ndarray, b3: np.ndarray, rate_model: RateLoopModel, T_max_over_m: float, scale: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """``TrackingMPC._linearize_rates`` (the period composed of the rate loop's samples, the
+    15-state ``(dx, dw_prev)``) from the continuous ``A`` (n, 12, 12) and the body z axes
+    ``b3`` (n, 3), with the samples' product and sum taken by doubling (log2 of the samples'
+    count of batched matmuls instead of two per sample)."""
+    n = len(A)
+    h = rate_model.h_s
+    auth, Kw, Kprev, Ku = rate_model.closed_loop_substep()
+    AA = A @ A
+    Phi = A * h + AA * (0.5 * h * h)
+    Phi[:, np.arange(12), np.arange(12)] += 1.0
+    Gam = A * (0.5 * h * h)
+    Gam[:, np.arange(12), np.arange(12)] += h
+    Gt = Gam[:, :, 9:12] * auth
+    M = np.zeros((n, 15, 15))
+    M[:, :12, :12] = Phi
+    M[:, :12, 9:12] -= Gt * Kw
+    M[:, :12, 12:] = Gt * Kprev
+    M[:, 12 + np.arange(3), 9 + np.arange(3)] = 1.0
+    Nu = np.zeros((n, 15, 4))
+    Nu[:, :12, 0] = (Gam[:, :, 3:6] @ (-b3 * T_max_over_m)[:, :, None])[:, :, 0]
+    Nu[:, :12, 1:4] = Gt * (Ku * scale)
+    # P = M^k, S = sum_{i<k} M^i, built by binary doubling over k = ticks
+    eye = np.broadcast_to(np.eye(15), (n, 15, 15))
+    P, S = eye.copy(), np.zeros((n, 15, 15))
+    Pw, Sw = M, eye.copy()  # M^(2^b), sum_{i<2^b} M^i
+    k = rate_model.ticks
+    while k:
+        if k & 1:
+            S = S + P @ Sw  # the low terms first: sum_{i<a+b} = S_a + M^a S_b
+            P = P @ Pw
+        k >>= 1
+        if k:
+            Sw = Sw + Pw @ Sw
+            Pw = Pw @ Pw
+    X = P[:, :12, :12].copy()
+    X[:, :, 9:12] += P[:, :12, 12:15]  # dw_prev starts equal to dw
+    return X, (S @ Nu)[:, :12, :]

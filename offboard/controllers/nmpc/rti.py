@@ -25,7 +25,6 @@ from __future__ import annotations
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
-from types import SimpleNamespace
 
 import numpy as np
 
@@ -35,7 +34,7 @@ from offboard.missions import Reference
 from simbridge.model.vehicle import VehicleParams
 
 from ..tracking.mpc import TrackingMPC
-from .model import MotorsModel, RatesModel, boxminus, boxplus, dcm_many
+from .model import MotorsModel, RatesModel, boxminus, boxplus, rates_jacobians
 from .qp import CondensedRTI
 
 
@@ -72,6 +71,7 @@ class NonlinearMPC(TrackingMPC):
         self._make_model()
 
     def _make_model(self) -> None:
+        self._body = MotorsModel(self.vehicle, self.period_s)  # its Jacobian maps
         if self.control == Control.MOTORS:
             self._model = MotorsModel(self.vehicle, self.period_s, self.nmpc.integrator_steps)
         else:
@@ -110,17 +110,14 @@ class NonlinearMPC(TrackingMPC):
         return xbar, np.clip(ff, self.u_lo, self.u_hi)
 
     def _jacobians(self, xbar: np.ndarray, ubar: np.ndarray, gain: float):
-        """The tracking MPC's error-state linearization, at the guess's nodes (motors: the
-        same equations written out for the horizon, ``MotorsModel.jacobians``)."""
+        """The tracking MPC's error-state linearization (``_linearize``), at the guess's
+        nodes: its equations written as feature maps (``MotorsModel.jacobians``,
+        ``rates_jacobians``; tested equal to ``_linearize``)."""
         if self.control == Control.MOTORS:
             return self._model.jacobians(xbar, ubar, gain, self.period_s)
-        node = SimpleNamespace(
-            t=xbar[:, 0],
-            R=dcm_many(xbar[:, 6:10]),
-            thrust_N=gain * self.T_max * ubar[:, 0],
-            omega=xbar[:, 10:13],
-        )
-        return self._linearize(node)
+        A, qq = self._body.continuous_A(xbar, gain * self.T_max * ubar[:, 0])
+        b3 = qq @ self._body._RQ[:, 2::3]
+        return rates_jacobians(A, b3, self.rate_model, self.T_max / self.m, self.rate_scale)
 
     def _step_model(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         o = self.observer
