@@ -43,11 +43,13 @@ def test_config_describes_an_nmpc_with_the_tracking_weights():
         ("  solver: osqp", "nmpc.solver"),
         ("  integrator_steps: 1", "nmpc.integrator_steps"),
         ("  max_iter: 200", "nmpc.max_iter"),
+        ("  linearize_at: guess", "nmpc.linearize_at"),
     ],
 )
 def test_bad_nmpc_keys_name_the_file_and_key(tmp_path, edit, key):
     bad = {"nmpc.solver": "  solver: acados", "nmpc.integrator_steps": "  integrator_steps: 0"}
     bad["nmpc.max_iter"] = "  max_iter: 1.5"
+    bad["nmpc.linearize_at"] = "  linearize_at: previous"
     text = CONFIG.read_text()
     assert edit in text
     p = tmp_path / "bad.yaml"
@@ -219,3 +221,15 @@ def test_vectorized_quaternion_product_and_dcm_are_the_model_modules():
     for i in range(7):
         assert np.allclose(ab[i], quat.multiply(a[i], b[i]), atol=1e-14)
         assert np.allclose(R[i], quat.to_dcm(a[i]), atol=1e-14)
+
+
+def test_rates_loop_with_the_jacobians_at_the_reference(tmp_path):
+    """At the guess the rates loop diverges at the top (docs/known-issues.md); with the
+    Jacobians at the reference (gaps and cost still the guess's) it flies as tracking@rates
+    (34 mm)."""
+    p = tmp_path / "ref.yaml"
+    p.write_text(CONFIG.read_text().replace("linearize_at: guess", "linearize_at: reference"))
+    c = make_controller(str(p), V, "rates")
+    assert c.nmpc.linearize_at == "reference"
+    r = fly_inprocess(load_mission("loop"), c, V, make_disturbance("none", V, 0)).report
+    assert r["completed"] and r["rmse_m"]["norm"] <= 0.04, r["rmse_m"]

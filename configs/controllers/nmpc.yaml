@@ -28,3 +28,6 @@ nmpc:
   solver: osqp          # the condensed QP; acados is not installable here (docs/controllers.md)
   eps: 0.001            # OSQP eps_abs = eps_rel
   max_iter: 200
+  # the QP's Jacobians at the guess (RTI) or at the reference (as tracking; gaps and cost
+  # stay the guess's). rates at the guess loses the loop (399 mm; reference: 35 mm)
+  linearize_at: guess

@@ -374,6 +374,9 @@ class NmpcConfig:
     solver: str = "osqp"
     eps: float = 1e-3  # OSQP eps_abs = eps_rel
     max_iter: int = 200
+    # where the QP's Jacobians are taken: at the guess (RTI), or at the reference as in
+    # tracking (the gaps and the cost stay the guess's); docs/controllers.md, the NMPC
+    linearize_at: str = "guess"
 
     @property
     def name(self) -> str:
@@ -388,6 +391,9 @@ class NmpcConfig:
         return self.tracking.period_s
 
 
+NMPC_KEYS = ("integrator_steps", "solver", "eps", "max_iter", "linearize_at")
+
+
 def parse_nmpc(r: Reader) -> NmpcConfig:
     tracking = parse_tracking(Reader({**r.data, "type": "tracking"}, r.source))
     if tracking.adaptation.enabled:
@@ -398,14 +404,15 @@ def parse_nmpc(r: Reader) -> NmpcConfig:
         raise r.fail("inject_failure", "not supported by type nmpc")
     n = r.sub("nmpc", {})
     for k in n.data:
-        if k not in ("integrator_steps", "solver", "eps", "max_iter"):
-            raise n.fail(str(k), "unknown key; valid: integrator_steps, solver, eps, max_iter")
+        if k not in NMPC_KEYS:
+            raise n.fail(str(k), f"unknown key; valid: {', '.join(NMPC_KEYS)}")
     return NmpcConfig(
         tracking=replace(tracking, name=r.string("name", "nmpc"), type="nmpc"),
         integrator_steps=n.integer("integrator_steps", 1, ge=1),
         solver=n.string("solver", "osqp", choices=NMPC_SOLVERS),
         eps=n.number("eps", 1e-3, gt=0.0),
         max_iter=n.integer("max_iter", 200, ge=1),
+        linearize_at=n.string("linearize_at", "guess", choices=("guess", "reference")),
     )
 
 

@@ -157,7 +157,10 @@ class NonlinearMPC(TrackingMPC):
         # one call for both: the gaps (xn against the guess), the guess against the reference
         ge = boxminus(np.vstack([xn, xbar[1:]]), np.vstack([xbar[1:], xref]))
         gaps, err = ge[:N], ge[N:]
-        A, B = self._jacobians(xbar[:N], ubar, gain)
+        if self.nmpc.linearize_at == "guess":
+            A, B = self._jacobians(xbar[:N], ubar, gain)
+        else:
+            A, B = c.Ad[j : j + N], c.Bd[j : j + N]
         sc = self.u_scale
         sol = self.qp.solve(
             A, B, gaps, err, (ubar - ff) / sc, (self.u_lo - ubar) / sc, (self.u_hi - ubar) / sc
