@@ -1,0 +1,378 @@
+"""The NMPC's prediction model: the full quaternion rigid body, vectorized over the horizon's
+shooting nodes, and the manifold operations that join it to the 12-dimensional error state.
+
+Motors (``MotorsModel``): eqs. (1), (2), (7), (8) of the paper as ``simbridge.physics`` has
+them (the controller's own copy, never the plant: ``offboard.model`` rule), inputs W^2 held
+over the period, classic RK4 with ``substeps`` steps per period; external force (world) and
+torque (body) from the observer, thrust scaled by its thrust gain.
+
+Rates (``RatesModel``): the modelled PX4 rate loop (``tracking.ratemodel``: exact per-axis map
+over the period, the gyroscopic acceleration at the period's mean rates), the attitude turned
+by the mean rate (exponential map), the translation with the thrust along the mid-period body
+z axis (second order in the period).
+
+Error coordinates (as the tracking MPC's): ``dp, dv`` world, ``d_theta = 2 vec(qa^-1 (x) qb)``
+body, ``dw`` body; ``boxplus`` is their inverse, ``q (x) (1, d_theta / 2)`` normalized.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from simbridge.model.vehicle import VehicleParams
+
+from ..tracking.ratemodel import RateLoopModel
+
+
+def _product_table() -> np.ndarray:
+    """E (16, 4): the Hamilton product as ``(a_j b_k)_jk @ E`` (w, x, y, z)."""
+    E = np.zeros((4, 4, 4))
+    for j, k, i, sgn in (
+        (0, 0, 0, 1), (1, 1, 0, -1), (2, 2, 0, -1), (3, 3, 0, -1),
+        (0, 1, 1, 1), (1, 0, 1, 1), (2, 3, 1, 1), (3, 2, 1, -1),
+        (0, 2, 2, 1), (1, 3, 2, -1), (2, 0, 2, 1), (3, 1, 2, 1),
+        (0, 3, 3, 1), (1, 2, 3, 1), (2, 1, 3, -1), (3, 0, 3, 1),
+    ):  # fmt: skip
+        E[j, k, i] = sgn
+    return E.reshape(16, 4)
+
+
+_E = _product_table()
+
+
+def qmul_many(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton products of (n, 4) stacks (w, x, y, z): one outer product, one matmul."""
+    return (a[:, :, None] * b[:, None, :]).reshape(len(a), 16) @ _E
+
+
+def dcm_many(q: np.ndarray) -> np.ndarray:
+    """R(q) of an (n, 4) stack: (n, 3, 3), v_ned = R v_frd."""
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    R = np.empty((len(q), 3, 3))
+    R[:, 0, 0] = 1 - 2 * (y * y + z * z)
+    R[:, 0, 1] = 2 * (x * y - w * z)
+    R[:, 0, 2] = 2 * (x * z + w * y)
+    R[:, 1, 0] = 2 * (x * y + w * z)
+    R[:, 1, 1] = 1 - 2 * (x * x + z * z)
+    R[:, 1, 2] = 2 * (y * z - w * x)
+    R[:, 2, 0] = 2 * (x * z - w * y)
+    R[:, 2, 1] = 2 * (y * z + w * x)
+    R[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    return R
+
+
+def _body_z(q: np.ndarray) -> np.ndarray:
+    """Third column of R(q) for an (n, 4) stack."""
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    return np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], axis=1)
+
+
+def exp_many(rv: np.ndarray) -> np.ndarray:
+    """Unit quaternions of rotation vectors (n, 3) (rad)."""
+    a = np.sqrt(np.einsum("ni,ni->n", rv, rv))
+    small = a < 1e-9
+    s = np.where(small, 0.5, np.sin(0.5 * a) / np.where(small, 1.0, a))
+    return np.column_stack([np.cos(0.5 * a), s[:, None] * rv])
+
+
+def boxminus(xa: np.ndarray, xb: np.ndarray) -> np.ndarray:
+    """Error of states ``xa`` (n, 13) against ``xb`` (n, 13) in ``xb``'s tangent: (n, 12)."""
+    qb = xb[:, 6:10] * np.array([1.0, -1.0, -1.0, -1.0])
+    dq = qmul_many(qb, xa[:, 6:10])
+    dq *= np.where(dq[:, :1] < 0.0, -1.0, 1.0)  # q and -q: the shorter way
+    return np.column_stack([xa[:, 0:6] - xb[:, 0:6], 2.0 * dq[:, 1:4], xa[:, 10:13] - xb[:, 10:13]])
+
+
+def boxplus(x: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """States ``x`` (n, 13) moved by errors ``d`` (n, 12) of their own tangent."""
+    out = x.copy()
+    out[:, 0:6] += d[:, 0:6]
+    out[:, 10:13] += d[:, 9:12]
+    dq = np.ones((len(d), 4))
+    dq[:, 1:4] = 0.5 * d[:, 6:9]
+    q = qmul_many(x[:, 6:10], dq)
+    q /= np.sqrt(np.einsum("ij,ij->i", q, q))[:, None]
+    out[:, 6:10] = q
+    return out
+
+
+class MotorsModel:
+    """One period of the rigid body under held W^2 per motor, RK4 in ``substeps`` steps."""
+
+    def __init__(self, p: VehicleParams, period_s: float, substeps: int = 1):
+        self.h = period_s / substeps
+        self.substeps = substeps
+        self.G = np.asarray(p.mixer)
+        self.spins = np.asarray(p.spins, float)
+        self.Jr = p.rotor_inertia_kg_m2
+        self.m = p.mass_kg
+        self.g = p.gravity_m_s2
+        self.I = np.asarray(p.inertia_kg_m2, float)
+        self.kt = np.asarray(p.drag_translational_N_s_m, float)
+        self.kr = np.asarray(p.drag_rotational_N_m_s, float)
+        ix, iy, iz = self.I
+        self._gyro_k = np.array([iy - iz, iz - ix, ix - iy])
+        self._inv_I = 1.0 / self.I
+        self.w2max = p.omega_max_rad_s**2
+        self._M = self._feature_map()
+        self._JA, self._A0, self._RQ = self._jacobian_map()
+        self._Gs = self.G * self.w2max  # normalized inputs
+        self._Bw = self._Gs[1:4] * self._inv_I[:, None]
+        self._diag = np.arange(12)
+
+    def thrust(self, w2: np.ndarray, gain: float) -> np.ndarray:
+        """Collective thrust (n,) of the inputs (n, 4), with the thrust gain."""
+        return gain * (w2 @ self.G[0])
+
+    def _feature_map(self) -> np.ndarray:
+        """M (46, 13): the derivative as ``features @ M + const``, features
+        ``[v, T q q^T, q w^T, w w^T, h_r w, w]`` (3 + 16 + 12 + 9 + 3 + 3): one matmul per
+        evaluation instead of some fifty 20-element operations."""
+        M = np.zeros((46, 13))
+        m, iI = self.m, self._inv_I
+        M[0:3, 0:3] = np.eye(3)  # dp = v
+        M[0:3, 3:6] = np.diag(-self.kt / m)
+        # -T/m R(q) e3, R e3 quadratic in q (unit q: b3_z = w^2 - x^2 - y^2 + z^2)
+        for j, k, i, c in (
+            (1, 3, 0, 1), (3, 1, 0, 1), (0, 2, 0, 1), (2, 0, 0, 1),
+            (2, 3, 1, 1), (3, 2, 1, 1), (0, 1, 1, -1), (1, 0, 1, -1),
+            (0, 0, 2, 1), (1, 1, 2, -1), (2, 2, 2, -1), (3, 3, 2, 1),
+        ):  # fmt: skip
+            M[3 + 4 * j + k, 3 + i] = -c / m
+        # dq = 1/2 q (x) (0, w): rows q_j w_k
+        for j, k, i, c in (
+            (1, 0, 0, -1), (2, 1, 0, -1), (3, 2, 0, -1),
+            (0, 0, 1, 1), (2, 2, 1, 1), (3, 1, 1, -1),
+            (0, 1, 2, 1), (3, 0, 2, 1), (1, 2, 2, -1),
+            (0, 2, 3, 1), (1, 1, 3, 1), (2, 0, 3, -1),
+        ):  # fmt: skip
+            M[19 + 3 * j + k, 6 + i] = 0.5 * c
+        # -w x I w (eq. 8): rows w_j w_k
+        k = self._gyro_k
+        M[31 + 5, 10] = k[0] * iI[0]  # q r
+        M[31 + 2, 11] = k[1] * iI[1]  # p r
+        M[31 + 1, 12] = k[2] * iI[2]  # p q
+        # -w x (0, 0, h_r): (-q h_r, p h_r, 0)
+        M[40 + 1, 10] = -iI[0]
+        M[40 + 0, 11] = iI[1]
+        M[43:46, 10:13] = np.diag(-self.kr * iI)
+        return M
+
+    def _deriv(self, x, T, hr, const):
+        """Time derivative of states (n, 13); ``const`` the input's and external terms."""
+        n = len(x)
+        v, q, w = x[:, 3:6], x[:, 6:10], x[:, 10:13]
+        feats = np.concatenate(
+            [
+                v,
+                (T[:, None, None] * q[:, :, None] * q[:, None, :]).reshape(n, 16),
+                (q[:, :, None] * w[:, None, :]).reshape(n, 12),
+                (w[:, :, None] * w[:, None, :]).reshape(n, 9),
+                hr[:, None] * w,
+                w,
+            ],
+            axis=1,
+        )
+        out = feats @ self._M
+        out += const
+        return out
+
+    def step(
+        self,
+        x: np.ndarray,
+        u: np.ndarray,
+        f_ext: np.ndarray,
+        tau_ext: np.ndarray,
+        gain: float = 1.0,
+    ) -> np.ndarray:
+        """States (n, 13) after one period under W^2 inputs (n, 4)."""
+        u = np.maximum(u, 0.0)
+        T = self.thrust(u, gain)
+        hr = self.Jr * (np.sqrt(u) @ self.spins)
+        const = np.zeros((len(x), 13))
+        const[:, 3:6] = f_ext / self.m
+        const[:, 5] += self.g
+        const[:, 10:13] = (u @ self.G[1:4].T + tau_ext) * self._inv_I
+        h = self.h
+        d = (T, hr, const)
+        f = self._deriv
+        for _ in range(self.substeps):
+            k1 = f(x, *d)
+            k2 = f(x + (0.5 * h) * k1, *d)
+            k3 = f(x + (0.5 * h) * k2, *d)
+            k4 = f(x + h * k3, *d)
+            k2 += k3
+            k2 *= 2.0
+            k2 += k1
+            k2 += k4
+            x = x + (h / 6.0) * k2
+            x[:, 6:10] /= np.sqrt(np.einsum("ij,ij->i", x[:, 6:10], x[:, 6:10]))[:, None]
+        return x
+
+    def _jacobian_map(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``A = [T q q^T, w] @ JA + A0`` (flattened 12 x 12) and ``R(q) = q q^T @ RQ``: the
+        Jacobian's entries are linear in those features (unit q)."""
+        RQ = _dcm_table()
+        m, iI = self.m, self._inv_I
+        ix, iy, iz = self.I
+        JA = np.zeros((19, 144))
+        for r in range(3):
+            JA[:16, (3 + r) * 12 + 6] = RQ[:, r * 3 + 1] / m  # T/m R [e3]x: R e2, -R e1
+            JA[:16, (3 + r) * 12 + 7] = -RQ[:, r * 3 + 0] / m
+        wx, wy, wz = 16, 17, 18
+        for row, col, feat, c in (
+            (6, 7, wz, 1.0), (6, 8, wy, -1.0), (7, 6, wz, -1.0),  # -[w]x
+            (7, 8, wx, 1.0), (8, 6, wy, 1.0), (8, 7, wx, -1.0),
+            (9, 10, wz, (iy - iz) * iI[0]), (9, 11, wy, (iy - iz) * iI[0]),  # d(-w x I w)/dw
+            (10, 9, wz, (iz - ix) * iI[1]), (10, 11, wx, (iz - ix) * iI[1]),
+            (11, 9, wy, (ix - iy) * iI[2]), (11, 10, wx, (ix - iy) * iI[2]),
+        ):  # fmt: skip
+            JA[feat, row * 12 + col] = c
+        A0 = np.zeros((12, 12))
+        i3 = np.arange(3)
+        A0[i3, 3 + i3] = 1.0
+        A0[3 + i3, 3 + i3] = -self.kt / m
+        A0[6 + i3, 9 + i3] = 1.0
+        A0[9 + i3, 9 + i3] = -self.kr * iI
+        return JA, A0.ravel(), RQ
+
+    def continuous_A(self, x: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The continuous error-state A (n, 12, 12) at states x (n, 13) under thrusts T (n,)
+        (N), and the features q q^T (n, 16) it was made from."""
+        n = len(x)
+        q, w = x[:, 6:10], x[:, 10:13]
+        qq = (q[:, :, None] * q[:, None, :]).reshape(n, 16)
+        A = np.concatenate([T[:, None] * qq, w], axis=1) @ self._JA + self._A0
+        return A.reshape(n, 12, 12), qq
+
+    def jacobians(self, x: np.ndarray, u: np.ndarray, gain: float, dt: float):
+        """The error-state Jacobians of one period at the nodes (x (n, 13), W^2 u (n, 4)):
+        ``Ad`` (n, 12, 12), ``Bd`` (n, 12, 4) for inputs normalized by W_max^2, from the
+        continuous ``A``, ``B`` by the second-order series (as ``tracking``'s linearization,
+        whose equations these are, written as feature maps for the horizon's few nodes)."""
+        n = len(x)
+        T = self.thrust(u, gain)
+        A, qq = self.continuous_A(x, T)
+        b3 = qq @ self._RQ[:, 2::3]  # R e3
+        Bc = np.zeros((n, 12, 4))
+        Bc[:, 3:6, :] = (-gain / self.m) * b3[:, :, None] * self._Gs[0]
+        Bc[:, 9:12, :] = self._Bw
+        h2 = 0.5 * dt * dt
+        Ad = A @ A
+        Ad *= h2
+        Ad += A * dt
+        Ad[:, self._diag, self._diag] += 1.0
+        Bd = A @ Bc
+        Bd *= h2
+        Bd += Bc * dt
+        return Ad, Bd
+
+
+def _dcm_table() -> np.ndarray:
+    """RQ (16, 9): R(q) flattened as ``(q_j q_k)_jk @ RQ`` for a unit q (the homogeneous
+    form: R_00 = w^2 + x^2 - y^2 - z^2, ...), by polarization of ``dcm_many``'s entries."""
+
+    def hom(q):
+        w, x, y, z = q
+        n2 = w * w + x * x + y * y + z * z
+        return (dcm_many(np.array([q])) - np.eye(3)).ravel()[None, :] + n2 * np.eye(3).ravel()
+
+    e = np.eye(4)
+    RQ = np.zeros((4, 4, 9))
+    for j in range(4):
+        RQ[j, j] = hom(e[j])[0]
+    for j in range(4):
+        for k in range(j + 1, 4):
+            both = hom(e[j] + e[k])[0] - RQ[j, j] - RQ[k, k]
+            RQ[j, k] = RQ[k, j] = 0.5 * both
+    return RQ.reshape(16, 9)
+
+
+class RatesModel:
+    """One period under held (thrust / T_max, body-rate setpoints): the modelled rate loop."""
+
+    def __init__(self, p: VehicleParams, period_s: float, rate_model: RateLoopModel):
+        self.dt = period_s
+        self.m = p.mass_kg
+        self.g = p.gravity_m_s2
+        self.I = np.asarray(p.inertia_kg_m2, float)
+        self.kt = np.asarray(p.drag_translational_N_s_m, float)
+        self.phi, self.gam, self.gam_g = rate_model.period_map()
+
+    def _gyro(self, w: np.ndarray) -> np.ndarray:
+        return -np.cross(w, w * self.I) / self.I
+
+    def step(
+        self,
+        x: np.ndarray,
+        u: np.ndarray,
+        f_ext: np.ndarray,
+        tau_ext: np.ndarray,
+        gain: float = 1.0,
+        T_max: float = 1.0,
+    ) -> np.ndarray:
+        """States (n, 13) after one period under inputs (n, 4); the external torque enters
+        as an extra angular acceleration, as in the tracking MPC's latency predictor."""
+        dt = self.dt
+        w0 = x[:, 10:13]
+        ext = tau_ext / self.I
+        w1 = self.phi * w0 + self.gam * u[:, 1:4] + self.gam_g * (self._gyro(w0) + ext)
+        w1 = self.phi * w0 + self.gam * u[:, 1:4] + self.gam_g * (self._gyro(0.5 * (w0 + w1)) + ext)
+        wm = 0.5 * (w0 + w1)
+        q0 = x[:, 6:10]
+        q_mid = qmul_many(q0, exp_many(0.5 * dt * wm))
+        q1 = qmul_many(q0, exp_many(dt * wm))
+        T = gain * T_max * u[:, 0]
+        v0 = x[:, 3:6]
+        acc = (-T[:, None] * _body_z(q_mid) + f_ext) / self.m
+        acc[:, 2] += self.g
+        # linear drag at the mid-period velocity (implicit midpoint, solved exactly)
+        acc = (acc - self.kt * v0 / self.m) / (1.0 + 0.5 * dt * self.kt / self.m)
+        out = np.empty_like(x)
+        out[:, 0:3] = x[:, 0:3] + dt * v0 + (0.5 * dt * dt) * acc
+        out[:, 3:6] = v0 + dt * acc
+        out[:, 6:10] = q1 / np.linalg.norm(q1, axis=1)[:, None]
+        out[:, 10:13] = w1
+        return out
+
+
+def rates_jacobians(
+    A: np.ndarray, b3: np.ndarray, rate_model: RateLoopModel, T_max_over_m: float, scale: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """``TrackingMPC._linearize_rates`` (the period composed of the rate loop's samples, the
+    15-state ``(dx, dw_prev)``) from the continuous ``A`` (n, 12, 12) and the body z axes
+    ``b3`` (n, 3), with the samples' product and sum taken by doubling (log2 of the samples'
+    count of batched matmuls instead of two per sample)."""
+    n = len(A)
+    h = rate_model.h_s
+    auth, Kw, Kprev, Ku = rate_model.closed_loop_substep()
+    AA = A @ A
+    Phi = A * h + AA * (0.5 * h * h)
+    Phi[:, np.arange(12), np.arange(12)] += 1.0
+    Gam = A * (0.5 * h * h)
+    Gam[:, np.arange(12), np.arange(12)] += h
+    Gt = Gam[:, :, 9:12] * auth
+    M = np.zeros((n, 15, 15))
+    M[:, :12, :12] = Phi
+    M[:, :12, 9:12] -= Gt * Kw
+    M[:, :12, 12:] = Gt * Kprev
+    M[:, 12 + np.arange(3), 9 + np.arange(3)] = 1.0
+    Nu = np.zeros((n, 15, 4))
+    Nu[:, :12, 0] = (Gam[:, :, 3:6] @ (-b3 * T_max_over_m)[:, :, None])[:, :, 0]
+    Nu[:, :12, 1:4] = Gt * (Ku * scale)
+    # P = M^k, S = sum_{i<k} M^i, built by binary doubling over k = ticks
+    eye = np.broadcast_to(np.eye(15), (n, 15, 15))
+    P, S = eye.copy(), np.zeros((n, 15, 15))
+    Pw, Sw = M, eye.copy()  # M^(2^b), sum_{i<2^b} M^i
+    k = rate_model.ticks
+    while k:
+        if k & 1:
+            S = S + P @ Sw  # the low terms first: sum_{i<a+b} = S_a + M^a S_b
+            P = P @ Pw
+        k >>= 1
+        if k:
+            Sw = Sw + Pw @ Sw
+            Pw = Pw @ Pw
+    X = P[:, :12, :12].copy()
+    X[:, :, 9:12] += P[:, :12, 12:15]  # dw_prev starts equal to dw
+    return X, (S @ Nu)[:, :12, :]
