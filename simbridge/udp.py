@@ -56,6 +56,8 @@ LATE_TOLERANCE_S = 0.005
 LOCKSTEP_IDLE_S = 0.5
 TICK_S = 0.001
 MAX_BATCH_STEPS = 20  # re-read the clock and serve the sockets at least this often
+# a lockstep datagram's size: below the 1472 bytes of UDP payload in one Ethernet frame
+MAX_DATAGRAM_BYTES = 1400
 
 
 @dataclass
@@ -70,6 +72,32 @@ class Stats:
     @property
     def late_fraction(self) -> float:
         return self.late_steps / self.steps if self.steps else 0.0
+
+
+def pack_datagrams(frames: list[bytes], limit: int = MAX_DATAGRAM_BYTES) -> list[bytes]:
+    """Consecutive MAVLink frames joined into as few datagrams of at most ``limit`` bytes as
+    their order allows (a frame is never split).
+
+    In lockstep a setpoint's answer (the streams that came due in the quantum, then ODOMETRY)
+    goes out as one datagram instead of one per message: one wake-up of the client per tick
+    instead of 1.7 (docs/benchmarks.md "Link cost"). UDP keeps the datagram whole and every
+    MAVLink parser reads a datagram as a byte stream of frames (pymavlink ``parse_buffer``,
+    MAVSDK, mavlink-router and ArduPilot send several frames per datagram). PX4 itself
+    sends one frame per datagram (``mavlink_main.cpp``: ``send_start`` / ``send_bytes`` /
+    ``send_finish`` with a ``MAVLINK_MAX_PACKET_LEN`` buffer); real time and impaired links
+    keep doing that here, so loss and duplication still act per message."""
+    out: list[bytes] = []
+    cur: list[bytes] = []
+    size = 0
+    for f in frames:
+        if cur and size + len(f) > limit:
+            out.append(b"".join(cur))
+            cur, size = [], 0
+        cur.append(f)
+        size += len(f)
+    if cur:
+        out.append(b"".join(cur))
+    return out
 
 
 class _Endpoint(asyncio.DatagramProtocol):
@@ -265,6 +293,7 @@ class UdpBridge:
 
     def _send(self, out: list) -> None:
         impaired = False
+        batch: tuple[list, list] = ([], [])  # lockstep, per link: the frames of one datagram
         for link, msg in out:
             kind = msg.get_type()
             if kind == "HEARTBEAT" and link == GCS:
@@ -273,11 +302,16 @@ class UdpBridge:
                 continue
             data = self.endpoint.encode(link, msg)
             model = self.models[link][TX]
-            if model is None:
-                self._sendto(link, data)
-            else:
+            if model is not None:
                 self._txq.push([(td, (link, d)) for td, d in model.submit(self._now_s(), data)])
                 impaired = True
+            elif self.lockstep:
+                batch[link].append(data)
+            else:
+                self._sendto(link, data)
+        for link in (GCS, API):
+            for datagram in pack_datagrams(batch[link]):
+                self._sendto(link, datagram)
         if impaired:
             self._flush(self._now_s())
 

@@ -80,12 +80,10 @@ class LinkCodec:
             # (a flood of random bytes is mostly this)
             out.errors.append("garbage")
             return out
-        rx = self._rx
-        try:
-            msgs = rx.parse_buffer(data) or []
-        except Exception:  # noqa: BLE001 - hostile input must never escape the codec
-            msgs = []
-            out.errors.append("malformed")
+        msgs = self._decode_frames(data)
+        truncated = False
+        if msgs is None:  # anything irregular: pymavlink's parser classifies it
+            msgs, truncated = self._parse_stream(data, out)
         for m in msgs:
             if m.get_type() == "BAD_DATA":
                 out.errors.append(classify_bad(str(getattr(m, "reason", ""))))
@@ -104,14 +102,59 @@ class LinkCodec:
                     out.messages.append(m)
                 else:
                     out.errors.append(why)
-        if rx.buf_len() > 0:
+        if truncated:
             out.errors.append("truncated")
-        # drop any partial frame: the next datagram starts afresh
+        return out
+
+    def _decode_frames(self, data: bytes) -> list | None:
+        """The fast path for a datagram of whole, good MAVLink 2 frames (all of a lockstep
+        flight): each frame's length is in its header, so each goes straight to pymavlink's
+        ``MAVLink.decode`` (checksum and payload: pymavlink stays the codec) without its
+        byte-stream parser, which costs about as much again (docs/benchmarks.md "Link
+        cost"). None for anything else (garbage, MAVLink 1, a truncated or a bad frame, an
+        unknown id): then ``_parse_stream`` decodes the whole datagram as before, so every
+        error is classified exactly as pymavlink's parser classifies it (tests/test_codec_fast.py
+        checks that the two paths agree)."""
+        frames = []
+        i, n = 0, len(data)
+        while i < n:
+            if n - i < 12 or data[i] != MAGIC_V2 or data[i + 2] & ~mavlink.MAVLINK_IFLAG_SIGNED:
+                return None
+            end = i + 12 + data[i + 1]
+            if data[i + 2]:  # signed
+                end += mavlink.MAVLINK_SIGNATURE_BLOCK_LEN
+            if end > n:
+                return None
+            frames.append(bytearray(data[i:end]))
+            i = end
+        decode = self._rx.decode
+        msgs = []
+        for f in frames:
+            try:
+                m = decode(f)
+            except Exception:  # noqa: BLE001 - bad CRC and the like: the parser says which
+                return None
+            if isinstance(m, mavlink.MAVLink_unknown):
+                return None
+            msgs.append(m)
+        return msgs
+
+    def _parse_stream(self, data: bytes, out: Decoded) -> tuple[list, bool]:
+        """pymavlink's byte-stream parser over one datagram: its messages and whether it ended
+        inside a frame; then the parser is reset (the next datagram starts afresh)."""
+        rx = self._rx
+        try:
+            msgs = rx.parse_buffer(data) or []
+        except Exception:  # noqa: BLE001 - hostile input must never escape the codec
+            msgs = []
+            out.errors.append("malformed")
+        truncated = rx.buf_len() > 0
+        # drop any partial frame
         rx.buf = bytearray()
         rx.buf_index = 0
         rx.expected_length = mavlink.HEADER_LEN_V1 + 2
         rx.have_prefix_error = False
-        return out
+        return msgs, truncated
 
 
 def payload_of(msg) -> bytes:
