@@ -1,0 +1,173 @@
+#!/usr/bin/env python3
+"""The cost of a lockstep tick on each side of the link (issue 14 items 1 and 2): a
+``simbridge --lockstep`` started by hand and ``offboard-mpc --connect`` flying a mission
+against it, as two processes, so that each side's CPU is its own. Prints per tick (one 10 ms
+quantum): wall time, the vehicle's CPU and the client's CPU (medians). Asserts nothing.
+
+CPU time is what to compare on a shared machine: in lockstep the two processes take turns,
+so wall time is their CPU plus every wait for a core; CPU time grows under load too (caches),
+but far less. With ``--profile DIR`` both processes run under cProfile (``DIR/<run>-vehicle.prof``,
+``-client.prof``; open them with ``python -m pstats``) and the table splits each side's
+profiled time into layers (physics, autopilot, codec, sockets and event loop, controller,
+flight logic); cProfile slows small functions the most, so read those as shares, not times.
+
+    python -m tools.bench_link [--repeats 3] [--runs paper/motors,tracking/rates]
+                               [--mission helix] [--profile DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pstats
+import re
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from rich.console import Console
+from rich.table import Table
+
+from simbridge.spawn import free_udp_port, spawn
+
+ROOT = Path(__file__).resolve().parent.parent
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+QUANTUM_S = 0.01  # simbridge's default lockstep quantum
+STOPPED = re.compile(r"stopped at t=([0-9.]+) s")
+# profile layers: the first whose pattern is in a function's file (or name) wins
+LAYERS = (
+    ("wait", ("select.epoll", "select.select", "method 'poll'")),  # the other side's turn
+    ("physics", ("simbridge/physics", "simbridge/model/", "simbridge/disturbances")),
+    ("autopilot", ("simbridge/autopilot/", "simbridge/core.py", "simbridge/sensors")),
+    ("codec", ("pymavlink", "simbridge/protocol/", "fastcrc")),
+    ("sockets, event loop", ("asyncio", "selectors", "socket", "simbridge/udp", "endpoint.py")),
+    ("controller", ("offboard/controllers/", "osqp", "scipy")),
+    ("link (client)", ("offboard/link.py", "offboard/mavclient.py", "flight/exchange.py")),
+    ("flight logic", ("offboard/",)),
+)
+
+
+def cpu_s_of(pid: int) -> float:
+    """user + system CPU of a running process so far (Linux ``/proc``)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / CLK_TCK
+
+
+def python_m(module: str, prof: Path | None) -> list[str]:
+    if prof is None:
+        return [sys.executable, "-m", module]
+    return [sys.executable, "-m", "cProfile", "-o", str(prof), "-m", module]
+
+
+def fly(mission: str, ctrl: str, control: str, prof_dir: Path | None, tag: str) -> dict:
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    vprof = None if prof_dir is None else prof_dir / f"{tag}-vehicle.prof"
+    cprof = None if prof_dir is None else prof_dir / f"{tag}-client.prof"
+    port = free_udp_port()
+    cmd = python_m("simbridge", vprof)
+    sim = spawn(lockstep=True, api_port=port, command=cmd, env=env, cwd=ROOT)
+    with tempfile.TemporaryDirectory() as d:
+        out = Path(d) / "r.json"
+        argv = [*python_m("offboard", cprof), "--connect", sim.connect_url, "--quiet"]
+        argv += ["--mission", mission, "--controller", ctrl, "--control", control]
+        t0 = time.perf_counter()
+        client = subprocess.Popen(
+            [*argv, "--report-json", str(out)],
+            cwd=ROOT,
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+        )
+        _, status, usage = os.wait4(client.pid, 0)
+        client.returncode = os.waitstatus_to_exitcode(status)
+        wall_s = time.perf_counter() - t0
+        vehicle_cpu_s = cpu_s_of(sim.proc.pid)
+        rc, rest = sim.stop()
+        if not out.exists():
+            raise SystemExit(f"flight failed: {client.stderr.read().decode().strip()}")
+        report = json.loads(out.read_text())
+    m = STOPPED.search(rest)
+    if rc != 0 or m is None:
+        raise SystemExit(f"simbridge exited {rc}: {rest.strip()}")
+    ticks = round(float(m.group(1)) / QUANTUM_S)
+    return {
+        "ticks": ticks,
+        "wall_ms": wall_s / ticks * 1e3,
+        "vehicle_us": vehicle_cpu_s / ticks * 1e6,
+        "client_us": (usage.ru_utime + usage.ru_stime) / ticks * 1e6,
+        "rtf": report["realtime_factor"],
+        "rmse_mm": report["rmse_m"]["norm"] * 1e3,
+    }
+
+
+def layers(prof: Path, ticks: int) -> dict[str, float]:
+    """Profiled time per layer, µs per tick (each function's own time, ``tottime``)."""
+    out = dict.fromkeys([name for name, _ in LAYERS] + ["other"], 0.0)
+    for (file, _line, func), (_cc, _nc, tt, _ct, _callers) in pstats.Stats(str(prof)).stats.items():
+        where = f"{file} {func}"
+        name = next((n for n, pats in LAYERS if any(p in where for p in pats)), "other")
+        out[name] += tt / ticks * 1e6
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--runs", default="paper/motors,tracking/motors,tracking/rates")
+    ap.add_argument("--mission", default="helix")
+    ap.add_argument("--profile", type=Path, default=None, metavar="DIR")
+    args = ap.parse_args()
+    runs = [tuple(r.split("/")) for r in args.runs.split(",")]
+    if any(len(r) != 2 for r in runs):
+        print(f"bench_link: --runs {args.runs!r}: expected CONTROLLER/CONTROL,...", file=sys.stderr)
+        return 2
+    if args.profile is not None:
+        args.profile.mkdir(parents=True, exist_ok=True)
+    con = Console(width=150)
+    t = Table(title=f"lockstep {args.mission}, per 10 ms tick (medians of {args.repeats})")
+    for c in ("run", "ticks", "wall ms", "vehicle CPU µs", "client CPU µs", "RTF", "RMSE mm"):
+        t.add_column(c, justify="left" if c == "run" else "right")
+    profiles = []
+    for ctrl, control in runs:
+        rs = []
+        for k in range(args.repeats):
+            con.print(f"  {ctrl}/{control} {k + 1}/{args.repeats}", style="dim")
+            tag = f"{ctrl}-{control}-{k}"
+            rs.append(fly(args.mission, ctrl, control, args.profile, tag))
+            if args.profile is not None:
+                profiles.append((f"{ctrl}/{control} {k + 1}", tag, rs[-1]["ticks"]))
+
+        def med(key, rs=rs):  # rs bound now: this run's repeats
+            return statistics.median(r[key] for r in rs)
+
+        t.add_row(
+            f"{ctrl}/{control}",
+            str(rs[0]["ticks"]),
+            f"{med('wall_ms'):.3f}",
+            f"{med('vehicle_us'):.0f}",
+            f"{med('client_us'):.0f}",
+            f"{med('rtf'):.1f}",
+            f"{med('rmse_mm'):.2f}",
+        )
+    con.print(t)
+    if profiles:
+        names = [name for name, _ in LAYERS] + ["other"]
+        p = Table(title="profiled time per tick by layer, µs (cProfile: shares, not times)")
+        p.add_column("run")
+        p.add_column("side")
+        for n in names:
+            p.add_column(n, justify="right")
+        for label, tag, ticks in profiles:
+            for side in ("vehicle", "client"):
+                lay = layers(args.profile / f"{tag}-{side}.prof", ticks)
+                p.add_row(label, side, *(f"{lay[n]:.0f}" for n in names))
+        con.print(p)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
