@@ -58,6 +58,8 @@ TICK_S = 0.001
 MAX_BATCH_STEPS = 20  # re-read the clock and serve the sockets at least this often
 # a lockstep datagram's size: below the 1472 bytes of UDP payload in one Ethernet frame
 MAX_DATAGRAM_BYTES = 1400
+MAX_DRAIN = 64  # datagrams read from a socket per readiness, after asyncio's one
+RX_MAX_BYTES = 65535
 
 
 @dataclass
@@ -107,6 +109,7 @@ class _Endpoint(asyncio.DatagramProtocol):
         self.remote = default_remote
         self.partner_learned = False
         self.transport: asyncio.DatagramTransport | None = None
+        self.sock: socket.socket | None = None  # the transport's socket (ours: we made it)
         self.closed = asyncio.get_running_loop().create_future()
 
     def connection_made(self, transport) -> None:
@@ -114,6 +117,25 @@ class _Endpoint(asyncio.DatagramProtocol):
 
     def datagram_received(self, data: bytes, addr) -> None:
         self.bridge.on_wire(self.link, data, addr)
+        # asyncio reads one datagram per readiness of the socket, and the real-time loop
+        # serves the sockets once per batch of steps: on a loaded machine, when the vehicle
+        # runs behind, the client's setpoints queued up and were taken one per batch, each
+        # later in vehicle time (a hung client's last setpoint arrived ~0.1 s after it
+        # stopped). So read what is queued now, as PX4's receiver does (mavlink_receiver.cpp
+        # reads its socket until empty on each poll), at most MAX_DRAIN (a flood still
+        # interleaves with the physics).
+        sock = self.sock
+        for _ in range(MAX_DRAIN):
+            if sock is None or self.transport is None or self.transport.is_closing():
+                return
+            try:
+                data, addr = sock.recvfrom(RX_MAX_BYTES)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as exc:
+                self.error_received(exc)
+                return
+            self.bridge.on_wire(self.link, data, addr)
 
     def learn(self, addr) -> None:
         if not self.partner_learned:
@@ -205,9 +227,14 @@ class UdpBridge:
             def ep_factory(link=link):
                 return _Endpoint(self, link, (self.remote_host, self.remote_ports[link]))
 
-            _, ep = await loop.create_datagram_endpoint(
-                ep_factory, local_addr=(self.bind_host, self.local_ports[link]), family=family
-            )
+            sock = socket.socket(family, socket.SOCK_DGRAM)
+            try:
+                sock.bind((self.bind_host, self.local_ports[link]))
+            except OSError:
+                sock.close()
+                raise
+            _, ep = await loop.create_datagram_endpoint(ep_factory, sock=sock)
+            ep.sock = sock
             self.endpoints.append(ep)
             self.local_ports[link] = ep.transport.get_extra_info("sockname")[1]
 

@@ -164,6 +164,10 @@ def test_hung_controller_hold_then_failsafe_action_then_client_stops(action, par
         c = _client(veh.api_port, "--mission", "helix", "--controller", "paper")
         veh.wait(lambda m: _mode(m) == OFFBOARD and m.base_mode & 128, 60, "armed OFFBOARD")
         veh.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.z < -0.8, 30, "the climb")
+        # the last setpoint's vehicle time lies between a state read just before the stop and
+        # one read after it (the vehicle's own clock on both sides: a loaded machine delays
+        # this process's reads, not the vehicle's stamps)
+        t_before = veh.next_t()
         c.send_signal(signal.SIGSTOP)  # the process lives, its loop does not: no more setpoints
         t_stop = veh.next_t()
         modes = []
@@ -177,9 +181,11 @@ def test_hung_controller_hold_then_failsafe_action_then_client_stops(action, par
 
         veh.wait(failsafe_text, 5, "the failsafe STATUSTEXT")
         t_fs = veh.t
-        # COM_OF_LOSS_T = 1 s after the last setpoint (sent <= 10 ms before the stop; the first
-        # ATTITUDE after the stop is at most 20 ms + the GCS path late)
-        assert 0.9 <= t_fs - t_stop <= 1.03, (t_stop, t_fs)
+        # COM_OF_LOSS_T = 1 s after the last setpoint, which came after t_before (minus one
+        # 20 ms ATTITUDE period) and at most one setpoint period (10 ms) before t_stop (the
+        # vehicle reads all that is queued: simbridge/udp.py MAX_DRAIN); the first ATTITUDE
+        # after the stop is at most 20 ms + the GCS path late
+        assert t_fs - t_before >= 0.9 and t_fs - t_stop <= 1.03, (t_before, t_stop, t_fs)
         assert set(modes) <= {OFFBOARD}, modes
         # the action at once (defaults: COM_OBL_RC_ACT 0 Position -> no RC -> NAV_RCL_ACT 2,
         # Return); its HEARTBEAT is the next of the 1 Hz stream
