@@ -212,7 +212,10 @@ def test_client_flies_through_an_impaired_link(hover_mission, link, delay_ms):
     gcs, gport = udp_client()
     api, aport = udp_client()
     api.close()  # the client listens on that port
-    sb = Simbridge("--speed-factor", "2", *link, "--seed", "3", gcs_port=gport, api_port=aport)
+    # real time x1 (was x2): the impairments act in vehicle time, and so does everything
+    # asserted below; the wall clock only has to give the client its share of a core, which a
+    # busy machine (make test-loaded) did not at x2 (starved, the guard landed it)
+    sb = Simbridge("--speed-factor", "1", *link, "--seed", "3", gcs_port=gport, api_port=aport)
     try:
         assert f"vehicle-receive loss {link[1]} latency {link[3]} ms" in sb.ready_line
         p = subprocess.run(

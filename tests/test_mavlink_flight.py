@@ -291,7 +291,9 @@ def test_failsafe_when_the_controller_dies_then_a_new_one_takes_over(short_missi
     """PX4 >= 1.14: offboard loss is a mode fallback applied at once (failsafe.cpp
     ``checkModeFallback``): COM_OBL_RC_ACT 0 needs RC, so NAV_RCL_ACT 2, Return, with no Hold
     first; it shows in the next 1 Hz HEARTBEAT (streams/HEARTBEAT.hpp)."""
-    veh = Vehicle("--speed-factor", "4")
+    # x2 (was x4): both clients must get their share of a core in wall time; at x4 a busy
+    # machine starved the new one while Return climbed on (it failed to settle in 30 s)
+    veh = Vehicle("--speed-factor", "2")
     try:
         url = f"udpin:127.0.0.1:{veh.api_port}"
         c1 = _helix_client(url)
