@@ -5,7 +5,6 @@ And the lockstep datagram batch: frames joined in order, never split, under the 
 
 from __future__ import annotations
 
-
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v10 import common as M1
@@ -19,8 +18,24 @@ KEY = bytes(range(32))
 MESSAGES = [
     M.MAVLink_heartbeat_message(2, 12, 157, 0x0406_0000, 4, 3),
     M.MAVLink_odometry_message(
-        1, 1, 0, 0.1, 0.2, -1.0, [1, 0, 0, 0], 0.1, 0.2, 0.3, 0.01, 0.02, 0.03,
-        [float("nan")] * 21, [float("nan")] * 21, 0, 0, 0,
+        1,
+        1,
+        0,
+        0.1,
+        0.2,
+        -1.0,
+        [1, 0, 0, 0],
+        0.1,
+        0.2,
+        0.3,
+        0.01,
+        0.02,
+        0.03,
+        [float("nan")] * 21,
+        [float("nan")] * 21,
+        0,
+        0,
+        0,
     ),  # fmt: skip
     M.MAVLink_timesync_message(123456789, 42),
     M.MAVLink_statustext_message(4, b"Arming denied: takeoff first"),
@@ -52,7 +67,8 @@ def slow(codec: LinkCodec, data: bytes) -> Decoded:
 
 def summary(dec: Decoded) -> tuple:
     # repr: NaN fields compare equal
-    return [(m.get_type(), bytes(m.get_msgbuf()), repr(m.to_dict())) for m in dec.messages], dec.errors
+    msgs = [(m.get_type(), bytes(m.get_msgbuf()), repr(m.to_dict())) for m in dec.messages]
+    return msgs, dec.errors
 
 
 @st.composite

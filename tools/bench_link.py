@@ -13,6 +13,13 @@ flight logic); cProfile slows small functions the most, so read those as shares,
 
     python -m tools.bench_link [--repeats 3] [--runs paper/motors,tracking/rates]
                                [--mission helix] [--profile DIR]
+    python -m tools.bench_link --micro [--ticks 2000]
+
+``--micro``: the link alone, in one process, on a loopback socket pair: the vehicle's answers
+to 2000 lockstep ticks (a real ``VehicleCore``'s, recorded once) encoded, sent, received and
+decoded, the way before issue 14 (a datagram per message, pymavlink's byte parser) against
+now (a datagram per tick, each frame straight to ``MAVLink.decode``); CPU per tick, the best
+of 7 interleaved blocks (the best is what a shared machine disturbs least).
 """
 
 from __future__ import annotations
@@ -114,13 +121,90 @@ def layers(prof: Path, ticks: int) -> dict[str, float]:
     return out
 
 
+def recorded_ticks(n: int) -> list[list]:
+    """The API link's messages of ``n`` lockstep quanta of a vehicle on the ground, its streams
+    set as offboard-mpc sets them in lockstep (``FlightExchange``'s stream setup: ODOMETRY,
+    the estimator's health, the unused high-rate streams off)."""
+    from pymavlink.dialects.v20 import common as M
+
+    from offboard.flight.exchange import HEALTH_INTERVALS_US, TWO_STREAMS, UNUSED_STREAMS
+    from simbridge.core import API, CoreConfig, VehicleCore
+    from simbridge.model.vehicle import load_vehicle
+
+    core = VehicleCore(CoreConfig(vehicle=load_vehicle("paper_quad")))
+    core.advance(0)
+    want = {M.MAVLINK_MSG_ID_ODOMETRY: -1} | dict.fromkeys((*TWO_STREAMS, *UNUSED_STREAMS), -1)
+    for mid, interval in (want | HEALTH_INTERVALS_US).items():
+        core.streams.cmd_set_message_interval(API, [mid, interval, 0, 0, 0, 0, 0], [])
+    return [[m for link, m in core.lockstep_quantum() if link == API] for _ in range(n)]
+
+
+def micro(ticks: list[list], batched: bool) -> float:
+    """CPU seconds per tick of encode + send + receive + decode over loopback UDP."""
+    import socket
+
+    from simbridge.protocol.codec import LinkCodec
+    from simbridge.udp import pack_datagrams
+
+    tx, rx = (
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM),
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM),
+    )
+    rx.bind(("127.0.0.1", 0))
+    rx.setblocking(False)
+    dest = rx.getsockname()
+    enc, dec = LinkCodec(1, 1), LinkCodec(255, 190)
+    if not batched:  # as before: every datagram through pymavlink's parser
+        dec._decode_frames = lambda data: None
+    got = 0
+    t0 = time.process_time()
+    for msgs in ticks:
+        frames = [enc.encode(m) for m in msgs]
+        for d in pack_datagrams(frames) if batched else frames:
+            tx.sendto(d, dest)
+        while True:
+            try:
+                data = rx.recv(65535)
+            except BlockingIOError:
+                break
+            got += len(dec.decode(data).messages)
+    dt = time.process_time() - t0
+    tx.close()
+    rx.close()
+    if got != sum(len(m) for m in ticks):
+        raise RuntimeError(f"micro: {got} messages decoded of {sum(len(m) for m in ticks)}")
+    return dt / len(ticks)
+
+
+def main_micro(n: int) -> int:
+    ticks = recorded_ticks(n)
+    per = sum(len(m) for m in ticks) / n
+    best = {False: float("inf"), True: float("inf")}
+    for _ in range(7):
+        for batched in (False, True):
+            best[batched] = min(best[batched], micro(ticks, batched))
+    t = Table(title=f"the link alone: {per:.2f} messages per tick, CPU per tick (best of 7)")
+    for c in ("path", "datagrams per tick", "µs per tick"):
+        t.add_column(c, justify="left" if c == "path" else "right")
+    before = f"{best[False] * 1e6:.1f}"
+    t.add_row("before: a datagram per message, byte parser", f"{per:.2f}", before)
+    t.add_row("now: a datagram per tick, frame decode", "1.00", f"{best[True] * 1e6:.1f}")
+    t.add_row("ratio now / before", "", f"{best[True] / best[False]:.2f}")
+    Console(width=150).print(t)
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--runs", default="paper/motors,tracking/motors,tracking/rates")
     ap.add_argument("--mission", default="helix")
     ap.add_argument("--profile", type=Path, default=None, metavar="DIR")
+    ap.add_argument("--micro", action="store_true", help="the link alone, in one process")
+    ap.add_argument("--ticks", type=int, default=2000, help="--micro: ticks per block")
     args = ap.parse_args()
+    if args.micro:
+        return main_micro(args.ticks)
     runs = [tuple(r.split("/")) for r in args.runs.split(",")]
     if any(len(r) != 2 for r in runs):
         print(f"bench_link: --runs {args.runs!r}: expected CONTROLLER/CONTROL,...", file=sys.stderr)
