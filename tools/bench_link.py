@@ -6,10 +6,11 @@ quantum): wall time, the vehicle's CPU and the client's CPU (medians). Asserts n
 
 CPU time is what to compare on a shared machine: in lockstep the two processes take turns,
 so wall time is their CPU plus every wait for a core; CPU time grows under load too (caches),
-but far less. With ``--profile DIR`` both processes run under cProfile (``DIR/<run>-vehicle.prof``,
-``-client.prof``; open them with ``python -m pstats``) and the table splits each side's
-profiled time into layers (physics, autopilot, codec, sockets and event loop, controller,
-flight logic); cProfile slows small functions the most, so read those as shares, not times.
+but far less. With ``--profile DIR`` both processes run under cProfile timed by their CPU
+clock (``tools.cpuprof``; ``DIR/<run>-vehicle.prof``, ``-client.prof``, open them with
+``python -m pstats``) and the table splits each side's profiled CPU into layers (physics,
+autopilot, codec, sockets and event loop, controller, flight logic); cProfile slows small
+functions the most, so read those as shares, not times.
 
     python -m tools.bench_link [--repeats 3] [--runs paper/motors,tracking/rates]
                                [--mission helix] [--profile DIR]
@@ -67,7 +68,7 @@ def cpu_s_of(pid: int) -> float:
 def python_m(module: str, prof: Path | None) -> list[str]:
     if prof is None:
         return [sys.executable, "-m", module]
-    return [sys.executable, "-m", "cProfile", "-o", str(prof), "-m", module]
+    return [sys.executable, "-m", "tools.cpuprof", str(prof), "-m", module]  # a CPU clock
 
 
 def fly(mission: str, ctrl: str, control: str, prof_dir: Path | None, tag: str) -> dict:
@@ -240,7 +241,7 @@ def main() -> int:
     con.print(t)
     if profiles:
         names = [name for name, _ in LAYERS] + ["other"]
-        p = Table(title="profiled time per tick by layer, µs (cProfile: shares, not times)")
+        p = Table(title="profiled CPU per tick by layer, µs (cProfile: shares, not times)")
         p.add_column("run")
         p.add_column("side")
         for n in names:
