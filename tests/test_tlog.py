@@ -144,9 +144,13 @@ def test_rates_tlog_rebuilds_the_csv_of_the_same_flight(rates_flight, vehicle):
     tl = read_tlog(rates_flight["tlog"], vehicle, load_mission(str(rates_flight["mission"])))
     c = tl.columns
     assert tl.control == "rates"
-    # a row per 100 Hz step: the 3 s mission and the take-off before it (in real time the
-    # take-off's length depends on when it settles, 0.5-1.5 s, and a late row may be missed)
-    assert len(c["t_s"]) == len(csv["t_s"]) > 330 and (csv["phase"] == "mission").sum() > 280
+    # a row per 100 Hz step the client ran: the 3 s mission and the take-off before it. In
+    # real time the take-off's length depends on when it settles (0.5-1.5 s) and a starved
+    # client runs fewer steps (make test-loaded: 109 rows instead of ~350), so the flight's
+    # extent is asserted in vehicle time; what the tlog must do is rebuild each row there is
+    assert len(c["t_s"]) == len(csv["t_s"]) > 30
+    t_mission = csv["t_s"][csv["phase"] == "mission"]
+    assert t_mission[-1] - t_mission[0] > 2.9 and t_mission[0] - csv["t_s"][0] > 0.3
     assert tl.notes == []
     np.testing.assert_array_equal(c["phase"], csv["phase"])
     np.testing.assert_allclose(c["t_s"], csv["t_s"], rtol=0, atol=1e-9)
