@@ -56,6 +56,10 @@ LATE_TOLERANCE_S = 0.005
 LOCKSTEP_IDLE_S = 0.5
 TICK_S = 0.001
 MAX_BATCH_STEPS = 20  # re-read the clock and serve the sockets at least this often
+# a lockstep datagram's size: below the 1472 bytes of UDP payload in one Ethernet frame
+MAX_DATAGRAM_BYTES = 1400
+MAX_DRAIN = 64  # datagrams read from a socket per readiness, after asyncio's one
+RX_MAX_BYTES = 65535
 
 
 @dataclass
@@ -72,6 +76,32 @@ class Stats:
         return self.late_steps / self.steps if self.steps else 0.0
 
 
+def pack_datagrams(frames: list[bytes], limit: int = MAX_DATAGRAM_BYTES) -> list[bytes]:
+    """Consecutive MAVLink frames joined into as few datagrams of at most ``limit`` bytes as
+    their order allows (a frame is never split).
+
+    In lockstep a setpoint's answer (the streams that came due in the quantum, then ODOMETRY)
+    goes out as one datagram instead of one per message: one wake-up of the client per tick
+    instead of 1.7 (docs/benchmarks.md "Link cost"). UDP keeps the datagram whole and every
+    MAVLink parser reads a datagram as a byte stream of frames (pymavlink ``parse_buffer``,
+    MAVSDK, mavlink-router and ArduPilot send several frames per datagram). PX4 itself
+    sends one frame per datagram (``mavlink_main.cpp``: ``send_start`` / ``send_bytes`` /
+    ``send_finish`` with a ``MAVLINK_MAX_PACKET_LEN`` buffer); real time and impaired links
+    keep doing that here, so loss and duplication still act per message."""
+    out: list[bytes] = []
+    cur: list[bytes] = []
+    size = 0
+    for f in frames:
+        if cur and size + len(f) > limit:
+            out.append(b"".join(cur))
+            cur, size = [], 0
+        cur.append(f)
+        size += len(f)
+    if cur:
+        out.append(b"".join(cur))
+    return out
+
+
 class _Endpoint(asyncio.DatagramProtocol):
     def __init__(self, bridge: UdpBridge, link: int, default_remote: tuple):
         self.bridge = bridge
@@ -79,6 +109,7 @@ class _Endpoint(asyncio.DatagramProtocol):
         self.remote = default_remote
         self.partner_learned = False
         self.transport: asyncio.DatagramTransport | None = None
+        self.sock: socket.socket | None = None  # the transport's socket (ours: we made it)
         self.closed = asyncio.get_running_loop().create_future()
 
     def connection_made(self, transport) -> None:
@@ -86,6 +117,25 @@ class _Endpoint(asyncio.DatagramProtocol):
 
     def datagram_received(self, data: bytes, addr) -> None:
         self.bridge.on_wire(self.link, data, addr)
+        # asyncio reads one datagram per readiness of the socket, and the real-time loop
+        # serves the sockets once per batch of steps: on a loaded machine, when the vehicle
+        # runs behind, the client's setpoints queued up and were taken one per batch, each
+        # later in vehicle time (a hung client's last setpoint arrived ~0.1 s after it
+        # stopped). So read what is queued now, as PX4's receiver does (mavlink_receiver.cpp
+        # reads its socket until empty on each poll), at most MAX_DRAIN (a flood still
+        # interleaves with the physics).
+        sock = self.sock
+        for _ in range(MAX_DRAIN):
+            if sock is None or self.transport is None or self.transport.is_closing():
+                return
+            try:
+                data, addr = sock.recvfrom(RX_MAX_BYTES)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as exc:
+                self.error_received(exc)
+                return
+            self.bridge.on_wire(self.link, data, addr)
 
     def learn(self, addr) -> None:
         if not self.partner_learned:
@@ -177,9 +227,14 @@ class UdpBridge:
             def ep_factory(link=link):
                 return _Endpoint(self, link, (self.remote_host, self.remote_ports[link]))
 
-            _, ep = await loop.create_datagram_endpoint(
-                ep_factory, local_addr=(self.bind_host, self.local_ports[link]), family=family
-            )
+            sock = socket.socket(family, socket.SOCK_DGRAM)
+            try:
+                sock.bind((self.bind_host, self.local_ports[link]))
+            except OSError:
+                sock.close()
+                raise
+            _, ep = await loop.create_datagram_endpoint(ep_factory, sock=sock)
+            ep.sock = sock
             self.endpoints.append(ep)
             self.local_ports[link] = ep.transport.get_extra_info("sockname")[1]
 
@@ -265,6 +320,7 @@ class UdpBridge:
 
     def _send(self, out: list) -> None:
         impaired = False
+        batch: tuple[list, list] = ([], [])  # lockstep, per link: the frames of one datagram
         for link, msg in out:
             kind = msg.get_type()
             if kind == "HEARTBEAT" and link == GCS:
@@ -273,11 +329,16 @@ class UdpBridge:
                 continue
             data = self.endpoint.encode(link, msg)
             model = self.models[link][TX]
-            if model is None:
-                self._sendto(link, data)
-            else:
+            if model is not None:
                 self._txq.push([(td, (link, d)) for td, d in model.submit(self._now_s(), data)])
                 impaired = True
+            elif self.lockstep:
+                batch[link].append(data)
+            else:
+                self._sendto(link, data)
+        for link in (GCS, API):
+            for datagram in pack_datagrams(batch[link]):
+                self._sendto(link, datagram)
         if impaired:
             self._flush(self._now_s())
 
