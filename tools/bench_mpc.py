@@ -247,7 +247,8 @@ def main() -> int:
         import cvxpy as cp
     except ImportError:
         con.print(
-            "cvxpy not installed (pip install -e '.\\[bench]'): CVXPY column skipped", style="yellow"
+            "cvxpy not installed (pip install -e '.\\[bench]'): CVXPY column skipped",
+            style="yellow",
         )
         cp = None
     ratio_note = ""
