@@ -277,3 +277,45 @@ def test_mavproxy_wp_load_then_wp_list_reads_the_items_back(tmp_path):
     ]
     saved = (tmp_path / "way.txt").read_text().splitlines()
     assert len(saved) == 5 and saved[0].startswith("QGC WPL 110")
+
+
+# a square inclusion polygon about home and an exclusion circle, as MAVProxy's `fence load`
+# reads them (QGC WPL 110 rows of MAV_MISSION_TYPE_FENCE items; frame 0: global)
+FENCE_WPL = """QGC WPL 110
+0\t0\t0\t5001\t4\t0\t0\t0\t47.398\t8.546\t0\t1
+1\t0\t0\t5001\t4\t0\t0\t0\t47.398\t8.545\t0\t1
+2\t0\t0\t5001\t4\t0\t0\t0\t47.397\t8.545\t0\t1
+3\t0\t0\t5001\t4\t0\t0\t0\t47.397\t8.546\t0\t1
+4\t0\t0\t5004\t5\t0\t0\t0\t47.3978\t8.5458\t0\t1
+"""
+
+
+def test_mavproxy_fence_load_then_fence_list_reads_the_fence_back(tmp_path):
+    (tmp_path / "fence.txt").write_text(FENCE_WPL)
+    gcs, gport = udp_client()
+    gcs.close()
+    api, aport = udp_client()
+    sb = Simbridge("--vehicle", "paper_quad", gcs_port=gport, api_port=aport)
+    con = Console(
+        [mavproxy_exe(), f"--master=udpin:127.0.0.1:{gport}", "--cmd=set requireexit True"],
+        tmp_path,
+    )
+    try:
+        con.expect("online system 1", 20.0)
+        con.send("fence load fence.txt")
+        ack = con.expect("Got MISSION_ACK", 20.0)[-1]
+        con.send("fence list")
+        listed = con.expect("Saved 5 fence items", 20.0)
+    finally:
+        con.close()
+        api.close()
+        rc, err = sb.stop()
+    assert rc == 0, err
+    assert "TYPE_FENCE: ACCEPTED" in ack
+    rows = [line.split() for line in listed if line[:5] in ("5001 ", "5004 ")]
+    assert [int(r[0]) for r in rows] == [5001] * 4 + [5004]
+    assert [r[5] for r in rows] == ["p1=4.0"] * 4 + ["p1=5.0"]
+    assert (float(rows[0][2]), float(rows[0][3])) == (
+        pytest.approx(47.398, abs=1e-7),
+        pytest.approx(8.546, abs=1e-7),
+    )
