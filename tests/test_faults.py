@@ -375,11 +375,12 @@ def test_solver_failures_fall_back_and_say_so(tmp_path, monkeypatch):
 
     # a burst of 50 steps (0.5 s open loop in turbulence): the hook really bites, the error
     # grows while it lasts (measured 5.8 -> 16 mm max) and the MPC brings it back
-    # (RMSE 2.9 -> 3.7 mm)
+    # (RMSE 2.9 -> 3.7 mm; with the steady target (observer.steady_target) 2.13 -> 3.24 mm:
+    # the clean flight gained more than the burst costs, hence 1.6x)
     r, st, _ = _fly_tracking(mission, monkeypatch, "burst=800+50")
     assert r["fallback_steps"] == 50 and r["completed"]
     assert r["max_error_m"] > 2.0 * clean["max_error_m"], (r["max_error_m"], clean["max_error_m"])
-    assert r["max_error_m"] < 0.03 and r["rmse_m"]["norm"] < 1.5 * clean["rmse_m"]["norm"], r[
+    assert r["max_error_m"] < 0.03 and r["rmse_m"]["norm"] < 1.6 * clean["rmse_m"]["norm"], r[
         "rmse_m"
     ]
 
