@@ -43,7 +43,7 @@ def test_config_describes_an_nmpc_with_the_tracking_weights():
         ("  solver: osqp", "nmpc.solver"),
         ("  integrator_steps: 1", "nmpc.integrator_steps"),
         ("  max_iter: 200", "nmpc.max_iter"),
-        ("  linearize_at: guess", "nmpc.linearize_at"),
+        ("  linearize_at: auto", "nmpc.linearize_at"),
     ],
 )
 def test_bad_nmpc_keys_name_the_file_and_key(tmp_path, edit, key):
@@ -110,7 +110,8 @@ def test_the_guess_is_the_previous_solution_shifted_one_step():
     c.update(0.0, x[:13], m)
     g = c._guess
     assert c.cold_starts == 1 and g.i == 0
-    xbar, ubar = c._initial_guess(1, m, fr, 1, c._refs.lookup(m, 1).ff[1:21])
+    chunk = c._refs.lookup(m, 1)
+    xbar, ubar = c._initial_guess(1, m, chunk, 1, chunk.ff[1:21])
     assert np.array_equal(ubar[:-1], np.clip(g.u[1:], c.u_lo, c.u_hi))
     assert np.array_equal(xbar[1:20], g.x[1:])
     # the guess's states are not the reference's: the 5 cm offset decays along it

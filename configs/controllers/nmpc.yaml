@@ -29,5 +29,6 @@ nmpc:
   eps: 0.001            # OSQP eps_abs = eps_rel
   max_iter: 200
   # the QP's Jacobians at the guess (RTI) or at the reference (as tracking; gaps and cost
-  # stay the guess's). rates at the guess loses the loop (399 mm; reference: 35 mm)
-  linearize_at: guess
+  # stay the guess's); auto: guess in motors, reference in rates (at the guess the rates
+  # loop is lost: 399 mm, at the reference 34.9; docs/controllers.md)
+  linearize_at: auto

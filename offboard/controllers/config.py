@@ -406,8 +406,9 @@ class NmpcConfig:
     eps: float = 1e-3  # OSQP eps_abs = eps_rel
     max_iter: int = 200
     # where the QP's Jacobians are taken: at the guess (RTI), or at the reference as in
-    # tracking (the gaps and the cost stay the guess's); docs/controllers.md, the NMPC
-    linearize_at: str = "guess"
+    # tracking (the gaps and the cost stay the guess's); auto: the control mode's
+    # (nmpc/rti.py LINEARIZE_AUTO: guess in motors, reference in rates); docs/controllers.md
+    linearize_at: str = "auto"
 
     @property
     def name(self) -> str:
@@ -443,7 +444,7 @@ def parse_nmpc(r: Reader) -> NmpcConfig:
         solver=n.string("solver", "osqp", choices=NMPC_SOLVERS),
         eps=n.number("eps", 1e-3, gt=0.0),
         max_iter=n.integer("max_iter", 200, ge=1),
-        linearize_at=n.string("linearize_at", "guess", choices=("guess", "reference")),
+        linearize_at=n.string("linearize_at", "auto", choices=("auto", "guess", "reference")),
     )
 
 

@@ -119,6 +119,8 @@ class MotorsModel:
         self._Gs = self.G * self.w2max  # normalized inputs
         self._Bw = self._Gs[1:4] * self._inv_I[:, None]
         self._diag = np.arange(12)
+        self._G_I = (self.G[1:4] * self._inv_I[:, None]).T  # W^2 -> angular acceleration
+        self._feat: tuple[np.ndarray, ...] | None = None
 
     def thrust(self, w2: np.ndarray, gain: float) -> np.ndarray:
         """Collective thrust (n,) of the inputs (n, 4), with the thrust gain."""
@@ -158,22 +160,33 @@ class MotorsModel:
         M[43:46, 10:13] = np.diag(-self.kr * iI)
         return M
 
+    def _features(self, n: int) -> tuple[np.ndarray, ...]:
+        """The feature buffer (n, 46) and its blocks as views (kept per row count: the
+        horizon's shooting nodes are the same count every step, so no allocation)."""
+        if self._feat is None or len(self._feat[0]) != n:
+            F = np.empty((n, 46))
+            views = (
+                F[:, 3:19].reshape(n, 4, 4),
+                F[:, 19:31].reshape(n, 4, 3),
+                F[:, 31:40].reshape(n, 3, 3),
+            )
+            assert all(np.shares_memory(F, v) for v in views)  # views, not copies
+            self._feat = (F, *views)
+        return self._feat
+
     def _deriv(self, x, T, hr, const):
-        """Time derivative of states (n, 13); ``const`` the input's and external terms."""
-        n = len(x)
-        v, q, w = x[:, 3:6], x[:, 6:10], x[:, 10:13]
-        feats = np.concatenate(
-            [
-                v,
-                (T[:, None, None] * q[:, :, None] * q[:, None, :]).reshape(n, 16),
-                (q[:, :, None] * w[:, None, :]).reshape(n, 12),
-                (w[:, :, None] * w[:, None, :]).reshape(n, 9),
-                hr[:, None] * w,
-                w,
-            ],
-            axis=1,
-        )
-        out = feats @ self._M
+        """Time derivative of states (n, 13): the features written into one buffer and one
+        matmul; ``T`` (n, 1, 1) the thrusts, ``hr`` (n, 1) the rotors' angular momentum,
+        ``const`` the input's and external terms."""
+        F, Fqq, Fqw, Fww = self._features(len(x))
+        q, w = x[:, 6:10], x[:, 10:13]
+        F[:, 0:3] = x[:, 3:6]
+        np.multiply(T * q[:, :, None], q[:, None, :], out=Fqq)
+        np.multiply(q[:, :, None], w[:, None, :], out=Fqw)
+        np.multiply(w[:, :, None], w[:, None, :], out=Fww)
+        np.multiply(hr, w, out=F[:, 40:43])
+        F[:, 43:46] = w
+        out = F @ self._M
         out += const
         return out
 
@@ -187,26 +200,30 @@ class MotorsModel:
     ) -> np.ndarray:
         """States (n, 13) after one period under W^2 inputs (n, 4)."""
         u = np.maximum(u, 0.0)
-        T = self.thrust(u, gain)
-        hr = self.Jr * (np.sqrt(u) @ self.spins)
-        const = np.zeros((len(x), 13))
+        T = self.thrust(u, gain)[:, None, None]
+        hr = self.Jr * (np.sqrt(u) @ self.spins)[:, None]
+        const = np.empty((len(x), 13))
+        const[:, 0:3] = 0.0
         const[:, 3:6] = f_ext / self.m
         const[:, 5] += self.g
-        const[:, 10:13] = (u @ self.G[1:4].T + tau_ext) * self._inv_I
+        const[:, 6:10] = 0.0
+        np.matmul(u, self._G_I, out=const[:, 10:13])
+        const[:, 10:13] += tau_ext * self._inv_I
         h = self.h
-        d = (T, hr, const)
         f = self._deriv
         for _ in range(self.substeps):
-            k1 = f(x, *d)
-            k2 = f(x + (0.5 * h) * k1, *d)
-            k3 = f(x + (0.5 * h) * k2, *d)
-            k4 = f(x + h * k3, *d)
+            k1 = f(x, T, hr, const)
+            k2 = f(x + (0.5 * h) * k1, T, hr, const)
+            k3 = f(x + (0.5 * h) * k2, T, hr, const)
+            k4 = f(x + h * k3, T, hr, const)
             k2 += k3
             k2 *= 2.0
             k2 += k1
             k2 += k4
-            x = x + (h / 6.0) * k2
-            x[:, 6:10] /= np.sqrt(np.einsum("ij,ij->i", x[:, 6:10], x[:, 6:10]))[:, None]
+            k2 *= h / 6.0
+            x = x + k2
+            q = x[:, 6:10]
+            q /= np.sqrt(np.einsum("ij,ij->i", q, q))[:, None]
         return x
 
     def _jacobian_map(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -13,8 +13,14 @@ MPC's, taken at the guess plus the deviation:
 with ``e`` the guess's error against the reference and ``o`` its inputs' offset from the
 feedforward (normalized). The states are eliminated (``dx = xf + Gam du``): the 4 N inputs are
 the only variables, their bounds the only constraints (an identity: fixed sparsity; the dense
-Hessian's values change, ``update(Px=...)``), as ``tracking.qp.CondensedQP`` does. OSQP warm
-starts from the previous step's primal and dual solution.
+Hessian's values change), as ``tracking.qp.CondensedQP`` does. OSQP warm starts from the
+previous step's primal and dual solution.
+
+Per step the work is the condensing (N small matmuls into a buffer kept from step to step,
+one symmetric product for Hessian and gradient at once) and OSQP's own update and solve,
+driven through its extension solver (``osqp.ext_builtin.OSQPSolver``, what ``osqp.OSQP``
+wraps; as ``tracking.solvers.OSQPBackend``): the wrapper's bound clamping, derivative cache
+and info namespace were 0.1 ms of a 1 ms step (cProfile, CPU clock).
 """
 
 from __future__ import annotations
@@ -24,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 import osqp
 import scipy.sparse as sp
+from osqp import ext_builtin as ext
 
 from ..tracking.qp import NU, NX
 
@@ -66,21 +73,25 @@ class CondensedRTI:
         P = sp.csc_matrix((np.ones(len(order)), (self._tri_r, self._tri_c)), shape=(nU, nU))
         P.sort_indices()
         self._Gam = np.zeros((N, NX, nU + 1))
-        self._solver = osqp.OSQP()
-        self._solver.setup(
-            P=P,
-            q=np.zeros(nU),
-            A=sp.identity(nU, format="csc"),
-            l=-np.ones(nU),
-            u=np.ones(nU),
-            eps_abs=eps,
-            eps_rel=eps,
-            scaling=0,
-            max_iter=max_iter,
-            warm_starting=True,
-            polishing=False,
-            verbose=False,
-            check_termination=5,
+        self._S = np.empty((N * NX, nU + 1))
+        self._Ha = np.empty((nU + 1, nU + 1))
+        self._diag = np.diag_indices(nU)
+        st = ext.OSQPSettings()
+        ext.osqp_set_default_settings(st)
+        for key, value in (
+            ("eps_abs", eps),
+            ("eps_rel", eps),
+            ("scaling", 0),
+            ("max_iter", max_iter),
+            ("warm_starting", True),
+            ("polishing", False),
+            ("verbose", False),
+            ("check_termination", 5),
+        ):
+            setattr(st, key, value)
+        ones = np.ones(nU)
+        self._solver = ext.OSQPSolver(
+            ext.CSC(P), 0 * ones, ext.CSC(sp.identity(nU, format="csc")), -ones, ones, nU, nU, st
         )
 
     def reset(self) -> None:
@@ -112,15 +123,19 @@ class CondensedRTI:
         Gs = G.reshape(N * NX, nU + 1)
         xf = Gs[:, nU].copy()
         Gs[:, nU] += err.ravel()
-        S = self._sqrtQ[:, None] * Gs
+        S = np.multiply(self._sqrtQ[:, None], Gs, out=self._S)
         # numpy's symmetric rank-k update for a.T @ a: the Hessian and the gradient at once
-        Ha = S.T @ S
+        Ha = np.matmul(S.T, S, out=self._Ha)
         H = Ha[:nU, :nU]
-        H[np.diag_indices(nU)] += self._R
+        H[self._diag] += self._R
         f = Ha[:nU, nU] + self._R * u_off.ravel()
-        self._solver.update(Px=H[self._tri_r, self._tri_c], q=f, l=lb.ravel(), u=ub.ravel())
-        res = self._solver.solve(raise_error=False)
-        ok = res.info.status_val in _USABLE and bool(np.all(np.isfinite(res.x)))
-        du = res.x if ok else np.zeros(N * NU)
+        s = self._solver
+        s.update_data_vec(q=f, l=lb.ravel(), u=ub.ravel())
+        s.update_data_mat(P_x=H[self._tri_r, self._tri_c], P_i=None, A_x=None, A_i=None)
+        s.solve()
+        info = s.info
+        x = s.solution.x
+        ok = info.status_val in _USABLE and bool(np.all(np.isfinite(x)))
+        du = x if ok else np.zeros(N * NU)
         dx = (xf + Gs[:, :nU] @ du).reshape(N, NX)
-        return RTISolution(du.reshape(N, NU), dx, res.info.status, ok, int(res.info.iter))
+        return RTISolution(du.reshape(N, NU), dx, info.status, ok, int(info.iter))

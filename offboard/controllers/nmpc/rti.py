@@ -38,6 +38,15 @@ from .model import MotorsModel, RatesModel, boxminus, boxplus, rates_jacobians
 from .qp import CondensedRTI
 
 
+# ``linearize_at: auto``: where each control mode takes the QP's Jacobians. Motors: at the
+# guess (the RTI proper: circle_fast 0.0156 mm, loop 0.414). Rates: at the reference, as
+# tracking: at the top of the loop the guess sits at the thrust floor with the rates at their
+# bound, where the PX4 allocator cannot give the torques the model promises, and the guess's
+# Jacobians steer the iteration away (loop 399 mm at the guess, 34.9 at the reference;
+# docs/controllers.md, the NMPC, "Rates")
+LINEARIZE_AUTO = {Control.MOTORS: "guess", Control.RATES: "reference"}
+
+
 @dataclass
 class _Guess:
     """The last solution: states at stages 1..N and inputs at 0..N-1 of step ``i``."""
@@ -69,6 +78,9 @@ class NonlinearMPC(TrackingMPC):
             max_iter=cfg.max_iter,
         )
         self._make_model()
+        self.linearize_at = (
+            LINEARIZE_AUTO[self.control] if cfg.linearize_at == "auto" else cfg.linearize_at
+        )
 
     def _make_model(self) -> None:
         self._body = MotorsModel(self.vehicle, self.period_s)  # its Jacobian maps
@@ -85,15 +97,18 @@ class NonlinearMPC(TrackingMPC):
         super().reset()
         self._guess: _Guess | None = None
         self.cold_starts = 0
+        self._ref_of = None  # the chunk whose reference states _ref_xs are
+        self._pairs = (np.empty((2 * self.N, 13)), np.empty((2 * self.N, 13)))
 
     def describe(self) -> dict:
         d = super().describe()
         d["solver"] = self.nmpc.solver
         d["integrator_steps"] = self.nmpc.integrator_steps
+        d["linearize_at"] = self.linearize_at
         return d
 
     # -- the guess ---------------------------------------------------------------------
-    def _initial_guess(self, i: int, ref: Reference, fr, j: int, ff: np.ndarray):
+    def _initial_guess(self, i: int, ref: Reference, c, j: int, ff: np.ndarray):
         """The previous solution shifted one step, or the reference and feedforward."""
         N = self.N
         g = self._guess
@@ -105,9 +120,16 @@ class NonlinearMPC(TrackingMPC):
             ubar[N - 1] = g.u[-1] + (ff[N - 1] - g.ff_last)
             return xbar, np.clip(ubar, self.u_lo, self.u_hi)
         self.cold_starts += 1
-        s = slice(j + 1, j + N + 1)
-        xbar[1:] = np.column_stack([fr.pos[s], fr.vel[s], fr.q[s], fr.omega[s]])
+        xbar[1:] = self._ref_states(c)[j + 1 : j + N + 1]
         return xbar, np.clip(ff, self.u_lo, self.u_hi)
+
+    def _ref_states(self, c) -> np.ndarray:
+        """The chunk's reference states (p, v, q, w) stacked, once per chunk."""
+        if self._ref_of is not c:
+            fr = c.fr
+            self._ref_xs = np.column_stack([fr.pos, fr.vel, fr.q, fr.omega])
+            self._ref_of = c
+        return self._ref_xs
 
     def _jacobians(self, xbar: np.ndarray, ubar: np.ndarray, gain: float):
         """The tracking MPC's error-state linearization (``_linearize``), at the guess's
@@ -148,16 +170,19 @@ class NonlinearMPC(TrackingMPC):
                 if self.control == Control.MOTORS
                 else np.outer(dT / self.T_max, [1.0, 0.0, 0.0, 0.0])
             )
-        xbar, ubar = self._initial_guess(i, ref, fr, j, ff)
+        xbar, ubar = self._initial_guess(i, ref, c, j, ff)
         xbar[0] = x
         xn = self._step_model(xbar[:N], ubar)
         xbar[N] = xn[N - 1]  # the guess's last node: where its last input takes it
-        s = slice(j + 1, j + N + 1)
-        xref = np.column_stack([fr.pos[s], fr.vel[s], fr.q[s], fr.omega[s]])
         # one call for both: the gaps (xn against the guess), the guess against the reference
-        ge = boxminus(np.vstack([xn, xbar[1:]]), np.vstack([xbar[1:], xref]))
+        pa, pb = self._pairs
+        pa[:N] = xn
+        pa[N:] = xbar[1:]
+        pb[:N] = xbar[1:]
+        pb[N:] = self._ref_states(c)[j + 1 : j + N + 1]
+        ge = boxminus(pa, pb)
         gaps, err = ge[:N], ge[N:]
-        if self.nmpc.linearize_at == "guess":
+        if self.linearize_at == "guess":
             A, B = self._jacobians(xbar[:N], ubar, gain)
         else:
             A, B = c.Ad[j : j + N], c.Bd[j : j + N]
