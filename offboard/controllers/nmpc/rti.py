@@ -37,7 +37,6 @@ from ..tracking.mpc import TrackingMPC
 from .model import MotorsModel, RatesModel, boxminus, boxplus, rates_jacobians
 from .qp import CondensedRTI
 
-
 # ``linearize_at: auto``: where each control mode takes the QP's Jacobians. Motors: at the
 # guess (the RTI proper: circle_fast 0.0156 mm, loop 0.414). Rates: at the reference, as
 # tracking: at the top of the loop the guess sits at the thrust floor with the rates at their
