@@ -138,7 +138,7 @@ def test_loop_motors_turns_over_within_half_a_millimetre():
 def test_rates_interface_flies_circle_fast():
     r = _fly("circle_fast", "nmpc", "rates")
     assert r["completed"] and r["fallback_steps"] == 0
-    assert r["rmse_m"]["norm"] <= 1.46e-3, r["rmse_m"]  # tracking@rates: 1.46 mm (README)
+    assert r["rmse_m"]["norm"] <= 1.1e-3, r["rmse_m"]  # 1.05; tracking@rates: 1.46 mm
 
 
 @pytest.mark.parametrize("control", ["motors", "rates"])
@@ -172,6 +172,7 @@ def test_the_acados_peer_without_acados_is_a_config_error_naming_the_key(monkeyp
     with pytest.raises(ConfigError) as e:
         make_controller("nmpc_acados", V)
     assert "nmpc.solver" in str(e.value) and "comma-deps-acados" in str(e.value)
+    assert "'.[peer]'" in str(e.value)
     with pytest.raises(ConfigError, match="--control"):
         make_controller("nmpc_acados", V, "rates")
 
@@ -224,13 +225,20 @@ def test_vectorized_quaternion_product_and_dcm_are_the_model_modules():
         assert np.allclose(R[i], quat.to_dcm(a[i]), atol=1e-14)
 
 
-def test_rates_loop_with_the_jacobians_at_the_reference(tmp_path):
-    """At the guess the rates loop diverges at the top (docs/known-issues.md); with the
-    Jacobians at the reference (gaps and cost still the guess's) it flies as tracking@rates
-    (34 mm)."""
-    p = tmp_path / "ref.yaml"
-    p.write_text(CONFIG.read_text().replace("linearize_at: guess", "linearize_at: reference"))
-    c = make_controller(str(p), V, "rates")
-    assert c.nmpc.linearize_at == "reference"
-    r = fly_inprocess(load_mission("loop"), c, V, make_disturbance("none", V, 0)).report
-    assert r["completed"] and r["rmse_m"]["norm"] <= 0.04, r["rmse_m"]
+def test_linearize_at_auto_is_the_guess_in_motors_and_the_reference_in_rates(tmp_path):
+    assert make_controller("nmpc", V).describe()["linearize_at"] == "guess"
+    assert make_controller("nmpc", V, "rates").describe()["linearize_at"] == "reference"
+    p = tmp_path / "guess.yaml"
+    p.write_text(CONFIG.read_text().replace("linearize_at: auto", "linearize_at: guess"))
+    assert make_controller(str(p), V, "rates").linearize_at == "guess"
+
+
+def test_rates_default_flies_the_loop_at_least_as_well_as_tracking():
+    """At the guess the rates loop diverges at the top (399 mm, docs/controllers.md); the
+    rates default (Jacobians at the reference, gaps and cost the guess's, rate inputs
+    normalized by 12 rad/s) flies it at least as well as tracking@rates (34.2 mm)."""
+    r = _fly("loop", "nmpc", "rates")
+    t = _fly("loop", "tracking", "rates")
+    assert r["completed"] and r["fallback_steps"] == 0
+    assert r["rmse_m"]["norm"] <= t["rmse_m"]["norm"], (r["rmse_m"], t["rmse_m"])
+    assert r["rmse_m"]["norm"] <= 0.034, r["rmse_m"]

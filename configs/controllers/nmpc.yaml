@@ -20,7 +20,9 @@ observer:
   thrust_gain_excitation: 0.2
 rates_interface:
   rate_limit_rad_s: 12.0
-  rate_input_scale_rad_s: 6.0
+  # 12 (tracking: 6): the NMPC's rate inputs weighted half as much; loop 34.9 -> 33.8 mm
+  # (tracking@rates 34.2), circle_fast 1.40 -> 1.05 (docs/controllers.md, the NMPC, "Rates")
+  rate_input_scale_rad_s: 12.0
   thrust_min: 0.02
   thrust_input_weight_factor: 4.0
 nmpc:

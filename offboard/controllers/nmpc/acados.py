@@ -114,7 +114,8 @@ class AcadosNMPC:
             raise ConfigError(
                 cfg.tracking.source,
                 "nmpc.solver",
-                "acados is not installed (pip install comma-deps-acados; docs/controllers.md)",
+                "acados is not installed (pip install -e '.[peer]', the comma-deps-acados wheel;"
+                " docs/controllers.md)",
             ) from None
         tc = cfg.tracking
         self.cfg, self.vehicle = cfg, vehicle
