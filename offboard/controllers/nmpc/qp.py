@@ -73,6 +73,9 @@ class CondensedRTI:
         P = sp.csc_matrix((np.ones(len(order)), (self._tri_r, self._tri_c)), shape=(nU, nU))
         P.sort_indices()
         self._Gam = np.zeros((N, NX, nU + 1))
+        self._E = np.zeros((N, NX, nU + 1))  # only the blocks below are ever written
+        self._bk = np.arange(N)[:, None]
+        self._bc = NU * self._bk + np.arange(NU)
         self._S = np.empty((N * NX, nU + 1))
         self._Ha = np.empty((nU + 1, nU + 1))
         self._diag = np.diag_indices(nU)
@@ -112,14 +115,14 @@ class CondensedRTI:
         N = self.N
         nU = N * NU
         G = self._Gam  # the last column carries the free response of the gaps
+        E = self._E  # what each stage adds: its B_k in its own columns, its gap in the last
+        E[self._bk, :, self._bc] = B.transpose(0, 2, 1)
+        E[:, :, nU] = gaps
+        G[0] = E[0]
         mm = np.matmul
-        for k in range(N):  # dx_{k+1} = A_k dx_k + B_k du_k + d_k, dx_0 = 0
-            if k:
-                mm(A[k], G[k - 1], out=G[k])  # columns of later inputs are still zero
-                G[k, :, nU] += gaps[k]
-            else:
-                G[0, :, nU] = gaps[0]
-            G[k, :, NU * k : NU * (k + 1)] = B[k]
+        for k in range(1, N):  # dx_{k+1} = A_k dx_k + B_k du_k + d_k, dx_0 = 0
+            mm(A[k], G[k - 1], out=G[k])
+            G[k] += E[k]
         Gs = G.reshape(N * NX, nU + 1)
         xf = Gs[:, nU].copy()
         Gs[:, nU] += err.ravel()
