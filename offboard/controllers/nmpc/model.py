@@ -75,12 +75,18 @@ def exp_many(rv: np.ndarray) -> np.ndarray:
     return np.column_stack([np.cos(0.5 * a), s[:, None] * rv])
 
 
+_CONJ = np.array([1.0, -1.0, -1.0, -1.0])
+
+
 def boxminus(xa: np.ndarray, xb: np.ndarray) -> np.ndarray:
     """Error of states ``xa`` (n, 13) against ``xb`` (n, 13) in ``xb``'s tangent: (n, 12)."""
-    qb = xb[:, 6:10] * np.array([1.0, -1.0, -1.0, -1.0])
-    dq = qmul_many(qb, xa[:, 6:10])
-    dq *= np.where(dq[:, :1] < 0.0, -1.0, 1.0)  # q and -q: the shorter way
-    return np.column_stack([xa[:, 0:6] - xb[:, 0:6], 2.0 * dq[:, 1:4], xa[:, 10:13] - xb[:, 10:13]])
+    dq = qmul_many(xb[:, 6:10] * _CONJ, xa[:, 6:10])
+    out = np.empty((len(xa), 12))
+    np.subtract(xa[:, 0:6], xb[:, 0:6], out=out[:, 0:6])
+    np.subtract(xa[:, 10:13], xb[:, 10:13], out=out[:, 9:12])
+    # q and -q: the shorter way (2 vec(dq) with the sign of dq_w)
+    np.multiply(dq[:, 1:4], np.copysign(2.0, dq[:, :1]), out=out[:, 6:9])
+    return out
 
 
 def boxplus(x: np.ndarray, d: np.ndarray) -> np.ndarray:
