@@ -20,7 +20,9 @@ observer:
   thrust_gain_excitation: 0.2
 rates_interface:
   rate_limit_rad_s: 12.0
-  rate_input_scale_rad_s: 6.0
+  # 12 (tracking: 6): the NMPC's rate inputs weighted half as much; loop 34.9 -> 33.8 mm
+  # (tracking@rates 34.2), circle_fast 1.40 -> 1.05 (docs/controllers.md, the NMPC, "Rates")
+  rate_input_scale_rad_s: 12.0
   thrust_min: 0.02
   thrust_input_weight_factor: 4.0
 nmpc:
@@ -29,5 +31,6 @@ nmpc:
   eps: 0.001            # OSQP eps_abs = eps_rel
   max_iter: 200
   # the QP's Jacobians at the guess (RTI) or at the reference (as tracking; gaps and cost
-  # stay the guess's). rates at the guess loses the loop (399 mm; reference: 35 mm)
-  linearize_at: guess
+  # stay the guess's); auto: guess in motors, reference in rates (at the guess the rates
+  # loop is lost: 399 mm, at the reference 34.9; docs/controllers.md)
+  linearize_at: auto
