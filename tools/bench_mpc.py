@@ -230,7 +230,7 @@ def main() -> int:
         t0 = time.perf_counter()
         c.update(k * c.period_s, r.x[:13], ref)
         times.append(time.perf_counter() - t0)
-        if k % max(1, len(recs) // args.cvxpy_steps) == 0 and len(qps) < args.cvxpy_steps:
+        if k % max(1, len(recs) // max(1, args.cvxpy_steps)) == 0 and len(qps) < args.cvxpy_steps:
             qps.append(c.last_qp)
             sols.append(c.last_inputs[:4].copy())
     a = np.array(times) * 1e3
