@@ -61,6 +61,17 @@ def _dist_m(lat0, lon0, lat1, lon1) -> float:
     return math.hypot(n, e)
 
 
+async def _arrived(get, arrived, timeout_s: float = 3.0):
+    """MAVSDK hands out a default value (NaN, 0) until the first message has arrived: the
+    first value that ``arrived`` accepts, else the last one after ``timeout_s``."""
+    end = time.monotonic() + timeout_s
+    while True:
+        v = await get()
+        if arrived(v) or time.monotonic() > end:
+            return v
+        await asyncio.sleep(0.05)
+
+
 async def _session(api_port: int) -> dict:
     cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
     res: dict = {}
@@ -86,10 +97,10 @@ async def _session(api_port: int) -> dict:
         }
         for name, set_rate in rates.items():
             res[f"rate_{name}"] = await _outcome(set_rate(10.0))
-        imu = await asyncio.wait_for(tel.scaled_imu(), 3.0)
+        imu = await _arrived(tel.scaled_imu, lambda m: math.isfinite(m.acceleration_frd.down_m_s2))
         res["scaled_imu_z"] = imu.acceleration_frd.down_m_s2
         res["rc_available"] = (await asyncio.wait_for(tel.rc_status(), 3.0)).is_available
-        res["outputs"] = (await asyncio.wait_for(tel.actuator_output_status(), 3.0)).active
+        res["outputs"] = (await _arrived(tel.actuator_output_status, lambda m: m.active)).active
         # a set outside PX4's metadata range: stored and echoed, as PX4 (was: TIMEOUT)
         res["param_out_of_range"] = await _outcome(param.set_param_float("MPC_XY_CRUISE", 25.0))
         res["param_back"] = await param.get_param_float("MPC_XY_CRUISE")
@@ -253,7 +264,9 @@ def test_mavproxy_param_download_is_fast_and_the_working_mode_command(tmp_path):
         assert got - online < 3.0, got - online
         sent = mp.send("param fetch")
         got = mp.wait_for(RECEIVED_ALL, 5.0, count=2)
-        assert got - sent < 2.0, got - sent
+        # MAVProxy's console acts on its 1 Hz cadence: 1.0 or 2.0 s seen (was 9.6 s); the
+        # vehicle's own part is the test below (all parameters within 0.2 s)
+        assert got - sent < 2.5, got - sent
         # `mode LOITER` fails inside MAVProxy 1.8 + pymavlink 2.4 for any PX4 (px4_map gives a
         # tuple that set_mode_px4 sends as param1); DO_SET_MODE by COMMAND_LONG works
         mp.send("long DO_SET_MODE 1 4 6")  # Land (disarmed: accepted)
@@ -265,3 +278,30 @@ def test_mavproxy_param_download_is_fast_and_the_working_mode_command(tmp_path):
         rc, err = sb.stop()
     assert rc == 0, err
     assert (tmp_path / "mav.parm").exists()  # MAVProxy saved what it downloaded
+
+
+def test_the_whole_parameter_list_arrives_within_a_fifth_of_a_second_over_udp():
+    """PARAM_REQUEST_LIST from a pymavlink GCS: _HASH_CHECK and every parameter, at once (PX4
+    streams them as fast as the link allows; MAVProxy's own cadence is what its figures show)."""
+    from pymavlink import mavutil
+
+    gport, aport = free_port(), free_port()
+    sb = Simbridge("--speed-factor", "1", gcs_port=gport, api_port=aport)
+    m = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gport}", source_system=255)
+    try:
+        assert m.wait_heartbeat(timeout=10) is not None
+        n = len(make_core().params)
+        t0 = time.monotonic()
+        m.mav.param_request_list_send(1, 1)
+        names: set[str] = set()
+        while len(names) < n + 1 and time.monotonic() - t0 < 2.0:
+            msg = m.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.2)
+            if msg is not None:
+                names.add(msg.param_id)
+        took = time.monotonic() - t0
+    finally:
+        m.close()
+        rc, err = sb.stop()
+    assert rc == 0, err
+    assert len(names) == n + 1 and "_HASH_CHECK" in names, (len(names), n)
+    assert took < 0.2, took  # measured 3-13 ms
