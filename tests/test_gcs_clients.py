@@ -24,19 +24,10 @@ from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 
 from simbridge_helpers import Simbridge, free_port
+from tests.mavsdk_helpers import wait_until as _wait  # noqa: E402
 from tests.simbridge_helpers import make_core
 
 EARTH_R_M = 6378137.0
-
-
-async def _wait(pred, timeout_s: float, what: str, poll_s: float = 0.1):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        v = await pred()
-        if v:
-            return v
-        await asyncio.sleep(poll_s)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 async def _outcome(coro, timeout_s: float = 5.0) -> tuple[str, float]:

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import asyncio
 import math
-import time
 
 import pytest
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
@@ -18,19 +17,10 @@ from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 
 from simbridge_helpers import Simbridge, free_port
+from tests.mavsdk_helpers import wait_until as _wait  # noqa: E402
 from tests.test_mission_clients import latlon
 
 HALF_SIDE_M = 15.0
-
-
-async def _wait(pred, timeout_s: float, what: str, poll_s: float = 0.1):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        v = await pred()
-        if v:
-            return v
-        await asyncio.sleep(poll_s)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 async def _breach(api_port: int) -> dict:

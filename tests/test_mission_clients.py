@@ -37,6 +37,8 @@ from mavsdk.asyncio.plugins.mission import (  # noqa: E402
 )
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
 
+from tests.mavsdk_helpers import wait_until as _wait  # noqa: E402
+
 HOME = (47.397742, 8.545594)  # simbridge's default home (PX4 SITL's)
 R = 6378137.0
 
@@ -61,16 +63,6 @@ def waypoint(n, e, alt, **kw) -> MissionItem:
     )
     args.update(kw)
     return MissionItem(**args)
-
-
-async def _wait(pred, timeout_s: float, what: str, poll_s: float = 0.1):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        v = await pred()
-        if v:
-            return v
-        await asyncio.sleep(poll_s)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 async def _mission(api_port: int) -> dict:

@@ -8,7 +8,6 @@ timeouts are wall-clock: 3 s heartbeat, 0.5 s command retries).
 from __future__ import annotations
 
 import asyncio
-import time
 
 import pytest
 
@@ -25,15 +24,7 @@ from mavsdk.asyncio.plugins.offboard import (  # noqa: E402
 )
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync  # noqa: E402
 
-
-async def _wait(pred, timeout_s: float, what: str, poll_s: float = 0.1):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        v = await pred()
-        if v:
-            return v
-        await asyncio.sleep(poll_s)
-    raise AssertionError(f"timed out waiting for {what}")
+from tests.mavsdk_helpers import wait_until as _wait  # noqa: E402
 
 
 async def _mode_if(tel, mode):
