@@ -93,6 +93,9 @@ def parse(screen: str) -> dict:
     out["no_loss"] = bool(re.search(r"│ lost\s+0 packets", screen))
     out["offboard"] = bool(re.search(r"│ mode\s+OFFBOARD", screen))
     out["armed"] = bool(re.search(r"│ armed\s+ARMED", screen))
+    # a capture can land while the terminal is being repainted (seen in CI: the frame stopped
+    # inside the MPC panel): a whole frame has all nine panels closed and the four motors
+    out["whole"] = screen.count("╭") == screen.count("╰") >= 9 and "│ M4" in screen
     return out
 
 
@@ -143,7 +146,8 @@ def test_dashboard_in_a_real_terminal_while_flying(tmp_path):
     flying = [
         p
         for p in parsed
-        if p["offboard"]
+        if p["whole"]
+        and p["offboard"]
         and p["armed"]
         and "t" in p
         and p["t"] >= 0.0
