@@ -75,6 +75,13 @@ def exp_many(rv: np.ndarray) -> np.ndarray:
     return np.column_stack([np.cos(0.5 * a), s[:, None] * rv])
 
 
+# the stage buffer [p, v, q, w, 1, h_r, W^2, T q] (MotorsModel._stage): ``a`` its q, w, 1
+# (columns 6..13), ``b`` from v on (3..22); offsets into b
+_NA, _NB = 8, 20
+_V, _Q, _W, _ONE, _HR, _U, _TQ = 0, 3, 7, 10, 11, 12, 16
+
+_ROT1, _ROT2 = np.array([1, 2, 0]), np.array([2, 0, 1])  # (q r, r p, p q) of w = (p, q, r)
+
 _CONJ = np.array([1.0, -1.0, -1.0, -1.0])
 
 
@@ -120,81 +127,80 @@ class MotorsModel:
         self._gyro_k = np.array([iy - iz, iz - ix, ix - iy])
         self._inv_I = 1.0 / self.I
         self.w2max = p.omega_max_rad_s**2
+        self._G_I = (self.G[1:4] * self._inv_I[:, None]).T  # W^2 -> angular acceleration
+        self._Jr_spins = self.Jr * self.spins
+        self._G0 = self.G[0].copy()
         self._M = self._feature_map()
+        self._c = np.zeros(13)  # the external terms, the constant row of M
+        h = self.h
+        self._butcher = np.array([[h / 2, h / 6], [h / 2, h / 3], [h, h / 3], [0.0, h / 6]])[
+            :, :, None
+        ]
+        # the four stages' [c1 M, c2 M], their constant rows one view (written per step)
+        Ms = np.empty((4, _NA * _NB, 2, 13))
+        Ms[:] = self._butcher[:, None] * self._M[None, :, None, :]
+        self._Ms_const = Ms[:, _NB * 7 + _ONE]
+        self._Ms = [Ms[i].reshape(_NA * _NB, 26) for i in range(4)]
+        assert all(np.shares_memory(Ms, v) for v in self._Ms)
         self._JA, self._A0, self._RQ = self._jacobian_map()
         self._Gs = self.G * self.w2max  # normalized inputs
         self._Bw = self._Gs[1:4] * self._inv_I[:, None]
         self._diag = np.arange(12)
-        self._G_I = (self.G[1:4] * self._inv_I[:, None]).T  # W^2 -> angular acceleration
-        self._feat: tuple[np.ndarray, ...] | None = None
+        self._buf: tuple[np.ndarray, ...] | None = None
 
     def thrust(self, w2: np.ndarray, gain: float) -> np.ndarray:
         """Collective thrust (n,) of the inputs (n, 4), with the thrust gain."""
         return gain * (w2 @ self.G[0])
 
     def _feature_map(self) -> np.ndarray:
-        """M (46, 13): the derivative as ``features @ M + const``, features
-        ``[v, T q q^T, q w^T, w w^T, h_r w, w]`` (3 + 16 + 12 + 9 + 3 + 3): one matmul per
-        evaluation instead of some fifty 20-element operations."""
-        M = np.zeros((46, 13))
+        """M (8 x 20, 13): the derivative as ``outer(a, b) @ M`` of the stage buffer's
+        views ``a = [q, w, 1]`` and ``b = [v, q, w, 1, h_r, W^2, T q]`` (``_stage``): every
+        term of eqs. (1), (2), (7), (8) is a product of one of each (the constant row
+        carrying the external terms is written per step): one outer product and one
+        matmul per evaluation instead of some fifty 20-element operations."""
         m, iI = self.m, self._inv_I
-        M[0:3, 0:3] = np.eye(3)  # dp = v
-        M[0:3, 3:6] = np.diag(-self.kt / m)
+        M = np.zeros((_NA, _NB, 13))
+        one_a = 7
+        for i in range(3):
+            M[one_a, _V + i, i] = 1.0  # dp = v
+            M[one_a, _V + i, 3 + i] = -self.kt[i] / m  # linear drag
+            M[4 + i, _ONE, 10 + i] = -self.kr[i] * iI[i]  # rotational drag
         # -T/m R(q) e3, R e3 quadratic in q (unit q: b3_z = w^2 - x^2 - y^2 + z^2)
         for j, k, i, c in (
             (1, 3, 0, 1), (3, 1, 0, 1), (0, 2, 0, 1), (2, 0, 0, 1),
             (2, 3, 1, 1), (3, 2, 1, 1), (0, 1, 1, -1), (1, 0, 1, -1),
             (0, 0, 2, 1), (1, 1, 2, -1), (2, 2, 2, -1), (3, 3, 2, 1),
         ):  # fmt: skip
-            M[3 + 4 * j + k, 3 + i] = -c / m
-        # dq = 1/2 q (x) (0, w): rows q_j w_k
+            M[j, _TQ + k, 3 + i] = -c / m
+        # dq = 1/2 q (x) (0, w): q_j w_k
         for j, k, i, c in (
             (1, 0, 0, -1), (2, 1, 0, -1), (3, 2, 0, -1),
             (0, 0, 1, 1), (2, 2, 1, 1), (3, 1, 1, -1),
             (0, 1, 2, 1), (3, 0, 2, 1), (1, 2, 2, -1),
             (0, 2, 3, 1), (1, 1, 3, 1), (2, 0, 3, -1),
         ):  # fmt: skip
-            M[19 + 3 * j + k, 6 + i] = 0.5 * c
-        # -w x I w (eq. 8): rows w_j w_k
+            M[j, _W + k, 6 + i] = 0.5 * c
+        # -w x I w (eq. 8): w_j w_k
         k = self._gyro_k
-        M[31 + 5, 10] = k[0] * iI[0]  # q r
-        M[31 + 2, 11] = k[1] * iI[1]  # p r
-        M[31 + 1, 12] = k[2] * iI[2]  # p q
+        M[4 + 1, _W + 2, 10] = k[0] * iI[0]  # q r
+        M[4 + 0, _W + 2, 11] = k[1] * iI[1]  # p r
+        M[4 + 0, _W + 1, 12] = k[2] * iI[2]  # p q
         # -w x (0, 0, h_r): (-q h_r, p h_r, 0)
-        M[40 + 1, 10] = -iI[0]
-        M[40 + 0, 11] = iI[1]
-        M[43:46, 10:13] = np.diag(-self.kr * iI)
-        return M
+        M[4 + 1, _HR, 10] = -iI[0]
+        M[4 + 0, _HR, 11] = iI[1]
+        M[one_a, _U : _U + 4, 10:13] = self._G_I  # the motors' torques
+        return M.reshape(_NA * _NB, 13)
 
-    def _features(self, n: int) -> tuple[np.ndarray, ...]:
-        """The feature buffer (n, 46) and its blocks as views (kept per row count: the
-        horizon's shooting nodes are the same count every step, so no allocation)."""
-        if self._feat is None or len(self._feat[0]) != n:
-            F = np.empty((n, 46))
-            views = (
-                F[:, 3:19].reshape(n, 4, 4),
-                F[:, 19:31].reshape(n, 4, 3),
-                F[:, 31:40].reshape(n, 3, 3),
-            )
-            assert all(np.shares_memory(F, v) for v in views)  # views, not copies
-            self._feat = (F, *views)
-        return self._feat
-
-    def _deriv(self, x, T, hr, const):
-        """Time derivative of states (n, 13): the features written into one buffer and one
-        matmul; ``T`` (n, 1, 1) the thrusts, ``hr`` (n, 1) the rotors' angular momentum,
-        ``const`` the input's and external terms."""
-        F, Fqq, Fqw, Fww = self._features(len(x))
-        q, w = x[:, 6:10], x[:, 10:13]
-        F[:, 0:3] = x[:, 3:6]
-        np.multiply(T * q[:, :, None], q[:, None, :], out=Fqq)
-        np.multiply(q[:, :, None], w[:, None, :], out=Fqw)
-        np.multiply(w[:, :, None], w[:, None, :], out=Fww)
-        np.multiply(hr, w, out=F[:, 40:43])
-        F[:, 43:46] = w
-        out = F @ self._M
-        out += const
-        return out
+    def _stage(self, n: int) -> tuple[np.ndarray, ...]:
+        """The per-row-count buffers (the horizon's nodes are the same count every step: no
+        allocation): the stage state ``xs`` (n, 23) = ``[p, v, q, w, 1, h_r, W^2, T q]``, the
+        outer product (n, 8, 20), the stage output (n, 26) and the accumulator (n, 13)."""
+        if self._buf is None or len(self._buf[0]) != n:
+            xs = np.zeros((n, 13 + _NB - 10))
+            xs[:, 13] = 1.0
+            F = np.empty((n, _NA, _NB))
+            self._buf = (xs, F, np.empty((n, 26)), np.empty((n, 13)))
+        return self._buf
 
     def step(
         self,
@@ -204,32 +210,41 @@ class MotorsModel:
         tau_ext: np.ndarray,
         gain: float = 1.0,
     ) -> np.ndarray:
-        """States (n, 13) after one period under W^2 inputs (n, 4)."""
-        u = np.maximum(u, 0.0)
-        T = self.thrust(u, gain)[:, None, None]
-        hr = self.Jr * (np.sqrt(u) @ self.spins)[:, None]
-        const = np.empty((len(x), 13))
-        const[:, 0:3] = 0.0
-        const[:, 3:6] = f_ext / self.m
-        const[:, 5] += self.g
-        const[:, 6:10] = 0.0
-        np.matmul(u, self._G_I, out=const[:, 10:13])
-        const[:, 10:13] += tau_ext * self._inv_I
-        h = self.h
-        f = self._deriv
+        """States (n, 13) after one period under W^2 inputs (n, 4): classic RK4, each stage
+        one ``outer(a, b) @ [c1 M, c2 M]`` giving the next stage's increment and the stage's
+        share of the final sum at once (Butcher weights h/2 h/6, h/2 h/3, h h/3, h/6)."""
+        xs, F, K, acc = self._stage(len(x))
+        a, b = xs[:, 6:14], xs[:, 3 : 3 + _NB]
+        Fm = F.reshape(len(x), _NA * _NB)
+        uu = xs[:, 15:19]
+        np.maximum(u, 0.0, out=uu)
+        T = np.matmul(uu, self._G0 * gain)[:, None]
+        np.matmul(np.sqrt(uu), self._Jr_spins, out=xs[:, 14])
+        c = self._c
+        np.multiply(f_ext, 1.0 / self.m, out=c[3:6])
+        c[5] += self.g
+        np.multiply(tau_ext, self._inv_I, out=c[10:13])
+        np.multiply(self._butcher, c, out=self._Ms_const)
+        Ms = self._Ms
+        tq = xs[:, 19:23]
+        q = xs[:, 6:10]
         for _ in range(self.substeps):
-            k1 = f(x, T, hr, const)
-            k2 = f(x + (0.5 * h) * k1, T, hr, const)
-            k3 = f(x + (0.5 * h) * k2, T, hr, const)
-            k4 = f(x + h * k3, T, hr, const)
-            k2 += k3
-            k2 *= 2.0
-            k2 += k1
-            k2 += k4
-            k2 *= h / 6.0
-            x = x + k2
-            q = x[:, 6:10]
-            q /= np.sqrt(np.einsum("ij,ij->i", q, q))[:, None]
+            xs[:, :13] = x
+            for s in range(4):
+                np.multiply(q, T, out=tq)
+                np.multiply(a[:, :, None], b[:, None, :], out=F)
+                if s == 3:
+                    acc += np.matmul(Fm, Ms[3][:, 13:], out=K[:, 13:])
+                    break
+                np.matmul(Fm, Ms[s], out=K)
+                if s == 0:
+                    np.add(x, K[:, 13:], out=acc)
+                else:
+                    acc += K[:, 13:]
+                np.add(x, K[:, :13], out=xs[:, :13])
+            x = acc.copy()
+            qn = x[:, 6:10]
+            qn /= np.sqrt(np.einsum("ij,ij->i", qn, qn))[:, None]
         return x
 
     def _jacobian_map(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -321,9 +336,13 @@ class RatesModel:
         self.I = np.asarray(p.inertia_kg_m2, float)
         self.kt = np.asarray(p.drag_translational_N_s_m, float)
         self.phi, self.gam, self.gam_g = rate_model.period_map()
-
-    def _gyro(self, w: np.ndarray) -> np.ndarray:
-        return -np.cross(w, w * self.I) / self.I
+        ix, iy, iz = self.I
+        self._kg = self.gam_g * np.array([(iy - iz) / ix, (iz - ix) / iy, (ix - iy) / iz])
+        self._RQ3 = _dcm_table()[:, 2::3]  # R(q) e3 from q q^T
+        self._drag_c = 1.0 / (1.0 + 0.5 * self.dt * self.kt / self.m)
+        self._thrust_c = -self._drag_c / self.m
+        self._drag_v = self.kt / self.m * self._drag_c
+        self._g_vec = np.array([0.0, 0.0, self.g])
 
     def step(
         self,
@@ -335,26 +354,45 @@ class RatesModel:
         T_max: float = 1.0,
     ) -> np.ndarray:
         """States (n, 13) after one period under inputs (n, 4); the external torque enters
-        as an extra angular acceleration, as in the tracking MPC's latency predictor."""
+        as an extra angular acceleration, as in the tracking MPC's latency predictor. The
+        gyroscopic acceleration ``-(w x I w) / I`` is written out per axis
+        (``k * (q r, r p, p q)``), the attitude turned by the half-period exponential twice."""
         dt = self.dt
-        w0 = x[:, 10:13]
-        ext = tau_ext / self.I
-        w1 = self.phi * w0 + self.gam * u[:, 1:4] + self.gam_g * (self._gyro(w0) + ext)
-        w1 = self.phi * w0 + self.gam * u[:, 1:4] + self.gam_g * (self._gyro(0.5 * (w0 + w1)) + ext)
-        wm = 0.5 * (w0 + w1)
-        q0 = x[:, 6:10]
-        q_mid = qmul_many(q0, exp_many(0.5 * dt * wm))
-        q1 = qmul_many(q0, exp_many(dt * wm))
-        T = gain * T_max * u[:, 0]
-        v0 = x[:, 3:6]
-        acc = (-T[:, None] * _body_z(q_mid) + f_ext) / self.m
-        acc[:, 2] += self.g
+        w0, v0 = x[:, 10:13], x[:, 3:6]
+        base = self.phi * w0
+        base += self.gam * u[:, 1:4]
+        base += self.gam_g * (tau_ext / self.I)
+        kg = self._kg
+        w1 = w0[:, _ROT1] * w0[:, _ROT2]
+        w1 *= kg
+        w1 += base
+        wm = w0 + w1
+        wm *= 0.5
+        w1 = wm[:, _ROT1] * wm[:, _ROT2]
+        w1 *= kg
+        w1 += base
+        wm = w0 + w1  # twice the mean rate
+        rv = wm * (0.25 * dt)  # the half period's rotation vector
+        e = np.empty((len(x), 4))
+        a = np.sqrt(np.einsum("ni,ni->n", rv, rv))
+        np.cos(0.5 * a, out=e[:, 0])
+        np.multiply(rv, (0.5 * np.sinc(a * (0.5 / np.pi)))[:, None], out=e[:, 1:4])
+        q_mid = qmul_many(x[:, 6:10], e)
+        q1 = qmul_many(q_mid, e)
+        b3 = (q_mid[:, :, None] * q_mid[:, None, :]).reshape(len(x), 16) @ self._RQ3
+        acc = b3 * (u[:, :1] * (gain * T_max))
+        acc *= self._thrust_c
         # linear drag at the mid-period velocity (implicit midpoint, solved exactly)
-        acc = (acc - self.kt * v0 / self.m) / (1.0 + 0.5 * dt * self.kt / self.m)
+        acc += (f_ext / self.m + self._g_vec) * self._drag_c
+        acc -= v0 * self._drag_v
         out = np.empty_like(x)
-        out[:, 0:3] = x[:, 0:3] + dt * v0 + (0.5 * dt * dt) * acc
-        out[:, 3:6] = v0 + dt * acc
-        out[:, 6:10] = q1 / np.linalg.norm(q1, axis=1)[:, None]
+        p1 = out[:, 0:3]
+        np.multiply(acc, 0.5 * dt * dt, out=p1)
+        p1 += x[:, 0:3]
+        p1 += v0 * dt
+        np.multiply(acc, dt, out=out[:, 3:6])
+        out[:, 3:6] += v0
+        np.divide(q1, np.sqrt(np.einsum("ij,ij->i", q1, q1))[:, None], out=out[:, 6:10])
         out[:, 10:13] = w1
         return out
 

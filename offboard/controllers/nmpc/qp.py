@@ -63,22 +63,41 @@ class CondensedRTI:
     ):
         self.N = N
         nU = N * NU
+        nc = nU + 1  # the columns: the free response first, then the inputs' 4 N
         Q = np.tile(q_diag, N)
         Q[-NX:] *= terminal
-        self._sqrtQ = np.sqrt(Q)
+        D = np.sqrt(Q).reshape(N, NX)  # the recursion runs on sqrt(Q) dx: no scaling after
+        self._D = D
+        self._Dinv = 1.0 / D
+        ratio = D[:, :, None] / np.roll(D, 1, axis=0)[:, None, :]  # D_k A_k D_{k-1}^-1
+        self._ratio = ratio
         self._R = np.tile(r_diag, N)
         iu = np.triu_indices(nU)
         order = np.lexsort((iu[0], iu[1]))  # CSC order of the upper triangle
-        self._tri_r, self._tri_c = iu[0][order], iu[1][order]
-        P = sp.csc_matrix((np.ones(len(order)), (self._tri_r, self._tri_c)), shape=(nU, nU))
+        tri_r, tri_c = iu[0][order], iu[1][order]
+        P = sp.csc_matrix((np.ones(len(order)), (tri_r, tri_c)), shape=(nU, nU))
         P.sort_indices()
-        self._Gam = np.zeros((N, NX, nU + 1))
-        self._E = np.zeros((N, NX, nU + 1))  # only the blocks below are ever written
-        self._bk = np.arange(N)[:, None]
-        self._bc = NU * self._bk + np.arange(NU)
-        self._S = np.empty((N * NX, nU + 1))
-        self._Ha = np.empty((nU + 1, nU + 1))
-        self._diag = np.diag_indices(nU)
+        self._P_at = (tri_r + 1) * nc + tri_c + 1  # P's values in the flat [f; H] product
+        self._Px = np.empty(len(order))
+        # G[k]: D_k dx_{k+1} = G[k, :12] @ (1, du), a 13th row the constant 1 of the free
+        # response, so each stage is one product of the (12, 13) [D A D^-1, D gap] with the
+        # columns not known zero (stage k's inputs 0..k: later inputs do not reach it yet)
+        G = np.zeros((N, NX + 1, nc))
+        G[:, NX, 0] = 1.0
+        self._G = G
+        s0, s1, s2 = G.strides
+        # stage k's own input block, G[k, :12, 1 + 4k : 5 + 4k], all stages as one view
+        self._Gdiag = np.lib.stride_tricks.as_strided(
+            G[:, :NX, 1:], shape=(N, NX, NU), strides=(s0 + NU * s2, s1, s2), writeable=True
+        )
+        self._Aa = np.empty((N, NX, NX + 1))
+        self._cols = [NU * k + 1 for k in range(N)]
+        self._S = G.reshape(N * (NX + 1), nc)  # the constant rows add only to the (0, 0) entry
+        self._Ha = np.empty((nc, nc))
+        self._Hdiag = self._Ha.reshape(-1)[nc + 1 :: nc + 1]  # the inputs' diagonal, a view
+        self._f = np.empty(nU)
+        self._xf = np.empty((N, NX))
+        self._e = np.empty((N, NX))
         st = ext.OSQPSettings()
         ext.osqp_set_default_settings(st)
         for key, value in (
@@ -112,33 +131,33 @@ class CondensedRTI:
     ) -> RTISolution:
         """``A`` (N, 12, 12), ``B`` (N, 12, 4), ``gaps`` and ``err`` (N, 12), ``u_off``,
         ``lb``, ``ub`` (N, 4), all of the stages from now."""
-        N = self.N
-        nU = N * NU
-        G = self._Gam  # the last column carries the free response of the gaps
-        E = self._E  # what each stage adds: its B_k in its own columns, its gap in the last
-        E[self._bk, :, self._bc] = B.transpose(0, 2, 1)
-        E[:, :, nU] = gaps
-        G[0] = E[0]
+        N, D, G, Aa = self.N, self._D, self._G, self._Aa
         mm = np.matmul
-        for k in range(1, N):  # dx_{k+1} = A_k dx_k + B_k du_k + d_k, dx_0 = 0
-            mm(A[k], G[k - 1], out=G[k])
-            G[k] += E[k]
-        Gs = G.reshape(N * NX, nU + 1)
-        xf = Gs[:, nU].copy()
-        Gs[:, nU] += err.ravel()
-        S = np.multiply(self._sqrtQ[:, None], Gs, out=self._S)
+        np.multiply(A, self._ratio, out=Aa[:, :, :NX])
+        np.multiply(gaps, D, out=Aa[:, :, NX])
+        np.multiply(B, D[:, :, None], out=self._Gdiag)
+        G[0, :NX, 0] = Aa[0, :, NX]  # dx_0 = 0: the first stage is its gap and its input
+        cols = self._cols
+        for k in range(1, N):  # D dx_{k+1} = [D A_k D^-1, D d_k] (D dx_k, 1) + D B_k du_k
+            c = cols[k]
+            mm(Aa[k], G[k - 1, :, :c], out=G[k, :NX, :c])
+        xf = self._xf
+        xf[:] = G[:, :NX, 0]
+        G[:, :NX, 0] += np.multiply(err, D, out=self._e)
         # numpy's symmetric rank-k update for a.T @ a: the Hessian and the gradient at once
-        Ha = np.matmul(S.T, S, out=self._Ha)
-        H = Ha[:nU, :nU]
-        H[self._diag] += self._R
-        f = Ha[:nU, nU] + self._R * u_off.ravel()
+        Ha = mm(self._S.T, self._S, out=self._Ha)
+        self._Hdiag += self._R
+        f = np.multiply(self._R, u_off.ravel(), out=self._f)
+        f += Ha[0, 1:]
         s = self._solver
         s.update_data_vec(q=f, l=lb.ravel(), u=ub.ravel())
-        s.update_data_mat(P_x=H[self._tri_r, self._tri_c], P_i=None, A_x=None, A_i=None)
+        s.update_data_mat(P_x=np.take(Ha, self._P_at, out=self._Px), P_i=None, A_x=None, A_i=None)
         s.solve()
         info = s.info
         x = s.solution.x
         ok = info.status_val in _USABLE and bool(np.all(np.isfinite(x)))
         du = x if ok else np.zeros(N * NU)
-        dx = (xf + Gs[:, :nU] @ du).reshape(N, NX)
+        dx = mm(G[:, :NX, 1:], du)
+        dx += xf
+        dx *= self._Dinv
         return RTISolution(du.reshape(N, NU), dx, info.status, ok, int(info.iter))
