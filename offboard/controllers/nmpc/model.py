@@ -38,6 +38,8 @@ def _product_table() -> np.ndarray:
 
 
 _E = _product_table()
+# q (x) (0, v / 2) as ``(q_j v_k)_jk @ _E_HALF_VEC``: the product table's rows of b's vector part
+_E_HALF_VEC = 0.5 * _E.reshape(4, 4, 4)[:, 1:, :].reshape(12, 4)
 
 
 def qmul_many(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -59,12 +61,6 @@ def dcm_many(q: np.ndarray) -> np.ndarray:
     R[:, 2, 1] = 2 * (y * z + w * x)
     R[:, 2, 2] = 1 - 2 * (x * x + y * y)
     return R
-
-
-def _body_z(q: np.ndarray) -> np.ndarray:
-    """Third column of R(q) for an (n, 4) stack."""
-    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    return np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], axis=1)
 
 
 def exp_many(rv: np.ndarray) -> np.ndarray:
@@ -97,15 +93,16 @@ def boxminus(xa: np.ndarray, xb: np.ndarray) -> np.ndarray:
 
 
 def boxplus(x: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """States ``x`` (n, 13) moved by errors ``d`` (n, 12) of their own tangent."""
-    out = x.copy()
-    out[:, 0:6] += d[:, 0:6]
-    out[:, 10:13] += d[:, 9:12]
-    dq = np.ones((len(d), 4))
-    dq[:, 1:4] = 0.5 * d[:, 6:9]
-    q = qmul_many(x[:, 6:10], dq)
+    """States ``x`` (n, 13) moved by errors ``d`` (n, 12) of their own tangent:
+    ``q (x) (1, d_theta / 2) = q + q (x) (0, d_theta / 2)``, normalized."""
+    n = len(x)
+    out = np.empty((n, 13))
+    np.add(x[:, 0:6], d[:, 0:6], out=out[:, 0:6])
+    np.add(x[:, 10:13], d[:, 9:12], out=out[:, 10:13])
+    q = out[:, 6:10]
+    np.matmul((x[:, 6:10, None] * d[:, None, 6:9]).reshape(n, 12), _E_HALF_VEC, out=q)
+    q += x[:, 6:10]
     q /= np.sqrt(np.einsum("ij,ij->i", q, q))[:, None]
-    out[:, 6:10] = q
     return out
 
 
@@ -145,6 +142,8 @@ class MotorsModel:
         self._JA, self._A0, self._RQ = self._jacobian_map()
         self._Gs = self.G * self.w2max  # normalized inputs
         self._Bw = self._Gs[1:4] * self._inv_I[:, None]
+        self._Bc0 = np.zeros((12, 4))
+        self._Bc0[9:12] = self._Bw
         self._diag = np.arange(12)
         self._buf: tuple[np.ndarray, ...] | None = None
 
@@ -278,32 +277,32 @@ class MotorsModel:
         """The continuous error-state A (n, 12, 12) at states x (n, 13) under thrusts T (n,)
         (N), and the features q q^T (n, 16) it was made from."""
         n = len(x)
-        q, w = x[:, 6:10], x[:, 10:13]
+        q = x[:, 6:10]
+        F = np.empty((n, 19))
         qq = (q[:, :, None] * q[:, None, :]).reshape(n, 16)
-        A = np.concatenate([T[:, None] * qq, w], axis=1) @ self._JA + self._A0
+        np.multiply(qq, T[:, None], out=F[:, :16])
+        F[:, 16:] = x[:, 10:13]
+        A = np.matmul(F, self._JA)
+        A += self._A0
         return A.reshape(n, 12, 12), qq
 
     def jacobians(self, x: np.ndarray, u: np.ndarray, gain: float, dt: float):
         """The error-state Jacobians of one period at the nodes (x (n, 13), W^2 u (n, 4)):
         ``Ad`` (n, 12, 12), ``Bd`` (n, 12, 4) for inputs normalized by W_max^2, from the
         continuous ``A``, ``B`` by the second-order series (as ``tracking``'s linearization,
-        whose equations these are, written as feature maps for the horizon's few nodes)."""
+        whose equations these are, written as feature maps for the horizon's few nodes):
+        ``Ad = I + A (dt I + A dt^2 / 2)``, ``Bd = (dt I + A dt^2 / 2) Bc``."""
         n = len(x)
-        T = self.thrust(u, gain)
-        A, qq = self.continuous_A(x, T)
-        b3 = qq @ self._RQ[:, 2::3]  # R e3
-        Bc = np.zeros((n, 12, 4))
-        Bc[:, 3:6, :] = (-gain / self.m) * b3[:, :, None] * self._Gs[0]
-        Bc[:, 9:12, :] = self._Bw
-        h2 = 0.5 * dt * dt
-        Ad = A @ A
-        Ad *= h2
-        Ad += A * dt
-        Ad[:, self._diag, self._diag] += 1.0
-        Bd = A @ Bc
-        Bd *= h2
-        Bd += Bc * dt
-        return Ad, Bd
+        A, qq = self.continuous_A(x, u @ (gain * self._G0))
+        Bc = np.empty((n, 12, 4))
+        Bc[:] = self._Bc0  # the rows that do not depend on the node
+        b3 = np.matmul(qq, self._RQ[:, 2::3])  # R e3
+        np.multiply(b3[:, :, None], (-gain / self.m) * self._Gs[0], out=Bc[:, 3:6, :])
+        Mh = A * (0.5 * dt * dt)
+        Mh.reshape(n, 144)[:, ::13] += dt
+        Ad = np.matmul(A, Mh)
+        Ad.reshape(n, 144)[:, ::13] += 1.0
+        return Ad, np.matmul(Mh, Bc)
 
 
 def _dcm_table() -> np.ndarray:

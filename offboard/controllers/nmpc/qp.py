@@ -90,8 +90,15 @@ class CondensedRTI:
         self._Gdiag = np.lib.stride_tricks.as_strided(
             G[:, :NX, 1:], shape=(N, NX, NU), strides=(s0 + NU * s2, s1, s2), writeable=True
         )
-        self._Aa = np.empty((N, NX, NX + 1))
-        self._cols = [NU * k + 1 for k in range(N)]
+        Aa = np.empty((N, NX, NX + 1))
+        self._Aa_A, self._Aa_gap = Aa[:, :, :NX], Aa[:, :, NX]
+        self._G0_gap, self._Aa0_gap = G[0, :NX, 0], Aa[0, :, NX]
+        self._G_free = G[:, :NX, 0]
+        self._G_inputs = G[:, :NX, 1:]
+        # the products of the recursion, as views kept (slicing them anew was 10 us a step)
+        self._stages = [
+            (Aa[k], G[k - 1, :, : NU * k + 1], G[k, :NX, : NU * k + 1]) for k in range(1, N)
+        ]
         self._S = G.reshape(N * (NX + 1), nc)  # the constant rows add only to the (0, 0) entry
         self._Ha = np.empty((nc, nc))
         self._Hdiag = self._Ha.reshape(-1)[nc + 1 :: nc + 1]  # the inputs' diagonal, a view
@@ -131,19 +138,17 @@ class CondensedRTI:
     ) -> RTISolution:
         """``A`` (N, 12, 12), ``B`` (N, 12, 4), ``gaps`` and ``err`` (N, 12), ``u_off``,
         ``lb``, ``ub`` (N, 4), all of the stages from now."""
-        N, D, G, Aa = self.N, self._D, self._G, self._Aa
+        D = self._D
         mm = np.matmul
-        np.multiply(A, self._ratio, out=Aa[:, :, :NX])
-        np.multiply(gaps, D, out=Aa[:, :, NX])
+        np.multiply(A, self._ratio, out=self._Aa_A)
+        np.multiply(gaps, D, out=self._Aa_gap)
         np.multiply(B, D[:, :, None], out=self._Gdiag)
-        G[0, :NX, 0] = Aa[0, :, NX]  # dx_0 = 0: the first stage is its gap and its input
-        cols = self._cols
-        for k in range(1, N):  # D dx_{k+1} = [D A_k D^-1, D d_k] (D dx_k, 1) + D B_k du_k
-            c = cols[k]
-            mm(Aa[k], G[k - 1, :, :c], out=G[k, :NX, :c])
+        self._G0_gap[:] = self._Aa0_gap  # dx_0 = 0: the first stage is its gap and its input
+        for a, g_in, g_out in self._stages:  # D dx_{k+1} = [D A D^-1, D d] (D dx_k, 1) + D B du
+            mm(a, g_in, out=g_out)
         xf = self._xf
-        xf[:] = G[:, :NX, 0]
-        G[:, :NX, 0] += np.multiply(err, D, out=self._e)
+        xf[:] = self._G_free
+        self._G_free += np.multiply(err, D, out=self._e)
         # numpy's symmetric rank-k update for a.T @ a: the Hessian and the gradient at once
         Ha = mm(self._S.T, self._S, out=self._Ha)
         self._Hdiag += self._R
@@ -155,9 +160,9 @@ class CondensedRTI:
         s.solve()
         info = s.info
         x = s.solution.x
-        ok = info.status_val in _USABLE and bool(np.all(np.isfinite(x)))
-        du = x if ok else np.zeros(N * NU)
-        dx = mm(G[:, :NX, 1:], du)
+        ok = info.status_val in _USABLE and bool(np.isfinite(x).all())
+        du = x if ok else np.zeros(self.N * NU)
+        dx = mm(self._G_inputs, du)
         dx += xf
         dx *= self._Dinv
-        return RTISolution(du.reshape(N, NU), dx, info.status, ok, int(info.iter))
+        return RTISolution(du.reshape(self.N, NU), dx, info.status, ok, int(info.iter))
