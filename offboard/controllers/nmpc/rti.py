@@ -112,15 +112,18 @@ class NonlinearMPC(TrackingMPC):
         N = self.N
         g = self._guess
         xbar = np.empty((N + 1, 13))
+        ubar = np.empty((N, 4))
         if g is not None and g.i == i - 1 and (g.ref is ref or g.ref == ref):
             xbar[1:N] = g.x[1:]
-            ubar = np.empty((N, 4))
             ubar[: N - 1] = g.u[1:]
-            ubar[N - 1] = g.u[-1] + (ff[N - 1] - g.ff_last)
-            return xbar, np.clip(ubar, self.u_lo, self.u_hi)
-        self.cold_starts += 1
-        xbar[1:] = self._ref_states(c)[j + 1 : j + N + 1]
-        return xbar, np.clip(ff, self.u_lo, self.u_hi)
+            np.add(g.u[-1], ff[N - 1] - g.ff_last, out=ubar[N - 1])
+        else:
+            self.cold_starts += 1
+            xbar[1:] = self._ref_states(c)[j + 1 : j + N + 1]
+            ubar[:] = ff
+        # np.clip's Python wrapper was 5 us a call: the two ufuncs it comes to
+        np.maximum(ubar, self.u_lo, out=ubar)
+        return xbar, np.minimum(ubar, self.u_hi, out=ubar)
 
     def _ref_states(self, c) -> np.ndarray:
         """The chunk's reference states (p, v, q, w) stacked, once per chunk."""
@@ -155,20 +158,22 @@ class NonlinearMPC(TrackingMPC):
             c = self._chunk(ref, i)
         fr, j, N = c.fr, i - c.i0, self.N
         self._observe(x)
-        if self.delay_steps and np.all(np.isfinite(x)):
+        finite = bool(np.isfinite(x).all())
+        if self.delay_steps and finite:
             x = self._predict(x, self._commands_in_flight())
+            finite = bool(np.isfinite(x).all())
         ff = c.ff[j : j + N]
-        if not np.all(np.isfinite(x)):
+        if not finite:
             self._guess = None
             return self._fallback(t0, "non-finite state", ff[0])
         gain = self.thrust_gain
         if gain != 1.0:  # the feedforward that makes the reference force with this gain
             dT = fr.thrust_N[j : j + N] * (1.0 / gain - 1.0)
-            ff = ff + (
-                np.outer(dT, self.G_inv[:, 0])
-                if self.control == Control.MOTORS
-                else np.outer(dT / self.T_max, [1.0, 0.0, 0.0, 0.0])
-            )
+            if self.control == Control.MOTORS:
+                ff = ff + dT[:, None] * self.G_inv[:, 0]
+            else:
+                ff = ff.copy()
+                ff[:, 0] += dT / self.T_max
         xbar, ubar = self._initial_guess(i, ref, c, j, ff)
         xbar[0] = x
         xn = self._step_model(xbar[:N], ubar)
@@ -194,10 +199,11 @@ class NonlinearMPC(TrackingMPC):
         if not sol.ok:
             self._guess = None
             return self._fallback(t0, f"osqp: {sol.status}", ff[0])
-        ua = ubar + sol.du * sc
-        u_new = np.clip(ua, self.u_lo, self.u_hi)
+        ua = sol.du * sc
+        ua += ubar
+        u_new = np.minimum(np.maximum(ua, self.u_lo), self.u_hi)
         self._guess = _Guess(i, ref, boxplus(xbar[1:], sol.dx), u_new, ff[N - 1].copy())
         uc = u_new[0]
-        saturated = bool(np.any(np.abs(uc - ua[0]) > 1e-6 * sc))
+        saturated = bool((np.abs(uc - ua[0]) > 1e-6 * sc).any())
         self._cmds.append(uc)
         return self._command(uc, saturated, "ok", t0)
