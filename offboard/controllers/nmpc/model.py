@@ -140,6 +140,7 @@ class MotorsModel:
         self._Ms = [Ms[i].reshape(_NA * _NB, 26) for i in range(4)]
         assert all(np.shares_memory(Ms, v) for v in self._Ms)
         self._JA, self._A0, self._RQ = self._jacobian_map()
+        self._JA1 = np.vstack([self._JA, self._A0])  # the constant feature's row: A0
         self._Gs = self.G * self.w2max  # normalized inputs
         self._Bw = self._Gs[1:4] * self._inv_I[:, None]
         self._Bc0 = np.zeros((12, 4))
@@ -278,13 +279,12 @@ class MotorsModel:
         (N), and the features q q^T (n, 16) it was made from."""
         n = len(x)
         q = x[:, 6:10]
-        F = np.empty((n, 19))
+        F = np.empty((n, 20))
         qq = (q[:, :, None] * q[:, None, :]).reshape(n, 16)
         np.multiply(qq, T[:, None], out=F[:, :16])
-        F[:, 16:] = x[:, 10:13]
-        A = np.matmul(F, self._JA)
-        A += self._A0
-        return A.reshape(n, 12, 12), qq
+        F[:, 16:19] = x[:, 10:13]
+        F[:, 19] = 1.0
+        return np.matmul(F, self._JA1).reshape(n, 12, 12), qq
 
     def jacobians(self, x: np.ndarray, u: np.ndarray, gain: float, dt: float):
         """The error-state Jacobians of one period at the nodes (x (n, 13), W^2 u (n, 4)):
