@@ -79,12 +79,14 @@ _V, _Q, _W, _ONE, _HR, _U, _TQ = 0, 3, 7, 10, 11, 12, 16
 _ROT1, _ROT2 = np.array([1, 2, 0]), np.array([2, 0, 1])  # (q r, r p, p q) of w = (p, q, r)
 
 _CONJ = np.array([1.0, -1.0, -1.0, -1.0])
+_E_CONJ = (_CONJ[:, None, None] * _E.reshape(4, 4, 4)).reshape(16, 4)  # conj(a) (x) b
 
 
 def boxminus(xa: np.ndarray, xb: np.ndarray) -> np.ndarray:
     """Error of states ``xa`` (n, 13) against ``xb`` (n, 13) in ``xb``'s tangent: (n, 12)."""
-    dq = qmul_many(xb[:, 6:10] * _CONJ, xa[:, 6:10])
-    out = np.empty((len(xa), 12))
+    n = len(xa)
+    dq = (xb[:, 6:10, None] * xa[:, None, 6:10]).reshape(n, 16) @ _E_CONJ  # qb^-1 (x) qa
+    out = np.empty((n, 12))
     np.subtract(xa[:, 0:6], xb[:, 0:6], out=out[:, 0:6])
     np.subtract(xa[:, 10:13], xb[:, 10:13], out=out[:, 9:12])
     # q and -q: the shorter way (2 vec(dq) with the sign of dq_w)
