@@ -7,14 +7,9 @@ import numpy as np
 import pytest
 
 from offboard.controllers import make_controller
-from offboard.controllers.nmpc.model import (
-    MotorsModel,
-    RatesModel,
-    boxplus,
-    exp_many,
-    qmul_many,
-)
+from offboard.controllers.nmpc.model import MotorsModel, boxplus, exp_many, qmul_many
 from offboard.controllers.nmpc.qp import CondensedRTI
+from offboard.controllers.nmpc.rates_model import RatesModel
 from simbridge.model import quat
 from simbridge.model.vehicle import load_vehicle
 

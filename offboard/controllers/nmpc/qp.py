@@ -16,8 +16,9 @@ the only variables, their bounds the only constraints (an identity: fixed sparsi
 Hessian's values change), as ``tracking.qp.CondensedQP`` does. OSQP warm starts from the
 previous step's primal and dual solution.
 
-Per step the work is the condensing (N small matmuls into a buffer kept from step to step,
-one symmetric product for Hessian and gradient at once) and OSQP's own update and solve,
+Per step the work is the condensing (N - 1 small matmuls on ``sqrt(Q)``-scaled stages, each
+over the columns not known zero, into views of a buffer kept from step to step; one symmetric
+product for Hessian and gradient at once) and OSQP's own update and solve,
 driven through its extension solver (``osqp.ext_builtin.OSQPSolver``, what ``osqp.OSQP``
 wraps; as ``tracking.solvers.OSQPBackend``): the wrapper's bound clamping, derivative cache
 and info namespace were 0.1 ms of a 1 ms step (cProfile, CPU clock).

@@ -34,8 +34,9 @@ from offboard.missions import Reference
 from simbridge.model.vehicle import VehicleParams
 
 from ..tracking.mpc import TrackingMPC
-from .model import MotorsModel, RatesModel, boxminus, boxplus, rates_jacobians
+from .model import MotorsModel, boxminus, boxplus
 from .qp import CondensedRTI
+from .rates_model import RatesModel, rates_jacobians
 
 # ``linearize_at: auto``: where each control mode takes the QP's Jacobians. Motors: at the
 # guess (the RTI proper: circle_fast 0.0156 mm, loop 0.414). Rates: at the reference, as
