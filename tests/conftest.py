@@ -43,6 +43,18 @@ def hover_mission(tmp_path):
     return str(p)
 
 
+@pytest.fixture
+def helix15(tmp_path) -> str:
+    """The shipped helix cut to its first 15 s (of 42): the take-off and the settling at the
+    start point come first and stay whole. For the tests whose claim does not need both
+    turns (seeded determinism, the solver-failure fallback): a third of the flight."""
+    p = tmp_path / "helix15.yaml"
+    text = (ROOT / "configs" / "missions" / "helix.yaml").read_text()
+    assert "duration_s: 42.0" in text, "configs/missions/helix.yaml: duration_s changed"
+    p.write_text(text.replace("duration_s: 42.0", "duration_s: 15.0"))
+    return str(p)
+
+
 # ------------------------------------------------------------------ order for `pytest -n 2`
 # `make test` runs the suite on two xdist workers (--dist loadgroup --no-loadscope-reorder):
 # the work is handed out in collection order, so the longest tests are collected first and
@@ -81,3 +93,36 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
         )
 
     items.sort(key=rank)  # stable: within a rank, the collection order
+
+
+# ------------------------------------------------------------------ wall and CPU per test
+# QUATMPC_TEST_CPU=DIR (docs/benchmarks.md "Test suite"): each worker appends one line per
+# test to DIR/cpu-<worker>.tsv: node id, wall s, CPU s (user + sys of the worker and of the
+# children it reaped: the client and simbridge processes a test ran). A test whose CPU is far
+# below its wall time waits on a real-time vehicle; the others are CPU-bound flights.
+_CPU_DIR = os.environ.get("QUATMPC_TEST_CPU")
+
+
+def _cpu_s() -> float:
+    import resource
+
+    s = resource.getrusage(resource.RUSAGE_SELF)
+    c = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return s.ru_utime + s.ru_stime + c.ru_utime + c.ru_stime
+
+
+if _CPU_DIR:
+
+    @pytest.hookimpl(wrapper=True)
+    def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None):
+        import time
+
+        t0, c0 = time.monotonic(), _cpu_s()
+        try:
+            return (yield)
+        finally:
+            wall, cpu = time.monotonic() - t0, _cpu_s() - c0
+            worker = os.environ.get("PYTEST_XDIST_WORKER", "main")
+            Path(_CPU_DIR).mkdir(parents=True, exist_ok=True)
+            with open(Path(_CPU_DIR) / f"cpu-{worker}.tsv", "a") as f:
+                f.write(f"{item.nodeid}\t{wall:.3f}\t{cpu:.3f}\n")

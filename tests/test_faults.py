@@ -321,16 +321,6 @@ def test_vehicle_restarted_under_the_controller_client_stops_without_commanding(
 
 
 # ------------------------------------------------------------------ 4. solver failure
-def _mission15(tmp_path) -> str:
-    p = tmp_path / "helix15.yaml"
-    p.write_text(
-        (ROOT / "configs/missions/helix.yaml")
-        .read_text()
-        .replace("duration_s: 42.0", "duration_s: 15.0")
-    )
-    return str(p)
-
-
 def _fly_tracking(mission: str, monkeypatch, inject: str):
     from simbridge.model.vehicle import load_vehicle
 
@@ -350,8 +340,8 @@ def _fly_tracking(mission: str, monkeypatch, inject: str):
     return r, statuses, ctrl
 
 
-def test_solver_failures_fall_back_and_say_so(tmp_path, monkeypatch):
-    mission = _mission15(tmp_path)
+def test_solver_failures_fall_back_and_say_so(helix15, monkeypatch):
+    mission = helix15  # conftest.py: the helix's first 15 s
     clean, st0, _ = _fly_tracking(mission, monkeypatch, "")
     assert clean["completed"] and clean["fallback_steps"] == 0 and set(st0) == {"ok"}
     n = len(st0)

@@ -135,10 +135,14 @@ def _deterministic(r: dict) -> str:
     return json.dumps(r, sort_keys=True)
 
 
-def test_two_lockstep_runs_give_identical_reports(tmp_path):
+def test_two_lockstep_runs_give_identical_reports(tmp_path, helix15):
+    """Seeded turbulence over UDP in lockstep: two runs, one report, to the tick. What could
+    differ is the order of messages and the seeded wind, from the first tick on, so 15 s of
+    the helix show it as the whole helix did (the race that once cost a tick is the 20-run
+    test's; tests/golden/ holds every whole mission run to run)."""
     args = (
         "--mission",
-        "helix",
+        helix15,
         "--controller",
         "paper",
         "--disturbance",
@@ -190,12 +194,15 @@ def _processes_with(marker: str) -> list[int]:
     return pids
 
 
-def test_embedded_default_completes_and_leaves_no_process(tmp_path):
+def test_embedded_default_completes_and_leaves_no_process(tmp_path, hover_mission):
+    """No ``--sim``: the client starts its own simbridge child (lockstep) and leaves nothing
+    behind. The claim is about the processes, not the mission: the 3 s hover (was the 42 s
+    helix: 11.9 s of a loaded run for the same check)."""
     marker = f"QUATMPC_TEST_{uuid.uuid4().hex}"
     out = tmp_path / "r.json"
     p = client(
         "--mission",
-        "helix",
+        hover_mission,
         "--controller",
         "paper",
         "--quiet",

@@ -67,10 +67,13 @@ def test_wind_without_integral_action_leaves_an_offset():
     assert 0.3 < r["rmse_m"]["norm"] < 1.5
 
 
-def test_same_seed_same_report_other_seed_differs():
-    a = fly("helix", disturbance="turbulence", seed=4).report
-    b = fly("helix", disturbance="turbulence", seed=4).report
-    c = fly("helix", disturbance="turbulence", seed=5).report
+def test_same_seed_same_report_other_seed_differs(helix15):
+    # the helix's first 15 s (conftest.py; was all 42): in memory the seed is the only input
+    # that can differ, and it acts from the first physics step on
+    a = fly(helix15, disturbance="turbulence", seed=4).report
+    b = fly(helix15, disturbance="turbulence", seed=4).report
+    c = fly(helix15, disturbance="turbulence", seed=5).report
+    assert a["completed"] and a["mission"] == "helix" and a["sim_time_s"] > 15.0
     for k in ("wall_time_s", "realtime_factor", "solve_time_ms"):
         a.pop(k), b.pop(k), c.pop(k)
     assert json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
