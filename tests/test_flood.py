@@ -46,7 +46,12 @@ def _rejections(summary: str) -> dict[str, int]:
 
 
 def test_flight_completes_under_a_flood_with_the_clean_rmse_and_bounded_memory(short_helix):
-    clean = flood.fly(short_helix, seed=0)
+    # the reference is the shipped client (sends each lockstep setpoint once, waits 5 s): the
+    # clean flight whatever the load. The re-sending client re-sends after 0.5 s of wall time
+    # without the state, and a loaded machine (make test-loaded, other work) delays a state
+    # that long with no datagram lost: that re-send advanced a quantum the clean run must not
+    # have (seen: resends 1 at a load average of 4)
+    clean = flood.fly(short_helix, seed=0, resend=False)
     assert clean["completed"] and clean["exit_code"] == 0, clean
     assert clean["resends"] == 0 and _rejections(clean["simbridge_summary"]) == {}
 

@@ -244,9 +244,11 @@ def test_client_period_map_matches_the_vehicle_rate_loop(paper_quad):
     assert abs(cont[0] - x[10]) > 10 * abs(predicted[0] - x[10])
 
 
-def test_in_memory_flight_models_the_loop_from_the_params_it_read():
+def test_in_memory_flight_models_the_loop_from_the_params_it_read(hover_mission):
     """Client and vehicle joined in memory: the MPC's rate-loop model is the vehicle's
-    parameters as read over the PARAM protocol (paper_quad's airframe D = 0, 500 Hz)."""
+    parameters as read over the PARAM protocol (paper_quad's airframe D = 0, 500 Hz). The
+    client reads them before it arms: the 3 s hover (conftest.py; was the 51 s step) flies
+    the same model."""
     from offboard.flight.sequence import FlightSequence
     from offboard.missions import load_mission
     from tests.memjoin import join, vehicle_endpoint
@@ -254,7 +256,7 @@ def test_in_memory_flight_models_the_loop_from_the_params_it_read():
     v = load_vehicle("paper_quad")
     v = v.with_changes(airframe_params=v.airframe_params + (("MC_YAWRATE_P", 0.3),))
     mpc = make_controller("tracking", v, "rates")
-    seq = FlightSequence(load_mission("step"), mpc, v, lockstep=True, seed=0)
+    seq = FlightSequence(load_mission(hover_mission), mpc, v, lockstep=True, seed=0)
     flight, code = join(seq, vehicle_endpoint(v, seed=0, disturbance="none"))
     assert code == 0 and flight.report["completed"]
     m = mpc.rate_model
