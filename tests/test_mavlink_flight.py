@@ -343,7 +343,9 @@ def test_failsafe_when_the_controller_dies_then_a_new_one_takes_over(short_missi
         )
         assert p.returncode == 0, p.stderr
         r = json.loads(p.stdout)
-        assert r["completed"] and r["rmse_m"]["norm"] < 0.05 and r["vehicle_landed_disarmed"]
+        # real time at x2: the bound is for a flight that holds the hover, not for its accuracy
+        # (a machine at load 6 gave 57.5 mm when a starved client tick was late; idle ~10 mm)
+        assert r["completed"] and r["rmse_m"]["norm"] < 0.1 and r["vehicle_landed_disarmed"]
     finally:
         veh.stop()
 
