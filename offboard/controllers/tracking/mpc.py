@@ -101,6 +101,8 @@ class TrackingMPC:
         self.I = np.asarray(p.inertia_kg_m2)
         self.kt = np.asarray(p.drag_translational_N_s_m)
         self.kr = np.asarray(p.drag_rotational_N_m_s)
+        self._I = [float(v) for v in self.I]  # as floats, for the per-step scalar code
+        self._kr = [float(v) for v in self.kr]
         rl = cfg.rates_interface
         # PX4's defaults until the vehicle's own parameters are read (set_rate_params)
         self.rate_model = RateLoopModel.from_params(p, {}, self.period_s)
@@ -347,7 +349,12 @@ class TrackingMPC:
         if x0 is None or not self.observer.enabled or len(self._cmds) < self._cmds.maxlen:
             return
         u = self._cmds[0]  # the command that acted between the two seen states
-        w_mid = 0.5 * (x0[10:13] + x[10:13])
+        # the model's angular acceleration per axis in floats (the numpy arithmetic, element
+        # by element: the same bits without numpy's call overhead on 3-vectors)
+        w0 = x0[10:13].tolist()
+        w1 = x[10:13].tolist()
+        p_, q_, r_ = (0.5 * (a + b) for a, b in zip(w0, w1))
+        Ix, Iy, Iz = self._I
         ad = self.adapt
         ratio = 1.0
         if self.control == Control.MOTORS:
@@ -355,22 +362,29 @@ class TrackingMPC:
             if ad is not None:  # the rotors' average over the interval, through the lag
                 u, dz = ad.interval(u)
                 ratio = float(np.sqrt(u).sum()) / ad.sum_w_hover
-            T, tx, ty, tz = self.G @ u
-            p_, q_, r_ = w_mid
-            Ix, Iy, Iz = self.I
-            # w x I w
-            gyro = np.array([(Iz - Iy) * q_ * r_, (Ix - Iz) * p_ * r_, (Iy - Ix) * p_ * q_])
-            # and w x (0, 0, J_r omega_r) of the rotors (eq. 8), as the prediction has it
+            T, tx, ty, tz = (self.G @ u).tolist()
+            # w x I w, and w x (0, 0, J_r omega_r) of the rotors (eq. 8), as the prediction
             hr = self.vehicle.rotor_inertia_kg_m2 * float(self.vehicle.spins @ np.sqrt(u))
-            gyro += np.array([q_ * hr, -p_ * hr, 0.0])
-            al_model = (np.array([tx, ty, tz]) - gyro - self.kr * w_mid) / self.I
+            gx = (Iz - Iy) * q_ * r_ + q_ * hr
+            gy = (Ix - Iz) * p_ * r_ + -p_ * hr
+            gz = (Iy - Ix) * p_ * q_ + 0.0
+            krx, kry, krz = self._kr
+            al_model = (
+                (tx - gx - krx * p_) / Ix,
+                (ty - gy - kry * q_) / Iy,
+                (tz - gz - krz * r_) / Iz,
+            )
         else:
             T = u[0] * self.T_max
-            w0 = x0[10:13]
-            if self.rate_model.saturates(u[0], u[1:4], w0):
+            if self.rate_model.saturates(u[0], u[1:4], x0[10:13]):
                 return  # the vehicle's allocator changed the demand: not the model's interval
-            g = self._gyro_accel(w_mid[None, :])[0]
-            al_model = (self.rate_model.advance(w0, u[1:4], g) - w0) / self.period_s
+            # -(w x I w) / I (``_gyro_accel``) as numpy's cross product computes it
+            bx, by, bz = p_ * Ix, q_ * Iy, r_ * Iz
+            g = np.array(
+                [-(q_ * bz - r_ * by) / Ix, -(r_ * bx - p_ * bz) / Iy, -(p_ * by - q_ * bx) / Iz]
+            )
+            w0a = x0[10:13]
+            al_model = (self.rate_model.advance(w0a, u[1:4], g) - w0a) / self.period_s
             if ad is not None:
                 ratio = float(ad.rotor_ratio_from_thrust(T))
         self.observer.update(x0, x, T, al_model, ratio)

@@ -7,6 +7,9 @@ feedforward), so a constant wind leaves no steady-state error (offset-free MPC).
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
+
 import numpy as np
 
 from simbridge.model import quat
@@ -14,13 +17,7 @@ from simbridge.model.vehicle import VehicleParams
 
 from ..config import AdaptationConfig, ObserverConfig
 from .adapt import drag_columns, gate, walk_noise
-from .predict import rotvec_quat
-
-
-def _b3(q: np.ndarray) -> np.ndarray:
-    """Third column of R(q) (body z in world): the thrust acts along -b3."""
-    qw, qx, qy, qz = q
-    return np.array([2 * (qx * qz + qw * qy), 2 * (qy * qz - qw * qx), 1 - 2 * (qx * qx + qy * qy)])
+from .predict import rotvec_qtuple
 
 
 def mean_thrust_axis(x0: np.ndarray, x1: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -30,9 +27,19 @@ def mean_thrust_axis(x0: np.ndarray, x1: np.ndarray, dt: float) -> tuple[np.ndar
     attitudes is off
     by ~ alpha dt^2 / 8 under an angular acceleration alpha, which on the step mission's
     flips (100 rad/s^2) was still a 5 mN phantom force."""
-    q0, q1 = x0[6:10], x1[6:10]
-    qm = quat.multiply(q0, rotvec_quat(dt * (3.0 * x0[10:13] + x1[10:13]) / 8.0))
-    return (_b3(q0) + 4.0 * _b3(qm) + _b3(q1)) / 6.0, qm
+    b3, qm = _mean_thrust_axis(x0, x1, dt)
+    return np.array(b3), np.array(qm)
+
+
+def _mean_thrust_axis(x0: np.ndarray, x1: np.ndarray, dt: float) -> tuple[tuple, tuple]:
+    """``mean_thrust_axis`` on tuples of floats: numpy's call overhead was most of its cost
+    (same arithmetic in the same order, so the same bits)."""
+    q0 = tuple(x0[6:10].tolist())
+    q1 = tuple(x1[6:10].tolist())
+    rv = dt * (3.0 * x0[10:13] + x1[10:13]) / 8.0
+    qm = quat.qmul(q0, rotvec_qtuple(rv))
+    a, b, c = quat.dcm_z(q0), quat.dcm_z(qm), quat.dcm_z(q1)
+    return tuple((a[i] + 4.0 * b[i] + c[i]) / 6.0 for i in range(3)), qm
 
 
 class DisturbanceObserver:
@@ -66,6 +73,9 @@ class DisturbanceObserver:
         self.I = np.asarray(vehicle.inertia_kg_m2)
         self.kt = np.asarray(vehicle.drag_translational_N_s_m)
         self.weight_N = vehicle.weight_N
+        self._kt = [float(k) for k in self.kt]
+        self._I = [float(i) for i in self.I]
+        self._k_torque = period_s / (cfg.torque_time_constant_s + period_s)
         self.reset()
 
     def reset(self) -> None:
@@ -99,6 +109,11 @@ class DisturbanceObserver:
         self._kf_s = np.zeros(n)
         # steady-state force variance (r = 1); beta (and the drag) known at the start
         self._kf_P = np.diag([k, k, k] + [0.0] * (n - 3))
+        self._kf_Pdiag = self._kf_P.reshape(-1)[:: n + 1]  # a view: P's diagonal
+        self._kf_gates = np.ones(n)  # the random walks' gates (force always open)
+        self._kf_H = np.zeros((3, n))
+        self._kf_H[:, 0:3] = np.eye(3)
+        self._eye3 = np.eye(3)
         self._phi_lp = None
         self._exc_k = dt / (1.0 + dt)
         self._exc_ref = cfg.thrust_gain_excitation * W
@@ -108,7 +123,7 @@ class DisturbanceObserver:
         x0: np.ndarray,
         x: np.ndarray,
         T: float,
-        al_model: np.ndarray,
+        al_model: Sequence[float],
         rotor_ratio: float = 1.0,
     ) -> None:
         """One interval between two seen states ``x0 -> x`` (13-states, ``dt`` apart) in which
@@ -123,26 +138,33 @@ class DisturbanceObserver:
         ``T (b3(t0) - avg b3)``: the axis turns ~0.02 rad per interval on circle_fast, a
         steady 47 mN "disturbance" (0.7 % of the weight) that the MPC then flew against
         (3.1 mm RMSE instead of 0.75)."""
-        dt = self.dt
-        b3, qm = mean_thrust_axis(x0, x, dt)
-        v_avg = (x[0:3] - x0[0:3]) / dt
-        a_model = -(T / self.m) * b3 - self.kt * v_avg / self.m
+        dt, m = self.dt, self.m
+        b3, qm = _mean_thrust_axis(x0, x, dt)
+        # per axis in floats (the arithmetic of the numpy version, element by element)
+        s0, s1 = x0.tolist(), x.tolist()
+        T = float(T)
+        v_avg = [(s1[i] - s0[i]) / dt for i in range(3)]
+        a_model = [-(T / m) * b3[i] - self._kt[i] * v_avg[i] / m for i in range(3)]
         a_model[2] += self.g
-        a_meas = (x[3:6] - x0[3:6]) / dt
-        al_meas = (x[10:13] - x0[10:13]) / dt
+        r = np.array([m * ((s1[3 + i] - s0[3 + i]) / dt - a_model[i]) for i in range(3)])
+        phi = np.array([-T * b3[i] for i in range(3)])
         Hd = None
         if self.adapt is not None:
-            Hd = drag_columns(quat.to_dcm(qm), v_avg, rotor_ratio)
+            v = np.array(v_avg)
+            Hd = drag_columns(quat.to_dcm(np.array(qm)), v, rotor_ratio)
             if self._v_lp is None:
-                self._v_lp = v_avg.copy()
-            self._v_lp += self._exc_k * (v_avg - self._v_lp)
+                self._v_lp = v.copy()
+            self._v_lp += self._exc_k * (v - self._v_lp)
             self._drag_exc = gate(
-                float(np.linalg.norm(v_avg - self._v_lp)), self.adapt.drag_excitation_m_s
+                float(np.linalg.norm(v - self._v_lp)), self.adapt.drag_excitation_m_s
             )
-        self._update_force(self.m * (a_meas - a_model), -T * b3, Hd)
-        self.torque_residual = self.I * (al_meas - al_model)
-        k = dt / (self.cfg.torque_time_constant_s + dt)
-        self.d_torque += k * (self.torque_residual - self.d_torque)
+        self._update_force(r, phi, Hd)
+        inertia = self._I
+        res = [inertia[i] * ((s1[10 + i] - s0[10 + i]) / dt - al_model[i]) for i in range(3)]
+        self.torque_residual = np.array(res)
+        k = self._k_torque
+        d = self.d_torque
+        d[0], d[1], d[2] = (d[i] + k * (res[i] - d[i]) for i in range(3))
 
     def _update_force(self, r: np.ndarray, phi: np.ndarray, Hd: np.ndarray | None) -> None:
         s, P = self._kf_s, self._kf_P
@@ -150,30 +172,30 @@ class DisturbanceObserver:
         if self._phi_lp is None:
             self._phi_lp = phi.copy()
         self._phi_lp += self._exc_k * (phi - self._phi_lp)
-        exc = 1.0
+        gates = self._kf_gates
         if self._exc_ref > 0:  # excitation gate for beta's random walk
-            exc = min(1.0, (float(np.linalg.norm(phi - self._phi_lp)) / self._exc_ref) ** 2)
-        gates = [1.0, 1.0, 1.0, exc]
+            e = phi - self._phi_lp
+            gates[3] = min(1.0, (math.sqrt(e.dot(e)) / self._exc_ref) ** 2)
         if n > 4:
-            gates += [self._drag_exc] * 4
-        P[np.diag_indices(n)] += self._kf_q * np.array(gates)
+            gates[4:8] = self._drag_exc
+        self._kf_Pdiag += self._kf_q * gates
         if P[3, 3] > self._kf_pb_max:
-            f = np.sqrt(self._kf_pb_max / P[3, 3])
+            f = math.sqrt(self._kf_pb_max / P[3, 3])
             P[3, :] *= f
             P[:, 3] *= f
         if n > 4:
             for i in range(4, 8):
                 if P[i, i] > self._kf_pk_max:
-                    f = np.sqrt(self._kf_pk_max / P[i, i])
+                    f = math.sqrt(self._kf_pk_max / P[i, i])
                     P[i, :] *= f
                     P[:, i] *= f
-        H = np.zeros((3, n))
-        H[:, 0:3] = np.eye(3)
+        H = self._kf_H  # [I3, phi (, Hd)]: only the columns after the identity change
         H[:, 3] = phi
         if Hd is not None:
             H[:, 4:8] = Hd
         PHt = P @ H.T
-        S = H @ PHt + np.eye(3)
+        S = H @ PHt
+        S += self._eye3
         K = np.linalg.solve(S, PHt.T).T
         s += K @ (r - H @ s)
         P -= K @ H @ P

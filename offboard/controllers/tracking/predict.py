@@ -9,6 +9,7 @@ autopilot rate loop of the MPC (``dw/dt = k_u u - k_w w``).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,10 +23,19 @@ from .adapt import MotorLag, drag_columns
 
 def rotvec_quat(rv: np.ndarray) -> np.ndarray:
     """Exp of a rotation vector (rad) as a unit quaternion (w, x, y, z)."""
-    a = float(np.linalg.norm(rv))
+    return np.array(rotvec_qtuple(rv))
+
+
+def rotvec_qtuple(rv: np.ndarray) -> tuple[float, float, float, float]:
+    """``rotvec_quat`` as a tuple of floats (for the scalar code of the observer and the
+    predictors). The norm stays numpy's (``sqrt(rv . rv)``, the BLAS dot), and the sine and
+    cosine numpy's: the same bits as the array version."""
+    a = math.sqrt(rv.dot(rv))
+    x, y, z = rv.tolist()
     if a < 1e-12:
-        return np.array([1.0, *(0.5 * rv)])
-    return np.array([np.cos(a / 2), *(np.sin(a / 2) / a * rv)])
+        return (1.0, 0.5 * x, 0.5 * y, 0.5 * z)
+    k = float(np.sin(a / 2)) / a
+    return (float(np.cos(a / 2)), k * x, k * y, k * z)
 
 
 class MotorsPredictor:

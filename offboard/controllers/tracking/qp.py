@@ -71,10 +71,12 @@ class CondensedQP:
         nU = N * NU
         self.nv = nU
         self._Qbar, self._Rbar = _weights(q_diag, r_diag, terminal, N)
-        self._Gam = np.zeros((N, NX, nU))
-        self._xf = np.empty((N, NX))
+        self._Gam = np.zeros((N, NX, nU))  # the stages' responses to the inputs
+        self._xf = np.empty((N, NX))  # and their free response (x0, c)
+        bk = np.arange(N)[:, None]
+        self._bk, self._bc = bk, NU * bk + np.arange(NU)  # where each stage's Bd_k goes
         self._QG = np.empty((N * NX, nU))
-        self._diag = np.diag_indices(nU)
+        self._diag = np.s_[:: nU + 1]  # the diagonal of the flat (nU x nU) Hessian
         self.backend = make_backend(solver, nU, **settings)
 
     def reset(self) -> None:
@@ -93,18 +95,39 @@ class CondensedQP:
         """``Ad`` (N, 12, 12), ``Bd`` (N, 12, 4), ``cdist`` (N, 12) of the stages from now.
         ``lag`` (N, N): the inputs reach the stages through it (``e_k = sum_j lag[k, j] u_j``
         per input channel: a motor lag, ``adaptive.py``); None = directly."""
+        H, f = self.condense(Ad, Bd, dx0, cdist, lag)
+        sol = self.backend.solve(H, f, lb, ub)
+        return QPResult(sol.x, sol.status, sol.ok, 0)
+
+    def condense(
+        self,
+        Ad: np.ndarray,
+        Bd: np.ndarray,
+        dx0: np.ndarray,
+        cdist: np.ndarray,
+        lag: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The Hessian ``H = Gam' Q Gam + R`` and gradient ``f = (Q Gam)' x_free`` of the
+        inputs, with ``x = x_free + Gam u`` the stacked states (``solve``'s arguments).
+
+        Per stage one small matmul for the inputs' columns (``Gam_k = Ad_k Gam_{k-1}``) and
+        one for the free response; the columns of later inputs are zero and are neither
+        multiplied nor written (``Bd_k`` is placed in its own columns, which no product
+        touches). Per element these are the dot products of the full products in the same
+        order, so the same bits (the free response stays a matrix-vector product of its own:
+        as a column of the matmul its rounding differs)."""
         N = self.N
         G = self._Gam
         xf = self._xf
-        x = dx0
+        G[self._bk, :, self._bc] = Bd.transpose(0, 2, 1)
         mm = np.matmul
+        x = dx0
         for k in range(N):  # x_{k+1} = Ad_k x_k + Bd_k u_k + c_k
-            x = mm(Ad[k], x)
+            x = mm(Ad[k], x, out=xf[k])
             x += cdist[k]
-            xf[k] = x
             if k:
-                mm(Ad[k], G[k - 1], out=G[k])  # columns of later inputs are still zero
-            G[k, :, NU * k : NU * (k + 1)] = Bd[k]
+                c = NU * k
+                mm(Ad[k], G[k - 1, :, :c], out=G[k, :, :c])
         Gs = G.reshape(N * NX, -1)
         if lag is not None:
             Gs = np.einsum("ajn,jk->akn", G.reshape(N * NX, N, NU), lag).reshape(N * NX, -1)
@@ -112,10 +135,8 @@ class CondensedQP:
         else:  # the buffer: no allocation (same products, same bits)
             QG = np.multiply(self._Qbar[:, None], Gs, out=self._QG)
         H = Gs.T @ QG
-        H[self._diag] += self._Rbar
-        f = QG.T @ xf.ravel()
-        sol = self.backend.solve(H, f, lb, ub)
-        return QPResult(sol.x, sol.status, sol.ok, 0)
+        H.reshape(-1)[self._diag] += self._Rbar
+        return H, QG.T @ xf.reshape(-1)
 
 
 class SparseQP:

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -73,16 +74,16 @@ class RateLoopModel:
             missing=missing,
         )
 
-    # -- per-axis views ----------------------------------------------------------------
-    @property
+    # -- per-axis views (cached: the record is frozen, the observer reads them every step) --
+    @cached_property
     def kp(self) -> np.ndarray:
         return np.asarray(self.gains.p, float)
 
-    @property
+    @cached_property
     def kff(self) -> np.ndarray:
         return np.asarray(self.gains.ff, float)
 
-    @property
+    @cached_property
     def kd(self) -> np.ndarray:
         return np.asarray(self.gains.d, float)
 
@@ -117,7 +118,13 @@ class RateLoopModel:
 
     def period_map(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per axis over one controller period, from ``w_prev = w`` at its start:
-        ``w_end = phi w0 + gam u + gam_g g`` (each 3-vectors)."""
+        ``w_end = phi w0 + gam u + gam_g g`` (each 3-vectors, read-only). Computed once per
+        model (the record is frozen): the observer asks for it every step, and composing the
+        ticks was 0.1 ms of a 0.6 ms rates step (cProfile)."""
+        return self._period
+
+    @cached_property
+    def _period(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         Mw, Mu, Mg = self._tick_maps()
         X = np.tile(np.eye(2), (3, 1, 1))
         U = np.zeros((3, 2))
@@ -126,8 +133,10 @@ class RateLoopModel:
             X = np.einsum("aij,ajk->aik", Mw, X)
             U = np.einsum("aij,aj->ai", Mw, U) + Mu
             Gg = np.einsum("aij,aj->ai", Mw, Gg) + Mg
-        phi = X[:, 0, 0] + X[:, 0, 1]
-        return phi, U[:, 0], Gg[:, 0]
+        out = (X[:, 0, 0] + X[:, 0, 1], U[:, 0].copy(), Gg[:, 0].copy())
+        for a in out:
+            a.setflags(write=False)
+        return out
 
     def advance(self, w0: np.ndarray, u: np.ndarray, g: np.ndarray) -> np.ndarray:
         """Body rates after one period from ``w0`` under the rate setpoint ``u`` and an extra
