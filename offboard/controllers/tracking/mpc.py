@@ -21,6 +21,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from collections import deque
 from collections.abc import Mapping
@@ -45,6 +46,11 @@ from .target import attitude_target, axial_force, shift_states
 
 CHUNK = 400
 GRID_TOL_S = 2e-4  # a state this far off the time grid moves the grid (see _step_index)
+
+
+def _finite(x: np.ndarray) -> bool:
+    """``np.all(np.isfinite(x))`` for a short vector, without numpy's reduction overhead."""
+    return all(map(math.isfinite, x.tolist()))
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
@@ -321,9 +327,16 @@ class TrackingMPC:
 
     def error_state(self, x: np.ndarray, fr, j: int) -> np.ndarray:
         """dp, dv, d_theta = 2 vec(q_ref^-1 (x) q) (multiplicative, body frame), dw."""
-        dq = quat.canonical(quat.multiply(quat.conj(fr.q[j]), x[6:10]))
-        return np.concatenate(
-            [x[0:3] - fr.pos[j], x[3:6] - fr.vel[j], 2.0 * dq[1:4], x[10:13] - fr.omega[j]]
+        s = x.tolist()
+        dq = quat.qmul(quat.qconj(fr.q[j].tolist()), s[6:10])
+        if dq[0] < 0.0:  # quat.canonical
+            dq = tuple(-c for c in dq)
+        p, v, w = fr.pos[j].tolist(), fr.vel[j].tolist(), fr.omega[j].tolist()
+        return np.array(
+            [s[i] - p[i] for i in range(3)]
+            + [s[3 + i] - v[i] for i in range(3)]
+            + [2.0 * c for c in dq[1:4]]
+            + [s[10 + i] - w[i] for i in range(3)]
         )
 
     def _step_index(self, t_s: float) -> int:
@@ -434,11 +447,11 @@ class TrackingMPC:
         j = i - c.i0
         N = self.N
         self._observe(x)
-        if self.delay_steps and np.all(np.isfinite(x)):
+        if self.delay_steps and _finite(x):
             x = self._predict(x, self._commands_in_flight())
         dx0 = self.error_state(x, fr, j)
         status = "ok"
-        if not np.all(np.isfinite(dx0)):
+        if not _finite(dx0):
             return self._fallback(t0, "non-finite state", ff_w2[j])
         # affine disturbance term per stage (force in world, torque in body of the reference)
         dt = self.period_s
@@ -510,14 +523,14 @@ class TrackingMPC:
         cdist = cdist.copy()
         cdist[:, 3:6] -= (dt / m) * fa[:, None] * R[:N, :, 2]
         if self.control == Control.MOTORS:
-            ff = ff + np.outer(fa / self.thrust_gain, self.G_inv[:, 0])
+            ff = ff + (fa / self.thrust_gain)[:, None] * self.G_inv[:, 0]  # np.outer's product
             ff = ff + self.G_inv[:, 1:4] @ -self.d_torque
             cdist[:, 9:12] -= dt * self.d_torque / self.I
         else:
             ff = ff + np.outer(fa / (self.thrust_gain * self.T_max), [1.0, 0.0, 0.0, 0.0])
         if self.cfg.observer.steady_target == "full" and self.attitude_target:
             f_perp = (m / dt) * cdist[:, 3:6]
-            f_perp = np.vstack([f_perp, f_perp[-1:]])
+            f_perp = np.concatenate((f_perp, f_perp[-1:]))
             T = fr.thrust_N[j : j + N + 1]
             xt = np.zeros((N + 1, NX))
             xt[:, 6:9] = attitude_target(R, f_perp, T, 0.1 * self.vehicle.weight_N)

@@ -63,21 +63,25 @@ class MotorsPredictor:
         beta = thrust_gain - 1.0
         g0 = self.g0
         z = None if adapt is None or adapt.lag is None else adapt.z0.copy()
+        drag = None if adapt is None else adapt.drag
         zero = np.zeros(4)
+        d = d_force.tolist()
         for w2 in cmds:
             w2 = np.clip(w2, self.w2min, self.w2max)
             if z is not None:
                 w2, _, z, _ = adapt.lag.interval(z, zero, w2)
                 w2 = np.maximum(w2, 0.0)
             w = np.sqrt(w2)
+            # the thrust-gain error acts as a force along the thrust axis (per half step)
+            bT = beta * float(g0 @ w2)
             for _ in range(2):
-                R = quat.to_dcm(x[6:10])
-                # the thrust-gain error acts as a force along the thrust axis
-                f = d_force - beta * float(g0 @ w2) * R[:, 2]
-                if adapt is not None and adapt.drag is not None:
-                    f = f + drag_columns(R, x[3:6], float(w.sum()) / adapt.sum_w_hover) @ (
-                        adapt.drag
-                    )
+                if drag is None:  # R's third column only, in floats (to_dcm's arithmetic)
+                    b3 = quat.dcm_z(x[6:10].tolist())
+                    f = tuple(d[i] - bT * b3[i] for i in range(3))
+                else:
+                    R = quat.to_dcm(x[6:10])
+                    f = d_force - bT * R[:, 2]
+                    f = f + drag_columns(R, x[3:6], float(w.sum()) / adapt.sum_w_hover) @ drag
                 x = self.model.step(x, w, f, d_torque)
         return x
 
@@ -105,6 +109,9 @@ class RatesPredictor:
         self.m = vehicle.mass_kg
         self.I = np.asarray(vehicle.inertia_kg_m2)
         self.kt = np.asarray(vehicle.drag_translational_N_s_m)
+        self._decay, self._g = self.decay.tolist(), self.g.tolist()
+        self._ku, self._kw = np.asarray(ku, float).tolist(), np.asarray(kw, float).tolist()
+        self._I, self._kt = self.I.tolist(), self.kt.tolist()
 
     def predict(
         self,
@@ -118,23 +125,34 @@ class RatesPredictor:
     ) -> np.ndarray:
         """``adapt``: the drag estimates add their force (the rotor speeds from the thrust)."""
         drag = None if adapt is None else adapt.drag
-        p, v, q, w = x13[0:3].copy(), x13[3:6].copy(), x13[6:10].copy(), x13[10:13].copy()
-        h, decay, g = self.h, self.decay, self.g
+        # per axis in floats, the arithmetic of the numpy version element by element (the
+        # norms stay numpy's dot: the same bits)
+        p, v, q, w = (x13[a:b].tolist() for a, b in ((0, 3), (3, 6), (6, 10), (10, 13)))
+        h, m = self.h, self.m
+        decay, g = self._decay, self._g
+        ku, kw, inertia, kt = self._ku, self._kw, self._I, self._kt
+        hh = 0.5 * h * h
+        dtq = d_torque.tolist()
+        fd = d_force.tolist()
         for u in cmds:
-            w_inf = (self.ku * u[1:4] + d_torque / self.I) / self.kw
-            thrust = thrust_gain * u[0] * T_max
+            uu = u.tolist()
+            w_inf = [(ku[i] * uu[1 + i] + dtq[i] / inertia[i]) / kw[i] for i in range(3)]
+            thrust = thrust_gain * uu[0] * T_max
             for _ in range(2):
-                w_new = w_inf + (w - w_inf) * decay
-                R = quat.to_dcm(q)
-                b3 = R[:, 2]
-                f = d_force
-                if drag is not None:
+                w_new = [w_inf[i] + (w[i] - w_inf[i]) * decay[i] for i in range(3)]
+                if drag is None:
+                    b3 = quat.dcm_z(q)
+                    f = fd
+                else:
+                    R = quat.to_dcm(np.array(q))
+                    b3 = R[:, 2].tolist()
                     ratio = np.sqrt(max(thrust, 0.0) / (self.m * g[2]))
-                    f = f + drag_columns(R, v, ratio) @ drag
-                acc = g + (f - thrust * b3 - self.kt * v) / self.m
-                p += h * v + 0.5 * h * h * acc
-                v += h * acc
-                q = quat.multiply(q, rotvec_quat(0.5 * (w + w_new) * h))
-                q /= np.linalg.norm(q)
+                    f = (d_force + drag_columns(R, np.array(v), ratio) @ drag).tolist()
+                acc = [g[i] + (f[i] - thrust * b3[i] - kt[i] * v[i]) / m for i in range(3)]
+                p = [p[i] + (h * v[i] + hh * acc[i]) for i in range(3)]
+                v = [v[i] + h * acc[i] for i in range(3)]
+                rv = np.array([0.5 * (w[i] + w_new[i]) * h for i in range(3)])
+                qa = np.array(quat.qmul(q, rotvec_qtuple(rv)))
+                q = (qa / math.sqrt(qa.dot(qa))).tolist()
                 w = w_new
-        return np.concatenate([p, v, q, w])
+        return np.array(p + v + q + w)

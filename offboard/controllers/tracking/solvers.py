@@ -106,11 +106,15 @@ class OSQPBackend:
         self._solver = ext.OSQPSolver(ext.CSC(P), 0 * ones, ext.CSC(A), -ones, ones, n, n, st)
         self._warm = bool(opts["warm_starting"])
         self._zero = np.zeros(n)
+        self._tri = self._r * n + self._c  # the upper triangle's flat indices, CSC order
+        self._Px = np.empty(len(self._tri))
 
     def solve(self, H: np.ndarray, f: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> Solution:
         s = self._solver
         s.update_data_vec(q=f, l=lb, u=ub)
-        s.update_data_mat(P_x=H[self._r, self._c], P_i=None, A_x=None, A_i=None)
+        # one gather into a buffer (OSQP copies it): the 2-D fancy index was 10 us
+        np.take(H.reshape(-1), self._tri, out=self._Px)
+        s.update_data_mat(P_x=self._Px, P_i=None, A_x=None, A_i=None)
         if not self._warm:  # OSQP keeps its iterate otherwise; cold = from zero every step
             s.warm_start(self._zero, self._zero)
         s.solve()
