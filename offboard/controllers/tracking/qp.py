@@ -23,9 +23,10 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from .solvers import OSQP_USABLE, make_backend
+from .solvers import OSQP_USABLE, OSQPBackend, make_backend
 
 NX, NU = 12, 4
+H_GROUP = 4  # stages per column group of the upper-triangle Hessian (measured: 4-5 fastest)
 
 
 @dataclass(frozen=True)
@@ -75,8 +76,10 @@ class CondensedQP:
         self._xf = np.empty((N, NX))  # and their free response (x0, c)
         bk = np.arange(N)[:, None]
         self._bk, self._bc = bk, NU * bk + np.arange(NU)  # where each stage's Bd_k goes
-        self._QG = np.empty((N * NX, nU))
+        self._QG = np.zeros((N * NX, nU))  # zero where Gam is (earlier stages, later inputs)
         self._diag = np.s_[:: nU + 1]  # the diagonal of the flat (nU x nU) Hessian
+        # the Hessian's upper triangle in column groups of H_GROUP stages (see condense)
+        self._groups = [(b, min(b + H_GROUP, N)) for b in range(0, N, H_GROUP)]
         self.backend = make_backend(solver, nU, **settings)
 
     def reset(self) -> None:
@@ -115,7 +118,13 @@ class CondensedQP:
         multiplied nor written (``Bd_k`` is placed in its own columns, which no product
         touches). Per element these are the dot products of the full products in the same
         order, so the same bits (the free response stays a matrix-vector product of its own:
-        as a column of the matmul its rounding differs)."""
+        as a column of the matmul its rounding differs).
+
+        For OSQP, which reads only the upper triangle, ``H`` is only that: per group of
+        ``H_GROUP`` stages' inputs the rows of ``Gam`` from the group's first stage on (the
+        earlier ones are zero in those columns) times the columns up to the group's last: a
+        third of the full product's multiplications, the same bits where it is written (tested
+        on recorded QPs); the lower triangle stays zero. Other backends get the full ``H``."""
         N = self.N
         G = self._Gam
         xf = self._xf
@@ -132,9 +141,17 @@ class CondensedQP:
         if lag is not None:
             Gs = np.einsum("ajn,jk->akn", G.reshape(N * NX, N, NU), lag).reshape(N * NX, -1)
             QG = self._Qbar[:, None] * Gs
+            H = Gs.T @ QG
+        elif isinstance(self.backend, OSQPBackend):  # it reads the upper triangle only
+            QG, H = self._QG, np.zeros((self.nv, self.nv))
+            Q = self._Qbar[:, None]
+            for b0, b1 in self._groups:  # inputs of stages b0..b1-1: rows of stages >= b0
+                r, c0, c1 = NX * b0, NU * b0, NU * b1
+                np.multiply(Q[r:], Gs[r:, c0:c1], out=QG[r:, c0:c1])
+                np.matmul(Gs[r:, :c1].T, QG[r:, c0:c1], out=H[:c1, c0:c1])
         else:  # the buffer: no allocation (same products, same bits)
             QG = np.multiply(self._Qbar[:, None], Gs, out=self._QG)
-        H = Gs.T @ QG
+            H = Gs.T @ QG
         H.reshape(-1)[self._diag] += self._Rbar
         return H, QG.T @ xf.reshape(-1)
 
