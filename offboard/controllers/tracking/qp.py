@@ -76,6 +76,14 @@ class CondensedQP:
         self._xf = np.empty((N, NX))  # and their free response (x0, c)
         bk = np.arange(N)[:, None]
         self._bk, self._bc = bk, NU * bk + np.arange(NU)  # where each stage's Bd_k goes
+        # per stage k >= 1: its free-response row, and Gam_{k-1} -> Gam_k over the columns of
+        # the inputs before stage k (the only nonzero ones of Gam_{k-1})
+        G = self._Gam
+        self._xf_rows = list(self._xf[1:])
+        self._G_views = (
+            [G[k - 1, :, : NU * k] for k in range(1, N)],
+            [G[k, :, : NU * k] for k in range(1, N)],
+        )
         self._QG = np.zeros((N * NX, nU))  # zero where Gam is (earlier stages, later inputs)
         self._diag = np.s_[:: nU + 1]  # the diagonal of the flat (nU x nU) Hessian
         # the Hessian's upper triangle in column groups of H_GROUP stages (see condense)
@@ -130,13 +138,13 @@ class CondensedQP:
         xf = self._xf
         G[self._bk, :, self._bc] = Bd.transpose(0, 2, 1)
         mm = np.matmul
-        x = dx0
-        for k in range(N):  # x_{k+1} = Ad_k x_k + Bd_k u_k + c_k
-            x = mm(Ad[k], x, out=xf[k])
-            x += cdist[k]
-            if k:
-                c = NU * k
-                mm(Ad[k], G[k - 1, :, :c], out=G[k, :, :c])
+        x = mm(Ad[0], dx0, out=xf[0])
+        x += cdist[0]
+        # x_{k+1} = Ad_k x_k + Bd_k u_k + c_k; the buffers' views are made once (__init__)
+        for A, c, xk, g_prev, g in zip(Ad[1:], cdist[1:], self._xf_rows, *self._G_views):
+            x = mm(A, x, out=xk)
+            x += c
+            mm(A, g_prev, out=g)
         Gs = G.reshape(N * NX, -1)
         if lag is not None:
             Gs = np.einsum("ajn,jk->akn", G.reshape(N * NX, N, NU), lag).reshape(N * NX, -1)
