@@ -505,7 +505,7 @@ class TrackingMPC:
             return self._fallback(t0, f"{self.cfg.solver}: {res.status}", ff[0])
         du = res.inputs[:NU]
         ua = ff[0] + du * self.u_scale
-        uc = np.clip(ua, self.u_lo, self.u_hi)
+        uc = np.minimum(np.maximum(ua, self.u_lo), self.u_hi)  # np.clip, less overhead
         saturated = bool(np.any(np.abs(uc - ua) > 1e-6 * self.u_scale))
         self._cmds.append(uc)
         if self.adapt is not None:

@@ -67,7 +67,7 @@ class MotorsPredictor:
         zero = np.zeros(4)
         d = d_force.tolist()
         for w2 in cmds:
-            w2 = np.clip(w2, self.w2min, self.w2max)
+            w2 = np.minimum(np.maximum(w2, self.w2min), self.w2max)  # np.clip's values
             if z is not None:
                 w2, _, z, _ = adapt.lag.interval(z, zero, w2)
                 w2 = np.maximum(w2, 0.0)

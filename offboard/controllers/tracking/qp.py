@@ -132,7 +132,8 @@ class CondensedQP:
         ``H_GROUP`` stages' inputs the rows of ``Gam`` from the group's first stage on (the
         earlier ones are zero in those columns) times the columns up to the group's last: a
         third of the full product's multiplications, the same bits where it is written (tested
-        on recorded QPs); the lower triangle stays zero. Other backends get the full ``H``."""
+        on recorded QPs); below the groups' diagonal blocks it stays zero. Other backends get
+        the full ``H``."""
         N = self.N
         G = self._Gam
         xf = self._xf

@@ -48,7 +48,8 @@ def attitude_target(
     th = np.zeros_like(fb)
     th[:, 0] = -fb[:, 1] / T
     th[:, 1] = fb[:, 0] / T
-    return np.clip(th, -MAX_TILT_RAD, MAX_TILT_RAD)
+    # np.clip's values (NaN kept) without its wrapper's overhead
+    return np.minimum(np.maximum(th, -MAX_TILT_RAD, out=th), MAX_TILT_RAD, out=th)
 
 
 def shift_states(
