@@ -376,7 +376,7 @@ class TrackingMPC:
                 u, dz = ad.interval(u)
                 ratio = float(np.sqrt(u).sum()) / ad.sum_w_hover
             T, tx, ty, tz = (self.G @ u).tolist()
-            # w x I w, and w x (0, 0, J_r omega_r) of the rotors (eq. 8), as the prediction
+            # w x I w, and w x (0, 0, J_r omega_r) of the rotors (eq. 8) as the prediction has it
             hr = self.vehicle.rotor_inertia_kg_m2 * float(self.vehicle.spins @ np.sqrt(u))
             gx = (Iz - Iy) * q_ * r_ + q_ * hr
             gy = (Ix - Iz) * p_ * r_ + -p_ * hr
