@@ -21,6 +21,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from collections import deque
 from collections.abc import Mapping
@@ -45,6 +46,11 @@ from .target import attitude_target, axial_force, shift_states
 
 CHUNK = 400
 GRID_TOL_S = 2e-4  # a state this far off the time grid moves the grid (see _step_index)
+
+
+def _finite(x: np.ndarray) -> bool:
+    """``np.all(np.isfinite(x))`` for a short vector, without numpy's reduction overhead."""
+    return all(map(math.isfinite, x.tolist()))
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
@@ -101,6 +107,8 @@ class TrackingMPC:
         self.I = np.asarray(p.inertia_kg_m2)
         self.kt = np.asarray(p.drag_translational_N_s_m)
         self.kr = np.asarray(p.drag_rotational_N_m_s)
+        self._I = [float(v) for v in self.I]  # as floats, for the per-step scalar code
+        self._kr = [float(v) for v in self.kr]
         rl = cfg.rates_interface
         # PX4's defaults until the vehicle's own parameters are read (set_rate_params)
         self.rate_model = RateLoopModel.from_params(p, {}, self.period_s)
@@ -319,9 +327,16 @@ class TrackingMPC:
 
     def error_state(self, x: np.ndarray, fr, j: int) -> np.ndarray:
         """dp, dv, d_theta = 2 vec(q_ref^-1 (x) q) (multiplicative, body frame), dw."""
-        dq = quat.canonical(quat.multiply(quat.conj(fr.q[j]), x[6:10]))
-        return np.concatenate(
-            [x[0:3] - fr.pos[j], x[3:6] - fr.vel[j], 2.0 * dq[1:4], x[10:13] - fr.omega[j]]
+        s = x.tolist()
+        dq = quat.qmul(quat.qconj(fr.q[j].tolist()), s[6:10])
+        if dq[0] < 0.0:  # quat.canonical
+            dq = tuple(-c for c in dq)
+        p, v, w = fr.pos[j].tolist(), fr.vel[j].tolist(), fr.omega[j].tolist()
+        return np.array(
+            [s[i] - p[i] for i in range(3)]
+            + [s[3 + i] - v[i] for i in range(3)]
+            + [2.0 * c for c in dq[1:4]]
+            + [s[10 + i] - w[i] for i in range(3)]
         )
 
     def _step_index(self, t_s: float) -> int:
@@ -347,7 +362,12 @@ class TrackingMPC:
         if x0 is None or not self.observer.enabled or len(self._cmds) < self._cmds.maxlen:
             return
         u = self._cmds[0]  # the command that acted between the two seen states
-        w_mid = 0.5 * (x0[10:13] + x[10:13])
+        # the model's angular acceleration per axis in floats (the numpy arithmetic, element
+        # by element: the same bits without numpy's call overhead on 3-vectors)
+        w0 = x0[10:13].tolist()
+        w1 = x[10:13].tolist()
+        p_, q_, r_ = (0.5 * (a + b) for a, b in zip(w0, w1))
+        Ix, Iy, Iz = self._I
         ad = self.adapt
         ratio = 1.0
         if self.control == Control.MOTORS:
@@ -355,22 +375,29 @@ class TrackingMPC:
             if ad is not None:  # the rotors' average over the interval, through the lag
                 u, dz = ad.interval(u)
                 ratio = float(np.sqrt(u).sum()) / ad.sum_w_hover
-            T, tx, ty, tz = self.G @ u
-            p_, q_, r_ = w_mid
-            Ix, Iy, Iz = self.I
-            # w x I w
-            gyro = np.array([(Iz - Iy) * q_ * r_, (Ix - Iz) * p_ * r_, (Iy - Ix) * p_ * q_])
-            # and w x (0, 0, J_r omega_r) of the rotors (eq. 8), as the prediction has it
+            T, tx, ty, tz = (self.G @ u).tolist()
+            # w x I w, and w x (0, 0, J_r omega_r) of the rotors (eq. 8) as the prediction has it
             hr = self.vehicle.rotor_inertia_kg_m2 * float(self.vehicle.spins @ np.sqrt(u))
-            gyro += np.array([q_ * hr, -p_ * hr, 0.0])
-            al_model = (np.array([tx, ty, tz]) - gyro - self.kr * w_mid) / self.I
+            gx = (Iz - Iy) * q_ * r_ + q_ * hr
+            gy = (Ix - Iz) * p_ * r_ + -p_ * hr
+            gz = (Iy - Ix) * p_ * q_ + 0.0
+            krx, kry, krz = self._kr
+            al_model = (
+                (tx - gx - krx * p_) / Ix,
+                (ty - gy - kry * q_) / Iy,
+                (tz - gz - krz * r_) / Iz,
+            )
         else:
             T = u[0] * self.T_max
-            w0 = x0[10:13]
-            if self.rate_model.saturates(u[0], u[1:4], w0):
+            if self.rate_model.saturates(u[0], u[1:4], x0[10:13]):
                 return  # the vehicle's allocator changed the demand: not the model's interval
-            g = self._gyro_accel(w_mid[None, :])[0]
-            al_model = (self.rate_model.advance(w0, u[1:4], g) - w0) / self.period_s
+            # -(w x I w) / I (``_gyro_accel``) as numpy's cross product computes it
+            bx, by, bz = p_ * Ix, q_ * Iy, r_ * Iz
+            g = np.array(
+                [-(q_ * bz - r_ * by) / Ix, -(r_ * bx - p_ * bz) / Iy, -(p_ * by - q_ * bx) / Iz]
+            )
+            w0a = x0[10:13]
+            al_model = (self.rate_model.advance(w0a, u[1:4], g) - w0a) / self.period_s
             if ad is not None:
                 ratio = float(ad.rotor_ratio_from_thrust(T))
         self.observer.update(x0, x, T, al_model, ratio)
@@ -420,11 +447,11 @@ class TrackingMPC:
         j = i - c.i0
         N = self.N
         self._observe(x)
-        if self.delay_steps and np.all(np.isfinite(x)):
+        if self.delay_steps and _finite(x):
             x = self._predict(x, self._commands_in_flight())
         dx0 = self.error_state(x, fr, j)
         status = "ok"
-        if not np.all(np.isfinite(dx0)):
+        if not _finite(dx0):
             return self._fallback(t0, "non-finite state", ff_w2[j])
         # affine disturbance term per stage (force in world, torque in body of the reference)
         dt = self.period_s
@@ -478,7 +505,7 @@ class TrackingMPC:
             return self._fallback(t0, f"{self.cfg.solver}: {res.status}", ff[0])
         du = res.inputs[:NU]
         ua = ff[0] + du * self.u_scale
-        uc = np.clip(ua, self.u_lo, self.u_hi)
+        uc = np.minimum(np.maximum(ua, self.u_lo), self.u_hi)  # np.clip, less overhead
         saturated = bool(np.any(np.abs(uc - ua) > 1e-6 * self.u_scale))
         self._cmds.append(uc)
         if self.adapt is not None:
@@ -496,14 +523,14 @@ class TrackingMPC:
         cdist = cdist.copy()
         cdist[:, 3:6] -= (dt / m) * fa[:, None] * R[:N, :, 2]
         if self.control == Control.MOTORS:
-            ff = ff + np.outer(fa / self.thrust_gain, self.G_inv[:, 0])
+            ff = ff + (fa / self.thrust_gain)[:, None] * self.G_inv[:, 0]  # np.outer's product
             ff = ff + self.G_inv[:, 1:4] @ -self.d_torque
             cdist[:, 9:12] -= dt * self.d_torque / self.I
         else:
             ff = ff + np.outer(fa / (self.thrust_gain * self.T_max), [1.0, 0.0, 0.0, 0.0])
         if self.cfg.observer.steady_target == "full" and self.attitude_target:
             f_perp = (m / dt) * cdist[:, 3:6]
-            f_perp = np.vstack([f_perp, f_perp[-1:]])
+            f_perp = np.concatenate((f_perp, f_perp[-1:]))
             T = fr.thrust_N[j : j + N + 1]
             xt = np.zeros((N + 1, NX))
             xt[:, 6:9] = attitude_target(R, f_perp, T, 0.1 * self.vehicle.weight_N)

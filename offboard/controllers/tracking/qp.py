@@ -23,9 +23,10 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from .solvers import OSQP_USABLE, make_backend
+from .solvers import OSQP_USABLE, OSQPBackend, make_backend
 
 NX, NU = 12, 4
+H_GROUP = 4  # stages per column group of the upper-triangle Hessian (measured: 4-5 fastest)
 
 
 @dataclass(frozen=True)
@@ -71,10 +72,22 @@ class CondensedQP:
         nU = N * NU
         self.nv = nU
         self._Qbar, self._Rbar = _weights(q_diag, r_diag, terminal, N)
-        self._Gam = np.zeros((N, NX, nU))
-        self._xf = np.empty((N, NX))
-        self._QG = np.empty((N * NX, nU))
-        self._diag = np.diag_indices(nU)
+        self._Gam = np.zeros((N, NX, nU))  # the stages' responses to the inputs
+        self._xf = np.empty((N, NX))  # and their free response (x0, c)
+        bk = np.arange(N)[:, None]
+        self._bk, self._bc = bk, NU * bk + np.arange(NU)  # where each stage's Bd_k goes
+        # per stage k >= 1: its free-response row, and Gam_{k-1} -> Gam_k over the columns of
+        # the inputs before stage k (the only nonzero ones of Gam_{k-1})
+        G = self._Gam
+        self._xf_rows = list(self._xf[1:])
+        self._G_views = (
+            [G[k - 1, :, : NU * k] for k in range(1, N)],
+            [G[k, :, : NU * k] for k in range(1, N)],
+        )
+        self._QG = np.zeros((N * NX, nU))  # zero where Gam is (earlier stages, later inputs)
+        self._diag = np.s_[:: nU + 1]  # the diagonal of the flat (nU x nU) Hessian
+        # the Hessian's upper triangle in column groups of H_GROUP stages (see condense)
+        self._groups = [(b, min(b + H_GROUP, N)) for b in range(0, N, H_GROUP)]
         self.backend = make_backend(solver, nU, **settings)
 
     def reset(self) -> None:
@@ -93,29 +106,63 @@ class CondensedQP:
         """``Ad`` (N, 12, 12), ``Bd`` (N, 12, 4), ``cdist`` (N, 12) of the stages from now.
         ``lag`` (N, N): the inputs reach the stages through it (``e_k = sum_j lag[k, j] u_j``
         per input channel: a motor lag, ``adaptive.py``); None = directly."""
+        H, f = self.condense(Ad, Bd, dx0, cdist, lag)
+        sol = self.backend.solve(H, f, lb, ub)
+        return QPResult(sol.x, sol.status, sol.ok, 0)
+
+    def condense(
+        self,
+        Ad: np.ndarray,
+        Bd: np.ndarray,
+        dx0: np.ndarray,
+        cdist: np.ndarray,
+        lag: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The Hessian ``H = Gam' Q Gam + R`` and gradient ``f = (Q Gam)' x_free`` of the
+        inputs, with ``x = x_free + Gam u`` the stacked states (``solve``'s arguments).
+
+        Per stage one small matmul for the inputs' columns (``Gam_k = Ad_k Gam_{k-1}``) and
+        one for the free response; the columns of later inputs are zero and are neither
+        multiplied nor written (``Bd_k`` is placed in its own columns, which no product
+        touches). Per element these are the dot products of the full products in the same
+        order, so the same bits (the free response stays a matrix-vector product of its own:
+        as a column of the matmul its rounding differs).
+
+        For OSQP, which reads only the upper triangle, ``H`` is only that: per group of
+        ``H_GROUP`` stages' inputs the rows of ``Gam`` from the group's first stage on (the
+        earlier ones are zero in those columns) times the columns up to the group's last: a
+        third of the full product's multiplications, the same bits where it is written (tested
+        on recorded QPs); below the groups' diagonal blocks it stays zero. Other backends get
+        the full ``H``."""
         N = self.N
         G = self._Gam
         xf = self._xf
-        x = dx0
+        G[self._bk, :, self._bc] = Bd.transpose(0, 2, 1)
         mm = np.matmul
-        for k in range(N):  # x_{k+1} = Ad_k x_k + Bd_k u_k + c_k
-            x = mm(Ad[k], x)
-            x += cdist[k]
-            xf[k] = x
-            if k:
-                mm(Ad[k], G[k - 1], out=G[k])  # columns of later inputs are still zero
-            G[k, :, NU * k : NU * (k + 1)] = Bd[k]
+        x = mm(Ad[0], dx0, out=xf[0])
+        x += cdist[0]
+        # x_{k+1} = Ad_k x_k + Bd_k u_k + c_k; the buffers' views are made once (__init__)
+        for A, c, xk, g_prev, g in zip(Ad[1:], cdist[1:], self._xf_rows, *self._G_views):
+            x = mm(A, x, out=xk)
+            x += c
+            mm(A, g_prev, out=g)
         Gs = G.reshape(N * NX, -1)
         if lag is not None:
             Gs = np.einsum("ajn,jk->akn", G.reshape(N * NX, N, NU), lag).reshape(N * NX, -1)
             QG = self._Qbar[:, None] * Gs
+            H = Gs.T @ QG
+        elif isinstance(self.backend, OSQPBackend):  # it reads the upper triangle only
+            QG, H = self._QG, np.zeros((self.nv, self.nv))
+            Q = self._Qbar[:, None]
+            for b0, b1 in self._groups:  # inputs of stages b0..b1-1: rows of stages >= b0
+                r, c0, c1 = NX * b0, NU * b0, NU * b1
+                np.multiply(Q[r:], Gs[r:, c0:c1], out=QG[r:, c0:c1])
+                np.matmul(Gs[r:, :c1].T, QG[r:, c0:c1], out=H[:c1, c0:c1])
         else:  # the buffer: no allocation (same products, same bits)
             QG = np.multiply(self._Qbar[:, None], Gs, out=self._QG)
-        H = Gs.T @ QG
-        H[self._diag] += self._Rbar
-        f = QG.T @ xf.ravel()
-        sol = self.backend.solve(H, f, lb, ub)
-        return QPResult(sol.x, sol.status, sol.ok, 0)
+            H = Gs.T @ QG
+        H.reshape(-1)[self._diag] += self._Rbar
+        return H, QG.T @ xf.reshape(-1)
 
 
 class SparseQP:
