@@ -155,6 +155,9 @@ class TrackingConfig:
     source: str = ""
     adaptation: AdaptationConfig = field(default_factory=AdaptationConfig)
     solver: str = "osqp"  # the condensed QP's backend (QP_SOLVERS; tracking/solvers.py)
+    # the reference's own one-period residual under the model in the QP's affine term
+    # (tracking/refresidual.py; motors, quaternion error only)
+    reference_residual: bool = False
 
 
 # the condensed QP's backends (``tracking/solvers.py``) -> the Python module each needs (all
@@ -178,6 +181,15 @@ def _qp_solver(r: Reader, qp_form: str) -> str:
             "solver", f"{solver}: package {QP_SOLVERS[solver]!r} not installed (the solvers extra)"
         )
     return solver
+
+
+def _reference_residual(r: Reader, kind: str) -> bool:
+    on = r.raw("reference_residual", False)
+    if not isinstance(on, bool):
+        raise r.fail("reference_residual", "must be true or false")
+    if on and kind != "tracking":
+        raise r.fail("reference_residual", f"needs type: tracking (the quaternion error), not {kind}")
+    return on
 
 
 # keys of the rate-loop model configs had before the model came from the vehicle's parameters
@@ -263,6 +275,7 @@ def parse_tracking(r: Reader) -> TrackingConfig:
         r.source,
         adaptation,
         solver=_qp_solver(r, qp_form),
+        reference_residual=_reference_residual(r, kind),
     )
 
 

@@ -41,6 +41,7 @@ from .predict import MotorsPredictor, RatesPredictor
 from .qp import NU, NX, make_qp
 from .ratemodel import RateLoopModel
 from .refcache import Chunk, ReferenceCache
+from .refresidual import ReferenceResidual
 from .target import attitude_target, axial_force, shift_states
 
 CHUNK = 400
@@ -140,6 +141,9 @@ class TrackingMPC:
             else RatesPredictor(p, self.period_s, self.rate_model.ku, self.rate_model.kw)
         )
         self._refs = ReferenceCache()
+        # the reference's one-period residual (refresidual.py): (chunk, (n, 12)) or None
+        self._residual = ReferenceResidual(p) if cfg.reference_residual and motors else None
+        self._res: tuple[Chunk, np.ndarray] | None = None
         self.set_state_delay(self.state_delay_s)
         self.reset()
 
@@ -255,6 +259,8 @@ class TrackingMPC:
         Ad, Bd = self._linearize(fr)
         chunk = Chunk(i0, n, fr, ff_w2, Ad, Bd)
         self._refs.store(ref, chunk)
+        if self._residual is not None:
+            self._res = (chunk, self._residual.residual(fr, ff_w2, self.period_s))
         return chunk
 
     def _linearize(self, fr):
@@ -431,6 +437,8 @@ class TrackingMPC:
         cdist = np.zeros((N, NX))
         cdist[:, 3:6] = dt * self.d_force / self.m
         cdist[:, 9:12] = dt * self.d_torque / self.I
+        if self._res is not None and self._res[0] is c:
+            cdist += self._res[1][j : j + N]
         ff = ff_w2[j : j + N]
         lag = None
         if self.adapt is not None:
