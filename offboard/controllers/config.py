@@ -156,8 +156,9 @@ class TrackingConfig:
     adaptation: AdaptationConfig = field(default_factory=AdaptationConfig)
     solver: str = "osqp"  # the condensed QP's backend (QP_SOLVERS; tracking/solvers.py)
     # the reference's own one-period residual under the model in the QP's affine term
-    # (tracking/refresidual.py; motors, quaternion error only)
-    reference_residual: bool = False
+    # (tracking/refresidual.py; type tracking only): "none", "motors" (in that interface
+    # only) or "all" (both interfaces)
+    reference_residual: str = "none"
 
 
 # the condensed QP's backends (``tracking/solvers.py``) -> the Python module each needs (all
@@ -183,13 +184,14 @@ def _qp_solver(r: Reader, qp_form: str) -> str:
     return solver
 
 
-def _reference_residual(r: Reader, kind: str) -> bool:
-    on = r.raw("reference_residual", False)
-    if not isinstance(on, bool):
-        raise r.fail("reference_residual", "must be true or false")
-    if on and kind != "tracking":
-        raise r.fail("reference_residual", f"needs type: tracking (the quaternion error), not {kind}")
-    return on
+def _reference_residual(r: Reader, kind: str) -> str:
+    which = r.string("reference_residual", "none", choices=RESIDUAL_CHOICES)
+    if which != "none" and kind != "tracking":
+        raise r.fail("reference_residual", f"needs type: tracking (quaternion error), not {kind}")
+    return which
+
+
+RESIDUAL_CHOICES = ("none", "motors", "all")
 
 
 # keys of the rate-loop model configs had before the model came from the vehicle's parameters

@@ -142,7 +142,8 @@ class TrackingMPC:
         )
         self._refs = ReferenceCache()
         # the reference's one-period residual (refresidual.py): (chunk, (n, 12)) or None
-        self._residual = ReferenceResidual(p) if cfg.reference_residual and motors else None
+        on = cfg.reference_residual == "all" or (cfg.reference_residual == "motors" and motors)
+        self._residual = ReferenceResidual(p) if on else None
         self._res: tuple[Chunk, np.ndarray] | None = None
         self.set_state_delay(self.state_delay_s)
         self.reset()
@@ -260,7 +261,13 @@ class TrackingMPC:
         chunk = Chunk(i0, n, fr, ff_w2, Ad, Bd)
         self._refs.store(ref, chunk)
         if self._residual is not None:
-            self._res = (chunk, self._residual.residual(fr, ff_w2, self.period_s))
+            rr = self._residual
+            res = (
+                rr.motors(fr, ff_w2, self.period_s)
+                if self.control == Control.MOTORS
+                else rr.rates(fr, ff_w2, self.period_s, self.rate_model, self.T_max)
+            )
+            self._res = (chunk, res)
         return chunk
 
     def _linearize(self, fr):
@@ -439,6 +446,10 @@ class TrackingMPC:
         cdist[:, 9:12] = dt * self.d_torque / self.I
         if self._res is not None and self._res[0] is c:
             cdist += self._res[1][j : j + N]
+            if self.control == Control.MOTORS and self._cmds and j > 0:
+                w_ref = fr.omega[j : j + N]
+                rm = self._residual.rotor_momentum(w_ref, self._cmds[-1], ff_w2[j - 1], dt)
+                cdist[:, 9:12] += rm
         ff = ff_w2[j : j + N]
         lag = None
         if self.adapt is not None:

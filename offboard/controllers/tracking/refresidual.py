@@ -27,6 +27,8 @@ import numpy as np
 
 from simbridge.model.vehicle import VehicleParams
 
+from .ratemodel import RateLoopModel
+
 SUBSTEPS = 10  # RK4 steps per controller period (1 ms at 100 Hz: the plant's own step)
 
 
@@ -46,10 +48,10 @@ def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 class ReferenceResidual:
-    """``residual(fr, ff_w2, period_s) -> (n, 12)``: row ``k`` is the error state, in the
+    """``motors(...)`` / ``rates(...) -> (n, 12)``: row ``k`` is the error state, in the
     tracking MPC's coordinates (dp, dv, d_theta = 2 vec(q_ref^-1 (x) q), dw), of reference
-    point ``k`` flown one period with the feedforward ``ff_w2[k]`` (W^2 per motor) held,
-    against reference point ``k + 1``; the last row is zero (no next point)."""
+    point ``k`` flown one period with its feedforward ``ff[k]`` held, against reference point
+    ``k + 1``; the last row is zero (no next point)."""
 
     def __init__(self, vehicle: VehicleParams):
         self.m = vehicle.mass_kg
@@ -60,49 +62,107 @@ class ReferenceResidual:
         self.Jr = float(vehicle.rotor_inertia_kg_m2)
         self.G = np.asarray(vehicle.mixer, float)
         self.spins = np.asarray(vehicle.spins, float)
-        self.w2lo = vehicle.omega_min_rad_s**2
-        self.w2hi = vehicle.omega_max_rad_s**2
 
-    def _derivative(self, s: np.ndarray, wrench: np.ndarray, hr: np.ndarray) -> np.ndarray:
-        """Eqs. (2), (7), (8) for (n, 13) states under (n, 4) wrenches, as the plant has them."""
+    def _derivative(
+        self, s: np.ndarray, thrust: np.ndarray, alpha: np.ndarray, hr: np.ndarray | None
+    ) -> np.ndarray:
+        """Eqs. (2), (7), (8) for (n, 13) states under (n,) thrusts and (n, 3) angular
+        accelerations of the torques, as the plant has them (``hr``: the rotors' angular
+        momentum J_r omega_r (n,), None = left out, as the rates model does)."""
         v, q, w = s[:, 3:6], s[:, 6:10], s[:, 10:13]
         qw, qx, qy, qz = q.T
         b3 = np.stack(
             [2.0 * (qx * qz + qw * qy), 2.0 * (qy * qz - qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy)],
             axis=1,
         )
-        acc = (-wrench[:, :1] * b3 - self.kt * v) / self.m
+        acc = (-thrust[:, None] * b3 - self.kt * v) / self.m
         acc[:, 2] += self.g
-        Iw = w * self.I
-        gyro = np.cross(w, Iw)
-        gyro[:, 0] += w[:, 1] * hr  # and w x (0, 0, J_r omega_r) of the rotors
-        gyro[:, 1] -= w[:, 0] * hr
-        dw = (wrench[:, 1:4] - gyro - self.kr * w) / self.I
+        gyro = np.cross(w, w * self.I)
+        if hr is not None:  # and w x (0, 0, J_r omega_r) of the rotors
+            gyro[:, 0] += w[:, 1] * hr
+            gyro[:, 1] -= w[:, 0] * hr
+        dw = alpha - (gyro + self.kr * w) / self.I
         wq = np.column_stack([np.zeros(len(s)), w])
         dq = 0.5 * _quat_mul(q, wq)
         return np.concatenate([v, acc, dq, dw], axis=1)
 
-    def residual(self, fr, ff_w2: np.ndarray, period_s: float) -> np.ndarray:
-        n = len(fr.t)
-        w2 = np.clip(ff_w2, self.w2lo, self.w2hi)
-        wrench = w2 @ self.G.T
-        hr = self.Jr * (np.sqrt(w2) @ self.spins)
-        s = np.concatenate([fr.pos, fr.vel, fr.q, fr.omega], axis=1)
-        h = period_s / SUBSTEPS
-        for _ in range(SUBSTEPS):
-            k1 = self._derivative(s, wrench, hr)
-            k2 = self._derivative(s + 0.5 * h * k1, wrench, hr)
-            k3 = self._derivative(s + 0.5 * h * k2, wrench, hr)
-            k4 = self._derivative(s + h * k3, wrench, hr)
+    def _rk4(self, s, h, steps, thrust, alpha, hr) -> np.ndarray:
+        for _ in range(steps):
+            k1 = self._derivative(s, thrust, alpha, hr)
+            k2 = self._derivative(s + 0.5 * h * k1, thrust, alpha, hr)
+            k3 = self._derivative(s + 0.5 * h * k2, thrust, alpha, hr)
+            k4 = self._derivative(s + h * k3, thrust, alpha, hr)
             s = s + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
             s[:, 6:10] /= np.linalg.norm(s[:, 6:10], axis=1, keepdims=True)
-        c = np.zeros((n, 12))
-        nxt = slice(1, n)
-        c[:-1, 0:3] = s[:-1, 0:3] - fr.pos[nxt]
-        c[:-1, 3:6] = s[:-1, 3:6] - fr.vel[nxt]
-        qref_conj = fr.q[nxt] * np.array([1.0, -1.0, -1.0, -1.0])
-        dq = _quat_mul(qref_conj, s[:-1, 6:10])
-        dq *= np.where(dq[:, :1] < 0.0, -1.0, 1.0)  # canonical: the short way round
-        c[:-1, 6:9] = 2.0 * dq[:, 1:4]
-        c[:-1, 9:12] = s[:-1, 10:13] - fr.omega[nxt]
-        return c
+        return s
+
+    def motors(self, fr, ff_w2: np.ndarray, period_s: float) -> np.ndarray:
+        """``motors``: the rotors at the feedforward's speeds ``ff_w2`` (n, 4) W^2. Not clipped
+        to the motor limits: the QP's inputs are deviations from this feedforward and its
+        bounds bring a feedforward outside the limits back in (the loop's top asks for W^2 < 0),
+        so the residual is the one of the unclipped wrench (only the rotors' angular momentum
+        takes the speeds clipped at 0)."""
+        wrench = ff_w2 @ self.G.T
+        hr = self.Jr * (np.sqrt(np.maximum(ff_w2, 0.0)) @ self.spins)
+        s = _states(fr)
+        s = self._rk4(s, period_s / SUBSTEPS, SUBSTEPS, wrench[:, 0], wrench[:, 1:4] / self.I, hr)
+        return _against_next(fr, s)
+
+    def rotor_momentum(
+        self, omega: np.ndarray, w2_flown: np.ndarray, w2_ff: np.ndarray, period_s: float
+    ) -> np.ndarray:
+        """``motors``: the rate rows (N, 3) of the affine term that give the rotors the angular
+        momentum of the command flown last (``w2_flown``, W^2) instead of its feedforward's
+        (``w2_ff``) over the horizon, whose reference rates are ``omega`` (N, 3). The residual
+        takes the rotors at the feedforward's speeds; the gyroscopic torque is not linear in
+        W^2 (``omega_r = sum(spin_i W_i)``), and where the QP's inputs move far from the
+        feedforward (the loop's top, thrust low, pitch torque high: the front and rear
+        rotors far apart) the torque of the speeds flown is another (loop with `wind`:
+        2.22 mm with the feedforward's momentum, 1.83 with the flown one's; 1.95 without
+        either)."""
+        dh = self.Jr * float(
+            self.spins @ (np.sqrt(np.maximum(w2_flown, 0.0)) - np.sqrt(np.maximum(w2_ff, 0.0)))
+        )
+        out = np.zeros((len(omega), 3))
+        out[:, 0] = -omega[:, 1] * dh
+        out[:, 1] = omega[:, 0] * dh
+        return out * (period_s / self.I)
+
+    def rates(
+        self, fr, ff: np.ndarray, period_s: float, model: RateLoopModel, T_max_N: float
+    ) -> np.ndarray:
+        """``rates``: ``ff`` (n, 4) thrust fraction and rate setpoint held over the period,
+        through the modelled rate loop (``ratemodel``: ``model.ticks`` samples, the normalized
+        torque ``P (u - w) + FF u - D (w - w_prev) / h`` held from one to the next, one unit
+        = ``authority`` rad/s^2; ``w_prev = w`` at the period's start)."""
+        thrust = ff[:, 0] * T_max_N
+        u = ff[:, 1:4]
+        s = _states(fr)
+        w_prev = s[:, 10:13].copy()
+        h = model.h_s
+        sub = max(1, int(np.ceil(h * SUBSTEPS / period_s - 1e-9)))  # RK4 steps <= 1 ms each
+        for _ in range(model.ticks):
+            w = s[:, 10:13].copy()
+            tau = model.kp * (u - w) + model.kff * u - model.kd * (w - w_prev) / h
+            s = self._rk4(s, h / sub, sub, thrust, model.authority * tau, None)
+            w_prev = w
+        return _against_next(fr, s)
+
+
+def _states(fr) -> np.ndarray:
+    return np.concatenate([fr.pos, fr.vel, fr.q, fr.omega], axis=1)
+
+
+def _against_next(fr, s: np.ndarray) -> np.ndarray:
+    """Row k: the error state of ``s[k]`` (flown from point k) against reference point k + 1;
+    the last row zero."""
+    n = len(s)
+    c = np.zeros((n, 12))
+    nxt = slice(1, n)
+    c[:-1, 0:3] = s[:-1, 0:3] - fr.pos[nxt]
+    c[:-1, 3:6] = s[:-1, 3:6] - fr.vel[nxt]
+    dq = _quat_mul(fr.q[nxt] * np.array([1.0, -1.0, -1.0, -1.0]), s[:-1, 6:10])
+    dq *= np.where(dq[:, :1] < 0.0, -1.0, 1.0)  # canonical: the short way round
+    c[:-1, 6:9] = 2.0 * dq[:, 1:4]
+    c[:-1, 9:12] = s[:-1, 10:13] - fr.omega[nxt]
+    return c
