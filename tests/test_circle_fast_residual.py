@@ -148,8 +148,8 @@ def test_circle_fast_meets_the_issue_15_target(paper_quad):
     [
         (
             "reference_residual: motors",
-            "reference_residual: yes",
-            r"reference_residual: must be one of none, motors, all, got 'yes'",
+            "reference_residual: rates",
+            r"reference_residual: must be one of none, motors, all, got 'rates'",
         ),
         ("type: tracking", "type: euler", r"reference_residual: needs type: tracking"),
     ],

@@ -1,24 +1,37 @@
-"""The reference's own one-period error under the controller's model (``motors``).
+"""The reference's own one-period error under the controller's model (issue 15: what was
+left of ``tracking`` on ``circle_fast`` once the observer invented no force).
 
 The LTV error model ``dx_{k+1} = Ad_k dx_k + Bd_k du_k + c_k`` assumes that the reference is
 a solution of the discrete model with its feedforward held over the period: ``dx = 0, du = 0``
-gives ``dx_{k+1} = 0``. It is not: the flatness feedforward is the wrench at the period's
-start, and the vehicle holds it (zero-order hold) while the reference's wrench, attitude and
-rates move on. On ``circle_fast`` (heading fixed, so the tilt direction turns with the
-circle) the body rates swing by +-1.4 rad/s and the rotational drag needs a torque that turns
-with them: holding it for 10 ms leaves the vehicle behind the reference by a little every
-period, the same little every lap, which the QP never saw (it is not a disturbance either:
-the observer, which compares the vehicle with the model under the inputs it had, finds
-nothing). The error stayed at ~0.6 mm (y, z) with an estimated force of ~0.
+gives ``dx_{k+1} = 0``. It is not, for two reasons:
 
-Here each reference point is flown one period ahead through the controller's nonlinear
-model (the rigid body of ``offboard.model.RigidBody``, vectorized over the points, RK4 in
-``SUBSTEPS`` steps, the rotors at the feedforward's speed) and the result compared with the
-next point in the MPC's error coordinates: that is ``c_k``, the reference's residual, added
-to the QP's affine term. With it the prediction is the model's along the reference to second
-order in the error, as an NMPC's linearization along its guess is (issue 15).
+- the flatness torque (``offboard.flatness``, eq. (8)) has no rotor term, while eq. (8) and the
+  plant have ``-w x (0, 0, J_r omega_r)``, ``omega_r = sum(spin_i W_i)``, at the feedforward's
+  own rotor speeds. On ``paper_quad`` the yaw torque is weak (k_m / k_f = 0.024 m), so
+  ``circle_fast``'s yaw torque (0.16 N m: the heading is held while the tilt turns) needs
+  rotors ~ 240 rad/s apart, ``omega_r`` ~ 470 rad/s, and at 1.2 rad/s of roll or pitch rate
+  that is ~ 0.03 N m of roll/pitch torque the feedforward did not ask for. That was the
+  0.74 mm: the same every lap, invisible to the observer (it compares the vehicle with the
+  model under the inputs it had, rotor term included) and to the QP (its linearization has
+  no rotor term either);
+- the zero-order hold: the feedforward is the wrench at the period's start, held while the
+  reference's wrench, attitude and rates move on (small here: the residual without the rotor
+  term left circle_fast at 0.79 mm).
 
-Computed per reference chunk (``prepare`` / the chunk's first step), never in a control step.
+Each reference point is flown one period ahead through the controller's nonlinear model
+(eqs. (2), (7), (8) as ``offboard.model.RigidBody`` and the plant have them, vectorized over
+the points, RK4 in ``SUBSTEPS`` steps, the rotors at the feedforward's speeds) and compared
+with the next point in the MPC's error coordinates: that is ``c_k``, added to the QP's affine
+term. With it the prediction is the model's along the reference up to second order in the
+error, as an NMPC's linearization along its guess is. ``rotor_momentum`` corrects the rotor
+term for the speeds actually flown (the QP's inputs move away from the feedforward).
+
+Computed per reference chunk (``prepare`` / a chunk's first step), never per control step.
+Measured (in-process, seed 0, motors): circle_fast 0.741 -> 0.024 mm, loop 0.73 -> 0.38 mm,
+figure8 0.104 -> 0.0028 mm (``docs/controllers.md``). Rates (``reference_residual: all``):
+circle_fast 1.46 -> 1.53 mm, figure8 0.97 -> 1.01 mm, the rate-loop model's own error
+dominating there (the observer's torque estimate reaches 58 mN m in yaw), so the default
+leaves it off in that interface.
 """
 
 from __future__ import annotations
