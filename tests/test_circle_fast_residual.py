@@ -35,7 +35,8 @@ def _circle_ref(vehicle, t0: float = 4.0, n: int = 30):
 
 def test_the_motors_residual_is_the_plant_flown_from_the_reference(paper_quad):
     """Each row is what the truth physics (1 ms RK4, the feedforward's rotor speeds held)
-    makes of reference point k after one period, against point k + 1, in the MPC's error."""
+    makes of reference point k after one period, against point k + 1, in the MPC's error
+    (the residual's own RK4 steps are 5 ms)."""
     fr, ff_w2 = _circle_ref(paper_quad)
     c = ReferenceResidual(paper_quad).motors(fr, ff_w2, DT)
     plant = Plant(paper_quad, 1e-3)
@@ -52,7 +53,7 @@ def test_the_motors_residual_is_the_plant_flown_from_the_reference(paper_quad):
                 x[10:13] - fr.omega[k + 1],
             ]
         )
-        np.testing.assert_allclose(c[k], want, rtol=0, atol=1e-11)
+        np.testing.assert_allclose(c[k], want, rtol=0, atol=1e-7)  # RK4 at 5 ms vs 1 ms
     assert np.all(c[-1] == 0.0)
     # what it is about: the flatness torque has no rotor term, and the rotors' momentum
     # (J_r omega_r, omega_r ~ 470 rad/s for circle_fast's yaw torque) leaves the rates up to

@@ -42,7 +42,12 @@ from simbridge.model.vehicle import VehicleParams
 
 from .ratemodel import RateLoopModel
 
-SUBSTEPS = 10  # RK4 steps per controller period (1 ms at 100 Hz: the plant's own step)
+# RK4 steps per controller period (motors): 5 ms steps are within 2e-8 rad/s of the 1 ms
+# plant on circle_fast (the residual is up to 0.05 rad/s) at a quarter of the cost of 10
+SUBSTEPS = 2
+# the longest RK4 step within a rate-loop sample (rates): PX4's D term on 2.5 ms samples
+# moves the rates fast enough that one step per sample is 6e-8 off the exact loop
+RATES_STEP_S = 1e-3
 
 
 def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -153,7 +158,7 @@ class ReferenceResidual:
         s = _states(fr)
         w_prev = s[:, 10:13].copy()
         h = model.h_s
-        sub = max(1, int(np.ceil(h * SUBSTEPS / period_s - 1e-9)))  # RK4 steps <= 1 ms each
+        sub = max(1, int(np.ceil(h / RATES_STEP_S - 1e-9)))  # RK4 steps within a loop sample
         for _ in range(model.ticks):
             w = s[:, 10:13].copy()
             tau = model.kp * (u - w) + model.kff * u - model.kd * (w - w_prev) / h
