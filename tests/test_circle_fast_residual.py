@@ -38,7 +38,7 @@ def test_the_motors_residual_is_the_plant_flown_from_the_reference(paper_quad):
     makes of reference point k after one period, against point k + 1, in the MPC's error
     (the residual's own RK4 steps are 5 ms)."""
     fr, ff_w2 = _circle_ref(paper_quad)
-    c = ReferenceResidual(paper_quad).motors(fr, ff_w2, DT)
+    c = ReferenceResidual(paper_quad).motors(fr, ff_w2, DT).c
     plant = Plant(paper_quad, 1e-3)
     for k in (0, 7, 28):
         x = np.concatenate([fr.pos[k], fr.vel[k], fr.q[k], fr.omega[k], np.sqrt(ff_w2[k])])
@@ -63,21 +63,28 @@ def test_the_motors_residual_is_the_plant_flown_from_the_reference(paper_quad):
 
 def test_the_rotor_momentum_term_is_the_gyroscopic_torque_of_the_speeds_flown(paper_quad):
     """Eq. (8)'s ``-w x (0, 0, J_r omega_r)`` (simbridge.physics: ``dp -= q hr / I_x``,
-    ``dq += p hr / I_y``) for the momentum flown minus the feedforward's, over one period;
-    the same speeds give none."""
-    fr, ff_w2 = _circle_ref(paper_quad, n=5)
+    ``dq += p hr / I_y``) for the momentum flown minus the feedforward's, over one period,
+    on the residual's rows; the feedforward's own speeds, or no command yet, add none."""
+    fr, ff_w2 = _circle_ref(paper_quad, n=12)
     rr = ReferenceResidual(paper_quad)
-    flown = ff_w2[0] * np.array([1.3, 0.8, 0.9, 1.1])
-    got = rr.rotor_momentum(fr.omega, flown, ff_w2[0], DT)
+    res = rr.motors(fr, ff_w2, DT)
+    j, N = 3, 5
+    flown = ff_w2[j - 1] * np.array([1.3, 0.8, 0.9, 1.1])
+    got = np.zeros((N, 12))
+    rr.add_terms(res, got, j, flown)
     Jr, spins = paper_quad.rotor_inertia_kg_m2, np.asarray(paper_quad.spins)
-    dh = Jr * float(spins @ (np.sqrt(flown) - np.sqrt(ff_w2[0])))
+    dh = Jr * float(spins @ (np.sqrt(flown) - np.sqrt(ff_w2[j - 1])))
     inertia = np.asarray(paper_quad.inertia_kg_m2)
-    for k in range(5):
-        p_, q_ = fr.omega[k, 0], fr.omega[k, 1]
-        want = DT * np.array([-q_ * dh, p_ * dh, 0.0]) / inertia
-        np.testing.assert_allclose(got[k], want, rtol=1e-12)
-    assert abs(got).max() > 1e-4
-    assert np.all(rr.rotor_momentum(fr.omega, flown, flown, DT) == 0.0)
+    w = fr.omega[j : j + N]
+    want = res.c[j : j + N].copy()
+    want[:, 9] += -DT * w[:, 1] * dh / inertia[0]
+    want[:, 10] += DT * w[:, 0] * dh / inertia[1]
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-15)
+    assert abs(got - res.c[j : j + N]).max() > 1e-4
+    for last in (ff_w2[j - 1], None):
+        only = np.zeros((N, 12))
+        rr.add_terms(res, only, j, last)
+        np.testing.assert_allclose(only, res.c[j : j + N], rtol=0, atol=1e-15)
 
 
 def test_a_hover_reference_has_no_residual(paper_quad):
@@ -96,7 +103,7 @@ def test_a_hover_reference_has_no_residual(paper_quad):
         torque_Nm=np.zeros((n, 3)),
     )
     w2 = np.linalg.inv(paper_quad.mixer) @ np.array([paper_quad.weight_N, 0.0, 0.0, 0.0])
-    c = ReferenceResidual(paper_quad).motors(hover, np.tile(w2, (n, 1)), DT)
+    c = ReferenceResidual(paper_quad).motors(hover, np.tile(w2, (n, 1)), DT).c
     assert np.abs(c).max() < 1e-14
 
 
@@ -122,7 +129,7 @@ def test_the_rates_residual_follows_the_modelled_rate_loop(paper_quad):
     T_max = paper_quad.max_thrust_N
     u = np.array([1.5, 0.0, 0.0])
     ff = np.tile([paper_quad.weight_N / T_max, *u], (n, 1))
-    c = ReferenceResidual(paper_quad).rates(rest, ff, DT, model, T_max)
+    c = ReferenceResidual(paper_quad).rates(rest, ff, DT, model, T_max).c
     want = model.advance(np.zeros(3), u, np.zeros(3))
     np.testing.assert_allclose(c[0, 9:12], want, rtol=1e-8, atol=1e-12)
     assert 0.0 < c[0, 9] < 1.5 and 0.0 < c[0, 6] < 1.5 * DT  # towards the setpoint, rolled

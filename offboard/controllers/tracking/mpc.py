@@ -41,7 +41,7 @@ from .predict import MotorsPredictor, RatesPredictor
 from .qp import NU, NX, make_qp
 from .ratemodel import RateLoopModel
 from .refcache import Chunk, ReferenceCache
-from .refresidual import ReferenceResidual
+from .refresidual import ReferenceResidual, Residual
 from .target import attitude_target, axial_force, shift_states
 
 CHUNK = 400
@@ -144,7 +144,7 @@ class TrackingMPC:
         # the reference's one-period residual (refresidual.py): (chunk, (n, 12)) or None
         on = cfg.reference_residual == "all" or (cfg.reference_residual == "motors" and motors)
         self._residual = ReferenceResidual(p) if on else None
-        self._res: tuple[Chunk, np.ndarray] | None = None
+        self._res: tuple[Chunk, Residual] | None = None
         self.set_state_delay(self.state_delay_s)
         self.reset()
 
@@ -445,11 +445,8 @@ class TrackingMPC:
         cdist[:, 3:6] = dt * self.d_force / self.m
         cdist[:, 9:12] = dt * self.d_torque / self.I
         if self._res is not None and self._res[0] is c:
-            cdist += self._res[1][j : j + N]
-            if self.control == Control.MOTORS and self._cmds and j > 0:
-                w_ref = fr.omega[j : j + N]
-                rm = self._residual.rotor_momentum(w_ref, self._cmds[-1], ff_w2[j - 1], dt)
-                cdist[:, 9:12] += rm
+            last = self._cmds[-1] if self._cmds and self.control == Control.MOTORS else None
+            self._residual.add_terms(self._res[1], cdist, j, last)
         ff = ff_w2[j : j + N]
         lag = None
         if self.adapt is not None:

@@ -23,10 +23,11 @@ Each reference point is flown one period ahead through the controller's nonlinea
 the points, RK4 in ``SUBSTEPS`` steps, the rotors at the feedforward's speeds) and compared
 with the next point in the MPC's error coordinates: that is ``c_k``, added to the QP's affine
 term. With it the prediction is the model's along the reference up to second order in the
-error, as an NMPC's linearization along its guess is. ``rotor_momentum`` corrects the rotor
-term for the speeds actually flown (the QP's inputs move away from the feedforward).
+error, as an NMPC's linearization along its guess is. ``add_terms`` also corrects the rotor
+term each step for the speeds actually flown (the QP's inputs move away from the feedforward).
 
-Computed per reference chunk (``prepare`` / a chunk's first step), never per control step.
+The residual is computed per reference chunk (``prepare`` / a chunk's first step: 1.3 ms of
+CPU for 421 points), never per control step; the step adds two slices.
 Measured (in-process, seed 0, motors): circle_fast 0.741 -> 0.024 mm, loop 0.73 -> 0.38 mm,
 figure8 0.104 -> 0.0028 mm (``docs/controllers.md``). Rates (``reference_residual: all``):
 circle_fast 1.46 -> 1.53 mm, figure8 0.97 -> 1.01 mm, the rate-loop model's own error
@@ -35,6 +36,9 @@ leaves it off in that interface.
 """
 
 from __future__ import annotations
+
+import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -48,6 +52,17 @@ SUBSTEPS = 2
 # the longest RK4 step within a rate-loop sample (rates): PX4's D term on 2.5 ms samples
 # moves the rates fast enough that one step per sample is 6e-8 off the exact loop
 RATES_STEP_S = 1e-3
+
+
+@dataclass(frozen=True)
+class Residual:
+    """A chunk's residual: ``c`` (n, 12) the error-state rows; motors also ``momentum`` (n,)
+    the rotors' angular momentum J_r omega_r of the feedforward (N m s) and ``gyro`` (n, 2)
+    the roll and pitch rate change per period per unit of momentum (eq. (8))."""
+
+    c: np.ndarray
+    momentum: np.ndarray | None = None
+    gyro: np.ndarray | None = None
 
 
 def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -66,10 +81,10 @@ def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 class ReferenceResidual:
-    """``motors(...)`` / ``rates(...) -> (n, 12)``: row ``k`` is the error state, in the
-    tracking MPC's coordinates (dp, dv, d_theta = 2 vec(q_ref^-1 (x) q), dw), of reference
-    point ``k`` flown one period with its feedforward ``ff[k]`` held, against reference point
-    ``k + 1``; the last row is zero (no next point)."""
+    """``motors(...)`` / ``rates(...) -> Residual``: row ``k`` of its ``c`` is the error
+    state, in the tracking MPC's coordinates (dp, dv, d_theta = 2 vec(q_ref^-1 (x) q), dw),
+    of reference point ``k`` flown one period with its feedforward ``ff[k]`` held, against
+    reference point ``k + 1``; the last row is zero (no next point)."""
 
     def __init__(self, vehicle: VehicleParams):
         self.m = vehicle.mass_kg
@@ -80,6 +95,7 @@ class ReferenceResidual:
         self.Jr = float(vehicle.rotor_inertia_kg_m2)
         self.G = np.asarray(vehicle.mixer, float)
         self.spins = np.asarray(vehicle.spins, float)
+        self._spins = [float(x) for x in vehicle.spins]
 
     def _derivative(
         self, s: np.ndarray, thrust: np.ndarray, alpha: np.ndarray, hr: np.ndarray | None
@@ -114,7 +130,7 @@ class ReferenceResidual:
             s[:, 6:10] /= np.linalg.norm(s[:, 6:10], axis=1, keepdims=True)
         return s
 
-    def motors(self, fr, ff_w2: np.ndarray, period_s: float) -> np.ndarray:
+    def motors(self, fr, ff_w2: np.ndarray, period_s: float) -> Residual:
         """``motors``: the rotors at the feedforward's speeds ``ff_w2`` (n, 4) W^2. Not clipped
         to the motor limits: the QP's inputs are deviations from this feedforward and its
         bounds bring a feedforward outside the limits back in (the loop's top asks for W^2 < 0),
@@ -124,31 +140,36 @@ class ReferenceResidual:
         hr = self.Jr * (np.sqrt(np.maximum(ff_w2, 0.0)) @ self.spins)
         s = _states(fr)
         s = self._rk4(s, period_s / SUBSTEPS, SUBSTEPS, wrench[:, 0], wrench[:, 1:4] / self.I, hr)
-        return _against_next(fr, s)
+        # eq. (8)'s -w x (0, 0, h): d(p, q) = (-q, p) h dt / (I_x, I_y) per unit of momentum
+        gyro = np.column_stack([-fr.omega[:, 1], fr.omega[:, 0]]) * (period_s / self.I[:2])
+        return Residual(_against_next(fr, s), hr, gyro)
 
-    def rotor_momentum(
-        self, omega: np.ndarray, w2_flown: np.ndarray, w2_ff: np.ndarray, period_s: float
-    ) -> np.ndarray:
-        """``motors``: the rate rows (N, 3) of the affine term that give the rotors the angular
-        momentum of the command flown last (``w2_flown``, W^2) instead of its feedforward's
-        (``w2_ff``) over the horizon, whose reference rates are ``omega`` (N, 3). The residual
-        takes the rotors at the feedforward's speeds; the gyroscopic torque is not linear in
-        W^2 (``omega_r = sum(spin_i W_i)``), and where the QP's inputs move far from the
-        feedforward (the loop's top, thrust low, pitch torque high: the front and rear
-        rotors far apart) the torque of the speeds flown is another (loop with `wind`:
-        2.22 mm with the feedforward's momentum, 1.83 with the flown one's; 1.95 without
-        either)."""
-        dh = self.Jr * float(
-            self.spins @ (np.sqrt(np.maximum(w2_flown, 0.0)) - np.sqrt(np.maximum(w2_ff, 0.0)))
-        )
-        out = np.zeros((len(omega), 3))
-        out[:, 0] = -omega[:, 1] * dh
-        out[:, 1] = omega[:, 0] * dh
-        return out * (period_s / self.I)
+    def add_terms(
+        self, res: Residual, cdist: np.ndarray, j: int, w2_flown: np.ndarray | None
+    ) -> None:
+        """Add to the QP's affine term ``cdist`` (N, 12), for the horizon from chunk step
+        ``j``, the residual and (motors, ``w2_flown``: the last command, W^2 per motor, which
+        was step ``j - 1``'s) the rotors' momentum of the speeds flown instead of the
+        feedforward's. The residual takes the rotors at the feedforward's speeds; the
+        gyroscopic torque is not linear in W^2 (``omega_r = sum(spin_i W_i)``), and where the
+        QP's inputs move far from the feedforward (the loop's top, thrust low, pitch torque
+        high: the front and rear rotors far apart) the torque of the speeds flown is another
+        (loop with `wind`: 2.22 mm with the feedforward's momentum, 1.83 with the flown one's;
+        1.95 without either). The momentum is held over the horizon, as the force and torque
+        estimates are."""
+        N = len(cdist)
+        cdist += res.c[j : j + N]
+        if res.momentum is None or w2_flown is None or j == 0:
+            return
+        h = 0.0
+        for s_i, w2 in zip(self._spins, w2_flown.tolist()):
+            h += s_i * math.sqrt(w2 if w2 > 0.0 else 0.0)
+        dh = self.Jr * h - float(res.momentum[j - 1])
+        cdist[:, 9:11] += dh * res.gyro[j : j + N]
 
     def rates(
         self, fr, ff: np.ndarray, period_s: float, model: RateLoopModel, T_max_N: float
-    ) -> np.ndarray:
+    ) -> Residual:
         """``rates``: ``ff`` (n, 4) thrust fraction and rate setpoint held over the period,
         through the modelled rate loop (``ratemodel``: ``model.ticks`` samples, the normalized
         torque ``P (u - w) + FF u - D (w - w_prev) / h`` held from one to the next, one unit
@@ -164,7 +185,7 @@ class ReferenceResidual:
             tau = model.kp * (u - w) + model.kff * u - model.kd * (w - w_prev) / h
             s = self._rk4(s, h / sub, sub, thrust, model.authority * tau, None)
             w_prev = w
-        return _against_next(fr, s)
+        return Residual(_against_next(fr, s))
 
 
 def _states(fr) -> np.ndarray:
