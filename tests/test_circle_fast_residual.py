@@ -87,6 +87,25 @@ def test_the_rotor_momentum_term_is_the_gyroscopic_torque_of_the_speeds_flown(pa
         np.testing.assert_allclose(only, res.c[j : j + N], rtol=0, atol=1e-15)
 
 
+def test_the_inputs_take_up_what_they_can_reach_of_the_residual(paper_quad):
+    """``absorb``: the feedforward moves so that the rates and the velocity along the thrust
+    axis have no residual left; the rest of the row is what the QP's input map says."""
+    fr, ff_w2 = _circle_ref(paper_quad)
+    c = make_controller("tracking", paper_quad, "motors")
+    _, Bd = c._linearize(fr)
+    rr = ReferenceResidual(paper_quad)
+    res = rr.motors(fr, ff_w2, DT)
+    ff2, res2 = rr.absorb(res, ff_w2, Bd, c.u_scale, fr.R[:, :, 2])
+    assert np.abs(res2.c[:, 9:12]).max() < 1e-15
+    along = np.einsum("ni,ni->n", fr.R[:, :, 2], res2.c[:, 3:6])
+    assert np.abs(along).max() < 1e-15
+    du = (ff2 - ff_w2) / c.u_scale
+    np.testing.assert_allclose(res2.c, res.c + np.einsum("nij,nj->ni", Bd, du), atol=1e-15)
+    # the rotors' gyroscopic torque it stands for: ~1 % of the motors' range
+    assert 1e-3 < np.abs(du).max() < 0.05
+    assert res2.momentum is res.momentum
+
+
 def test_a_hover_reference_has_no_residual(paper_quad):
     fr, ff_w2 = _circle_ref(paper_quad)
     n = len(fr.t)
@@ -137,7 +156,7 @@ def test_the_rates_residual_follows_the_modelled_rate_loop(paper_quad):
 
 def test_circle_fast_meets_the_issue_15_target(paper_quad):
     """Motors, in-process, no disturbance, seed 0: 0.74 mm without the residual (the
-    feedforward without the rotors' gyroscopic torque), 0.024 mm with it; the target is
+    feedforward without the rotors' gyroscopic torque), 0.015 mm with it; the target is
     0.7 mm."""
     assert load_controller_config("tracking").reference_residual == "motors"
     flight = fly_inprocess(

@@ -258,15 +258,15 @@ class TrackingMPC:
                 [fr.thrust_N / self.T_max, self.rate_model.feedforward(fr.omega, w1, g)]
             )
         Ad, Bd = self._linearize(fr)
+        res, rr = None, self._residual
+        if rr is not None and self.control == Control.MOTORS:
+            res = rr.motors(fr, ff_w2, self.period_s)
+            ff_w2, res = rr.absorb(res, ff_w2, Bd, self.u_scale, fr.R[:, :, 2])
+        elif rr is not None:
+            res = rr.rates(fr, ff_w2, self.period_s, self.rate_model, self.T_max)
         chunk = Chunk(i0, n, fr, ff_w2, Ad, Bd)
         self._refs.store(ref, chunk)
-        if self._residual is not None:
-            rr = self._residual
-            res = (
-                rr.motors(fr, ff_w2, self.period_s)
-                if self.control == Control.MOTORS
-                else rr.rates(fr, ff_w2, self.period_s, self.rate_model, self.T_max)
-            )
+        if res is not None:
             self._res = (chunk, res)
         return chunk
 

@@ -144,6 +144,24 @@ class ReferenceResidual:
         gyro = np.column_stack([-fr.omega[:, 1], fr.omega[:, 0]]) * (period_s / self.I[:2])
         return Residual(_against_next(fr, s), hr, gyro)
 
+    def absorb(
+        self, res: Residual, ff_w2: np.ndarray, Bd: np.ndarray, u_scale: np.ndarray, b3: np.ndarray
+    ) -> tuple[np.ndarray, Residual]:
+        """``motors``: move what the inputs can reach of the residual into the feedforward:
+        per point the input change ``du`` (normalized, ``Bd`` (n, 12, 4) the QP's input map,
+        ``u_scale`` W^2 per unit) that zeroes the rate rows and the velocity along the thrust
+        axis ``b3`` (n, 3) of ``c + Bd du``; returns the feedforward ``ff + u_scale du`` and
+        the residual ``c + Bd du`` (the model's rows are linear in the inputs; the rotors'
+        momentum stays the first feedforward's, which ``c`` was flown with). Left in the
+        QP's affine term, the QP had to find that input change every step from a warm start
+        that was the previous step's: OSQP took 10 iterations instead of 5 in half of
+        circle_fast's steps."""
+        M = np.concatenate([Bd[:, 9:12, :], np.einsum("ni,nik->nk", b3, Bd[:, 3:6, :])[:, None]], 1)
+        rhs = np.concatenate([res.c[:, 9:12], np.einsum("ni,ni->n", b3, res.c[:, 3:6])[:, None]], 1)
+        du = -np.linalg.solve(M, rhs[:, :, None])[:, :, 0]
+        c = res.c + np.einsum("nij,nj->ni", Bd, du)
+        return ff_w2 + du * u_scale, Residual(c, res.momentum, res.gyro)
+
     def add_terms(
         self, res: Residual, cdist: np.ndarray, j: int, w2_flown: np.ndarray | None
     ) -> None:
