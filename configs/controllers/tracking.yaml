@@ -9,7 +9,7 @@ solver: osqp
 # the reference's own one-period residual under the model in the QP's affine term
 # (tracking/refresidual.py): the flatness torque has no rotor gyroscopic term, and the
 # feedforward is held over the period. none, motors (that interface only) or all. motors:
-# circle_fast 0.741 -> 0.024 mm; in rates (all) 1.46 -> 1.53 mm, so off there
+# circle_fast 0.741 -> 0.015 mm; in rates (all) 1.46 -> 1.53 mm, so off there
 reference_residual: motors
 weights:
   position: [200.0, 200.0, 200.0]

@@ -23,13 +23,14 @@ Each reference point is flown one period ahead through the controller's nonlinea
 the points, RK4 in ``SUBSTEPS`` steps, the rotors at the feedforward's speeds) and compared
 with the next point in the MPC's error coordinates: that is ``c_k``, added to the QP's affine
 term. With it the prediction is the model's along the reference up to second order in the
-error, as an NMPC's linearization along its guess is. ``add_terms`` also corrects the rotor
-term each step for the speeds actually flown (the QP's inputs move away from the feedforward).
+error, as an NMPC's linearization along its guess is. ``absorb`` moves what the inputs can
+reach of it into the feedforward; ``add_terms`` also corrects the rotor term each step for
+the speeds actually flown (the QP's inputs move away from the feedforward).
 
 The residual is computed per reference chunk (``prepare`` / a chunk's first step: 1.3 ms of
-CPU for 421 points), never per control step; the step adds two slices.
-Measured (in-process, seed 0, motors): circle_fast 0.741 -> 0.024 mm, loop 0.73 -> 0.38 mm,
-figure8 0.104 -> 0.0028 mm (``docs/controllers.md``). Rates (``reference_residual: all``):
+CPU for 421 points), never per control step; the step adds two slices. Measured
+(in-process, seed 0, motors): circle_fast 0.741 -> 0.015 mm, loop 0.73 -> 0.38 mm, figure8
+0.104 -> 0.0022 mm (``docs/controllers.md``). Rates (``reference_residual: all``):
 circle_fast 1.46 -> 1.53 mm, figure8 0.97 -> 1.01 mm, the rate-loop model's own error
 dominating there (the observer's torque estimate reaches 58 mN m in yaw), so the default
 leaves it off in that interface.
