@@ -6,7 +6,8 @@ horizon: 20             # N = 20 stages (0.2 s at 100 Hz)
 # the condensed QP's solver: osqp (default), or daqp, proxqp, piqp, qpalm, clarabel from the
 # `solvers` extra (docs/benchmarks.md, "QP solvers": none is 2x faster at p99 than OSQP here)
 solver: osqp
-# the reference's own one-period residual under the model in the QP's affine term
+# the reference's own one-period residual under the model: what the inputs can reach of
+# it in the feedforward, the rest in the QP's affine term
 # (tracking/refresidual.py): the flatness torque has no rotor gyroscopic term, and the
 # feedforward is held over the period. none, motors (that interface only) or all. motors:
 # circle_fast 0.741 -> 0.015 mm; in rates (all) 1.46 -> 1.53 mm, so off there

@@ -155,7 +155,8 @@ class TrackingConfig:
     source: str = ""
     adaptation: AdaptationConfig = field(default_factory=AdaptationConfig)
     solver: str = "osqp"  # the condensed QP's backend (QP_SOLVERS; tracking/solvers.py)
-    # the reference's own one-period residual under the model in the QP's affine term
+    # the reference's own one-period residual under the model, in the feedforward and the
+    # QP's affine term
     # (tracking/refresidual.py; type tracking only): "none", "motors" (in that interface
     # only) or "all" (both interfaces)
     reference_residual: str = "none"

@@ -141,7 +141,7 @@ class TrackingMPC:
             else RatesPredictor(p, self.period_s, self.rate_model.ku, self.rate_model.kw)
         )
         self._refs = ReferenceCache()
-        # the reference's one-period residual (refresidual.py): (chunk, (n, 12)) or None
+        # the reference's one-period residual (refresidual.py): (its chunk, Residual) or None
         on = cfg.reference_residual == "all" or (cfg.reference_residual == "motors" and motors)
         self._residual = ReferenceResidual(p) if on else None
         self._res: tuple[Chunk, Residual] | None = None
