@@ -155,6 +155,11 @@ class TrackingConfig:
     source: str = ""
     adaptation: AdaptationConfig = field(default_factory=AdaptationConfig)
     solver: str = "osqp"  # the condensed QP's backend (QP_SOLVERS; tracking/solvers.py)
+    # the reference's own one-period residual under the model, in the feedforward and the
+    # QP's affine term
+    # (tracking/refresidual.py; type tracking only): "none", "motors" (in that interface
+    # only) or "all" (both interfaces)
+    reference_residual: str = "none"
 
 
 # the condensed QP's backends (``tracking/solvers.py``) -> the Python module each needs (all
@@ -178,6 +183,16 @@ def _qp_solver(r: Reader, qp_form: str) -> str:
             "solver", f"{solver}: package {QP_SOLVERS[solver]!r} not installed (the solvers extra)"
         )
     return solver
+
+
+def _reference_residual(r: Reader, kind: str) -> str:
+    which = r.string("reference_residual", "none", choices=RESIDUAL_CHOICES)
+    if which != "none" and kind != "tracking":
+        raise r.fail("reference_residual", f"needs type: tracking (quaternion error), not {kind}")
+    return which
+
+
+RESIDUAL_CHOICES = ("none", "motors", "all")
 
 
 # keys of the rate-loop model configs had before the model came from the vehicle's parameters
@@ -263,6 +278,7 @@ def parse_tracking(r: Reader) -> TrackingConfig:
         r.source,
         adaptation,
         solver=_qp_solver(r, qp_form),
+        reference_residual=_reference_residual(r, kind),
     )
 
 

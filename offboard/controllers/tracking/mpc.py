@@ -42,6 +42,7 @@ from .predict import MotorsPredictor, RatesPredictor
 from .qp import NU, NX, make_qp
 from .ratemodel import RateLoopModel
 from .refcache import Chunk, ReferenceCache
+from .refresidual import ReferenceResidual, Residual
 from .target import attitude_target, axial_force, shift_states
 
 CHUNK = 400
@@ -148,6 +149,10 @@ class TrackingMPC:
             else RatesPredictor(p, self.period_s, self.rate_model.ku, self.rate_model.kw)
         )
         self._refs = ReferenceCache()
+        # the reference's one-period residual (refresidual.py): (its chunk, Residual) or None
+        on = cfg.reference_residual == "all" or (cfg.reference_residual == "motors" and motors)
+        self._residual = ReferenceResidual(p) if on else None
+        self._res: tuple[Chunk, Residual] | None = None
         self.set_state_delay(self.state_delay_s)
         self.reset()
 
@@ -261,8 +266,16 @@ class TrackingMPC:
                 [fr.thrust_N / self.T_max, self.rate_model.feedforward(fr.omega, w1, g)]
             )
         Ad, Bd = self._linearize(fr)
+        res, rr = None, self._residual
+        if rr is not None and self.control == Control.MOTORS:
+            res = rr.motors(fr, ff_w2, self.period_s)
+            ff_w2, res = rr.absorb(res, ff_w2, Bd, self.u_scale, fr.R[:, :, 2])
+        elif rr is not None:
+            res = rr.rates(fr, ff_w2, self.period_s, self.rate_model, self.T_max)
         chunk = Chunk(i0, n, fr, ff_w2, Ad, Bd)
         self._refs.store(ref, chunk)
+        if res is not None:
+            self._res = (chunk, res)
         return chunk
 
     def _linearize(self, fr):
@@ -458,6 +471,9 @@ class TrackingMPC:
         cdist = np.zeros((N, NX))
         cdist[:, 3:6] = dt * self.d_force / self.m
         cdist[:, 9:12] = dt * self.d_torque / self.I
+        if self._res is not None and self._res[0] is c:
+            last = self._cmds[-1] if self._cmds and self.control == Control.MOTORS else None
+            self._residual.add_terms(self._res[1], cdist, j, last)
         ff = ff_w2[j : j + N]
         lag = None
         if self.adapt is not None:
