@@ -24,8 +24,8 @@ see ``simbridge.model.plant`` for the literature) adds to f_ext in (7) the in-pl
 the one without it, to the bit.
 
 The integrator is classic fixed-step RK4; the quaternion is renormalized after every step.
-The fast path below is written in scalar Python (faster than numpy for 17 numbers);
-``derivative`` is the plain vector form, used by the tests to check the fast path.
+The fast path (``physics_rk4``) is written in scalar Python (faster than numpy for 17
+numbers); ``derivative`` is the plain vector form, used by the tests to check the fast path.
 """
 
 from __future__ import annotations
@@ -36,6 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .model.vehicle import VehicleParams
+from .physics_rk4 import make_rk4
 
 N_STATE = 17
 POS, VEL, QUAT, RATES, ROTORS = slice(0, 3), slice(3, 6), slice(6, 10), slice(10, 13), slice(13, 17)
@@ -128,6 +129,7 @@ class Plant:
         # unstable for dt/tau > 2.78): treat it as instantaneous.
         self._lag = tau if tau >= 0.5 * self.dt_s else 0.0
         self._k_rd = float(params.rotor_drag_N_s2_m)
+        self._rk4 = make_rk4(params, self.dt_s, self._lag, self._k_rd)
 
     # -- helpers ---------------------------------------------------------------------
     def clip_cmd(self, omega_cmd) -> list[float]:
@@ -156,10 +158,6 @@ class Plant:
         )
         return T, tx, ty, tz, wr
 
-    def _wrench_rd(self, rotor_rad_s) -> tuple[float, ...]:
-        """``wrench`` and, last, sum(W_i): what the rotor drag grows with."""
-        return (*self.wrench(rotor_rad_s), sum(rotor_rad_s))
-
     def on_ground(self, x: np.ndarray) -> bool:
         return bool(x[2] >= -1e-9)
 
@@ -172,87 +170,11 @@ class Plant:
         tau_ext_frd=(0.0, 0.0, 0.0),
     ) -> np.ndarray:
         """One RK4 step of dt_s with the rotor command and external wrench held constant."""
-        p = self.params
-        dt = self.dt_s
-        m = p.mass_kg
-        inv_m = 1.0 / m
-        g = p.gravity_m_s2
-        Ix, Iy, Iz = p.inertia_kg_m2
-        Jr = p.rotor_inertia_kg_m2
-        ktx, kty, ktz = p.drag_translational_N_s_m
-        krx, kry, krz = p.drag_rotational_N_m_s
         fx, fy, fz = (float(v) for v in f_ext_ned)
         ex, ey, ez = (float(v) for v in tau_ext_frd)
         if not all(map(math.isfinite, (fx, fy, fz, ex, ey, ez))):
             fx = fy = fz = ex = ey = ez = 0.0  # a broken disturbance never poisons the state
-        cmd = self.clip_cmd(omega_cmd)
-        lag = self._lag
-        s = x.tolist()
-
-        def f(s, wrench):
-            _, _, _, vx, vy, vz, qw, qx, qy, qz, wp, wq, wr_ = s[:13]
-            T, tx, ty, tz, omr = wrench
-            # third column of R(q): body -z thrust direction in NED is -(R e3)
-            r02 = 2.0 * (qx * qz + qw * qy)
-            r12 = 2.0 * (qy * qz - qw * qx)
-            r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
-            ax = (-T * r02 - ktx * vx + fx) * inv_m
-            ay = (-T * r12 - kty * vy + fy) * inv_m
-            az = g + (-T * r22 - ktz * vz + fz) * inv_m
-            hr = Jr * omr
-            # -w x I w - w x (0,0,hr)
-            dp = ((Iy - Iz) * wq * wr_ - wq * hr + tx - krx * wp + ex) / Ix
-            dq = ((Iz - Ix) * wp * wr_ + wp * hr + ty - kry * wq + ey) / Iy
-            dr = ((Ix - Iy) * wp * wq + tz - krz * wr_ + ez) / Iz
-            dqw = 0.5 * (-qx * wp - qy * wq - qz * wr_)
-            dqx = 0.5 * (qw * wp + qy * wr_ - qz * wq)
-            dqy = 0.5 * (qw * wq + qz * wp - qx * wr_)
-            dqz = 0.5 * (qw * wr_ + qx * wq - qy * wp)
-            return [vx, vy, vz, ax, ay, az, dqw, dqx, dqy, dqz, dp, dq, dr]
-
-        wrench = self.wrench
-        k_rd = self._k_rd
-        if k_rd:
-            f, wrench = self._with_rotor_drag(f, k_rd * inv_m), self._wrench_rd
-        if lag > 0.0:
-            W0 = s[13:17]
-
-            def fw(W):
-                return [(c - w) / lag for c, w in zip(cmd, W)]
-
-            k1 = f(s, wrench(W0))
-            l1 = fw(W0)
-            s2 = [a + 0.5 * dt * b for a, b in zip(s, k1)]
-            W2 = [a + 0.5 * dt * b for a, b in zip(W0, l1)]
-            k2 = f(s2, wrench(W2))
-            l2 = fw(W2)
-            s3 = [a + 0.5 * dt * b for a, b in zip(s, k2)]
-            W3 = [a + 0.5 * dt * b for a, b in zip(W0, l2)]
-            k3 = f(s3, wrench(W3))
-            l3 = fw(W3)
-            s4 = [a + dt * b for a, b in zip(s, k3)]
-            W4 = [a + dt * b for a, b in zip(W0, l3)]
-            k4 = f(s4, wrench(W4))
-            l4 = fw(W4)
-            W_new = [
-                a + dt / 6.0 * (b1 + 2 * b2 + 2 * b3 + b4)
-                for a, b1, b2, b3, b4 in zip(W0, l1, l2, l3, l4)
-            ]
-            lo, hi = p.omega_min_rad_s, p.omega_max_rad_s
-            W_new = [hi if w > hi else lo if w < lo else w for w in W_new]
-        else:
-            W_new = cmd
-            wr = wrench(cmd)  # rotor speeds, hence the wrench, are constant over the step
-            h2 = 0.5 * dt
-            k1 = f(s, wr)
-            k2 = f([a + h2 * b for a, b in zip(s, k1)], wr)
-            k3 = f([a + h2 * b for a, b in zip(s, k2)], wr)
-            k4 = f([a + dt * b for a, b in zip(s, k3)], wr)
-        h6 = dt / 6.0
-        n = [
-            a + h6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
-            for a, b1, b2, b3, b4 in zip(s[:13], k1, k2, k3, k4)
-        ]
+        n, W_new = self._rk4(x.tolist(), self.clip_cmd(omega_cmd), fx, fy, fz, ex, ey, ez)
         qn = math.sqrt(n[6] * n[6] + n[7] * n[7] + n[8] * n[8] + n[9] * n[9])
         n[6] /= qn
         n[7] /= qn
@@ -262,31 +184,6 @@ class Plant:
         if n[2] >= 0.0:
             self._ground_contact(n, W_new, fz)
         return np.array(n)
-
-    @staticmethod
-    def _with_rotor_drag(f, c: float):
-        """``f`` plus the rotor drag's acceleration; ``c`` = k_rd / m. The wrench passed in
-        carries sum(W_i) last (``_wrench_rd``)."""
-
-        def f_rd(s, wrench):
-            d = f(s, wrench[:5])
-            vx, vy, vz, qw, qx, qy, qz = s[3:10]
-            # R(q) columns 0 and 1 (same unnormalized form as the thrust column in f)
-            r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
-            r10 = 2.0 * (qx * qy + qw * qz)
-            r20 = 2.0 * (qx * qz - qw * qy)
-            r01 = 2.0 * (qx * qy - qw * qz)
-            r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
-            r21 = 2.0 * (qy * qz + qw * qx)
-            k = -c * wrench[5]
-            bx = k * (r00 * vx + r10 * vy + r20 * vz)  # body-frame acceleration, x and y
-            by = k * (r01 * vx + r11 * vy + r21 * vz)
-            d[3] += r00 * bx + r01 * by
-            d[4] += r10 * bx + r11 * by
-            d[5] += r20 * bx + r21 * by
-            return d
-
-        return f_rd
 
     def _ground_contact(self, n: list, W: list, fz: float) -> None:
         """Ground at z = 0: never below it; at rest when the vehicle cannot lift off.

@@ -15,6 +15,7 @@ functions the most, so read those as shares, not times.
     python -m tools.bench_link [--repeats 3] [--runs paper/motors,tracking/rates]
                                [--mission helix] [--profile DIR]
     python -m tools.bench_link --micro [--ticks 2000]
+    python -m tools.bench_link --vehicle [--ticks 2000]
 
 ``--micro``: the link alone, in one process, on a loopback socket pair: the vehicle's answers
 to 2000 lockstep ticks (a real ``VehicleCore``'s, recorded once) encoded, sent, received and
@@ -195,6 +196,73 @@ def main_micro(n: int) -> int:
     return 0
 
 
+def vehicle_block(n: int, seed_ticks: int = 600) -> tuple[float, float]:
+    """CPU seconds per lockstep quantum of a ``VehicleCore`` alone, and with its answers
+    encoded (no socket): armed in OFFBOARD on a position setpoint (the whole cascade runs),
+    then ``n`` quanta flying a 2 m circle, one SET_POSITION_TARGET_LOCAL_NED a quantum as a
+    lockstep client sends. The vehicle's own tick, what ``--vehicle`` compares between trees."""
+    import math
+
+    from pymavlink.dialects.v20 import common as M
+
+    from offboard.flight.exchange import HEALTH_INTERVALS_US, TWO_STREAMS, UNUSED_STREAMS
+    from simbridge.core import API, CoreConfig, VehicleCore
+    from simbridge.model.vehicle import load_vehicle
+    from simbridge.protocol.codec import LinkCodec
+
+    core = VehicleCore(CoreConfig(vehicle=load_vehicle("paper_quad")))
+    core.announce_lockstep(True)
+    want = {M.MAVLINK_MSG_ID_ODOMETRY: -1} | dict.fromkeys((*TWO_STREAMS, *UNUSED_STREAMS), -1)
+    for mid, interval in (want | HEALTH_INTERVALS_US).items():
+        core.streams.cmd_set_message_interval(API, [mid, interval, 0, 0, 0, 0, 0], [])
+    mav, wire, enc = M.MAVLink(None, 255, 190), LinkCodec(0, 0), LinkCodec(1, 1)
+
+    def send(msg):
+        core.receive(API, wire.decode(msg.pack(mav)).messages[0])
+
+    def setpoint(k: int):
+        a = 2 * math.pi * k / 800  # one lap in 8 s
+        x, y, vx, vy = 2 * math.cos(a) - 2, 2 * math.sin(a), -1.57 * math.sin(a), 1.57 * math.cos(a)
+        send(
+            M.MAVLink_set_position_target_local_ned_message(
+                0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0x9C0 if k else 0x9F8,
+                x if k else 0.0, y, -2.0, vx, vy, 0, 0, 0, 0, 0, 0
+            )
+        )  # fmt: skip
+
+    setpoint(0)
+    send(M.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))
+    send(M.MAVLink_command_long_message(1, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0))
+    for _ in range(seed_ticks):  # take off and settle on the circle's start
+        setpoint(0)
+        core.lockstep_quantum()
+    t0 = time.process_time()
+    for k in range(n):
+        setpoint(k + 1)
+        core.lockstep_quantum()
+    bare = (time.process_time() - t0) / n
+    t0 = time.process_time()
+    for k in range(n, 2 * n):
+        setpoint(k + 1)
+        for _link, m in core.lockstep_quantum():
+            enc.encode(m)
+    coded = (time.process_time() - t0) / n
+    if core.mode.label != "Offboard" or not -2.5 < float(core.x[2]) < -1.5:
+        raise RuntimeError(f"--vehicle: not flying the circle ({core.mode.label}, {core.x[:3]})")
+    return bare, coded
+
+
+def main_vehicle(n: int) -> int:
+    best = [float("inf"), float("inf")]
+    for _ in range(5):
+        best = [min(a, b) for a, b in zip(best, vehicle_block(n))]
+    print(
+        f"vehicle alone, CPU per 10 ms quantum (best of 5 blocks of {n}): "
+        f"core {best[0] * 1e6:.1f} µs, core + encode {best[1] * 1e6:.1f} µs"
+    )
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeats", type=int, default=3)
@@ -202,10 +270,13 @@ def main() -> int:
     ap.add_argument("--mission", default="helix")
     ap.add_argument("--profile", type=Path, default=None, metavar="DIR")
     ap.add_argument("--micro", action="store_true", help="the link alone, in one process")
-    ap.add_argument("--ticks", type=int, default=2000, help="--micro: ticks per block")
+    ap.add_argument("--vehicle", action="store_true", help="the vehicle's tick alone, in-process")
+    ap.add_argument("--ticks", type=int, default=2000, help="--micro/--vehicle: ticks per block")
     args = ap.parse_args()
     if args.micro:
         return main_micro(args.ticks)
+    if args.vehicle:
+        return main_vehicle(args.ticks)
     runs = [tuple(r.split("/")) for r in args.runs.split(",")]
     if any(len(r) != 2 for r in runs):
         print(f"bench_link: --runs {args.runs!r}: expected CONTROLLER/CONTROL,...", file=sys.stderr)
