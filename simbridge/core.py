@@ -652,19 +652,21 @@ class VehicleCore:
             xn = self.plant.step(x, omega_cmd, f, tau)
         else:
             xn = self.plant.step(x, omega_cmd)
-        if not math.isfinite(float(xn.sum())):  # never let a NaN into the state
+        n = xn.tolist()  # the numbers read below, as floats (numpy's scalars cost more)
+        if not math.isfinite(sum(n)):  # never let a NaN into the state
             self.outbox.rejections["physics_nan"] += 1
             xn = x.copy()
             xn[13:17] = 0.0
+            n = xn.tolist()
         vs.x = xn
         vs.time_us += self.dt_us
         vs.steps = k + 1
         pv = vs.prev_vel
-        v = (float(xn[3]), float(xn[4]), float(xn[5]))
+        v = (n[3], n[4], n[5])
         inv = 1.0 / self.dt_s
         vs.acc_ned = ((v[0] - pv[0]) * inv, (v[1] - pv[1]) * inv, (v[2] - pv[2]) * inv)
         vs.prev_vel = v
-        self.thrust_record.sample(vs.time_us, float(xn[2]), omega_cmd, self._thrust_source)
+        self.thrust_record.sample(vs.time_us, n[2], omega_cmd, self._thrust_source)
         if self.cmdr.mode is Mode.OFFBOARD and not self.commander.offboard_alive():
             self.commander.offboard_lost()
         if vs.steps % CMDR_DIV == 0:

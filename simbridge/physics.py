@@ -45,6 +45,15 @@ POS, VEL, QUAT, RATES, ROTORS = slice(0, 3), slice(3, 6), slice(6, 10), slice(10
 # read (added to fresh arrays), so it is made read-only to keep it that way.
 _ZERO3 = np.zeros(3)
 _ZERO3.flags.writeable = False
+# ``Plant.step``'s default external wrench: none (the step skips reading it)
+_NO_WRENCH = (0.0, 0.0, 0.0)
+isfinite = math.isfinite
+
+
+def _clip(w: float, lo: float, hi: float) -> float:
+    if not isfinite(w):
+        w = lo  # a non-finite command never reaches the physics: rotor idles
+    return hi if w > hi else lo if w < lo else w
 
 
 class State:
@@ -130,17 +139,26 @@ class Plant:
         self._lag = tau if tau >= 0.5 * self.dt_s else 0.0
         self._k_rd = float(params.rotor_drag_N_s2_m)
         self._rk4 = make_rk4(params, self.dt_s, self._lag, self._k_rd)
+        self._lo, self._hi = params.omega_min_rad_s, params.omega_max_rad_s
 
     # -- helpers ---------------------------------------------------------------------
     def clip_cmd(self, omega_cmd) -> list[float]:
-        lo, hi = self.params.omega_min_rad_s, self.params.omega_max_rad_s
-        out = []
-        for w in omega_cmd:
-            w = float(w)
-            if not math.isfinite(w):
-                w = lo  # a non-finite command never reaches the physics: rotor idles
-            out.append(hi if w > hi else lo if w < lo else w)
-        return out
+        """The command the physics applies: each rotor speed clipped to the motor's range, a
+        non-finite one idle (it never reaches the physics). Written out for four rotors
+        (``_clip``'s rule, one call a rotor was a tenth of the step)."""
+        lo, hi = self._lo, self._hi
+        if len(omega_cmd) != 4:
+            return [_clip(float(w), lo, hi) for w in omega_cmd]
+        w0, w1, w2, w3 = omega_cmd
+        w0, w1, w2, w3 = float(w0), float(w1), float(w2), float(w3)
+        if not (isfinite(w0) and isfinite(w1) and isfinite(w2) and isfinite(w3)):
+            return [_clip(w, lo, hi) for w in (w0, w1, w2, w3)]
+        return [
+            hi if w0 > hi else lo if w0 < lo else w0,
+            hi if w1 > hi else lo if w1 < lo else w1,
+            hi if w2 > hi else lo if w2 < lo else w2,
+            hi if w3 > hi else lo if w3 < lo else w3,
+        ]
 
     def wrench(self, rotor_rad_s) -> tuple[float, float, float, float, float]:
         """(T, tau_x, tau_y, tau_z, omega_r) for given rotor speeds."""
@@ -166,14 +184,17 @@ class Plant:
         self,
         x: np.ndarray,
         omega_cmd,
-        f_ext_ned=(0.0, 0.0, 0.0),
-        tau_ext_frd=(0.0, 0.0, 0.0),
+        f_ext_ned=_NO_WRENCH,
+        tau_ext_frd=_NO_WRENCH,
     ) -> np.ndarray:
         """One RK4 step of dt_s with the rotor command and external wrench held constant."""
-        fx, fy, fz = (float(v) for v in f_ext_ned)
-        ex, ey, ez = (float(v) for v in tau_ext_frd)
-        if not all(map(math.isfinite, (fx, fy, fz, ex, ey, ez))):
-            fx = fy = fz = ex = ey = ez = 0.0  # a broken disturbance never poisons the state
+        if f_ext_ned is _NO_WRENCH and tau_ext_frd is _NO_WRENCH:
+            fx = fy = fz = ex = ey = ez = 0.0
+        else:
+            fx, fy, fz = (float(v) for v in f_ext_ned)
+            ex, ey, ez = (float(v) for v in tau_ext_frd)
+            if not all(map(isfinite, (fx, fy, fz, ex, ey, ez))):
+                fx = fy = fz = ex = ey = ez = 0.0  # a broken disturbance never poisons the state
         n, W_new = self._rk4(x.tolist(), self.clip_cmd(omega_cmd), fx, fy, fz, ex, ey, ez)
         qn = math.sqrt(n[6] * n[6] + n[7] * n[7] + n[8] * n[8] + n[9] * n[9])
         n[6] /= qn

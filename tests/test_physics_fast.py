@@ -22,6 +22,16 @@ from simbridge.physics import Plant
 class Reference(Plant):
     """The step before ``physics_rk4`` (verbatim), on the same plant."""
 
+    def clip_cmd(self, omega_cmd) -> list[float]:
+        lo, hi = self.params.omega_min_rad_s, self.params.omega_max_rad_s
+        out = []
+        for w in omega_cmd:
+            w = float(w)
+            if not math.isfinite(w):
+                w = lo  # a non-finite command never reaches the physics: rotor idles
+            out.append(hi if w > hi else lo if w < lo else w)
+        return out
+
     def _wrench_rd(self, rotor_rad_s) -> tuple[float, ...]:
         return (*self.wrench(rotor_rad_s), sum(rotor_rad_s))
 
@@ -210,6 +220,22 @@ def test_fast_step_is_the_old_step_to_the_bit(vehicle: str, lag, k_rd: float) ->
         a = fast.step(x, cmd, f, t)
         b = ref.step(x, cmd, f, t)
         assert a.tobytes() == b.tobytes(), (x, cmd, f, t, a - b)
+        if f == [0.0, 0.0, 0.0] and t == [0.0, 0.0, 0.0]:  # the default: no wrench read
+            assert fast.step(x, cmd).tobytes() == b.tobytes()
+
+
+def test_clip_cmd_is_the_old_clip() -> None:
+    p = load_vehicle("paper_quad")
+    fast, ref = Plant(p), Reference(p)
+    lo, hi = p.omega_min_rad_s, p.omega_max_rad_s
+    for cmd in (
+        [lo - 1, hi + 1, 0.5 * (lo + hi), lo],
+        [math.nan, math.inf, -math.inf, hi],
+        np.array([hi, lo, hi, lo]),
+        [lo, hi, 0.5 * hi],  # not four rotors: the general rule
+    ):
+        assert fast.clip_cmd(cmd) == ref.clip_cmd(cmd)
+        assert all(type(w) is float for w in fast.clip_cmd(cmd))
 
 
 def test_fast_step_flies_the_same_trajectory() -> None:

@@ -196,11 +196,13 @@ def main_micro(n: int) -> int:
     return 0
 
 
-def vehicle_block(n: int, seed_ticks: int = 600) -> tuple[float, float]:
+def vehicle_block(n: int, control: str, seed_ticks: int = 600) -> tuple[float, float]:
     """CPU seconds per lockstep quantum of a ``VehicleCore`` alone, and with its answers
-    encoded (no socket): armed in OFFBOARD on a position setpoint (the whole cascade runs),
-    then ``n`` quanta flying a 2 m circle, one SET_POSITION_TARGET_LOCAL_NED a quantum as a
-    lockstep client sends. The vehicle's own tick, what ``--vehicle`` compares between trees."""
+    encoded (no socket): armed in OFFBOARD on a position setpoint, then ``n`` quanta of one
+    setpoint a quantum as a lockstep client sends: ``position`` a 2 m circle (the whole
+    cascade runs), ``motors`` a hover by SET_ACTUATOR_CONTROL_TARGET (a vertical PD on the
+    collective: what the vehicle does for the MPC in motors mode). The vehicle's own tick,
+    what ``--vehicle`` compares between trees."""
     import math
 
     from pymavlink.dialects.v20 import common as M
@@ -221,6 +223,11 @@ def vehicle_block(n: int, seed_ticks: int = 600) -> tuple[float, float]:
         core.receive(API, wire.decode(msg.pack(mav)).messages[0])
 
     def setpoint(k: int):
+        if k and control == "motors":
+            x = core.x
+            u = min(1.0, max(0.0, hover_u + 0.05 * (float(x[2]) + 2.0) + 0.05 * float(x[5])))
+            send(M.MAVLink_set_actuator_control_target_message(0, 0, 1, 1, [u] * 4 + [0.0] * 4))
+            return
         a = 2 * math.pi * k / 800  # one lap in 8 s
         x, y, vx, vy = 2 * math.cos(a) - 2, 2 * math.sin(a), -1.57 * math.sin(a), 1.57 * math.cos(a)
         send(
@@ -236,6 +243,7 @@ def vehicle_block(n: int, seed_ticks: int = 600) -> tuple[float, float]:
     for _ in range(seed_ticks):  # take off and settle on the circle's start
         setpoint(0)
         core.lockstep_quantum()
+    hover_u = sum(core.motor_u) / 4
     t0 = time.process_time()
     for k in range(n):
         setpoint(k + 1)
@@ -253,13 +261,14 @@ def vehicle_block(n: int, seed_ticks: int = 600) -> tuple[float, float]:
 
 
 def main_vehicle(n: int) -> int:
-    best = [float("inf"), float("inf")]
-    for _ in range(5):
-        best = [min(a, b) for a, b in zip(best, vehicle_block(n))]
-    print(
-        f"vehicle alone, CPU per 10 ms quantum (best of 5 blocks of {n}): "
-        f"core {best[0] * 1e6:.1f} µs, core + encode {best[1] * 1e6:.1f} µs"
-    )
+    for control in ("position", "motors"):
+        best = [float("inf"), float("inf")]
+        for _ in range(5):
+            best = [min(a, b) for a, b in zip(best, vehicle_block(n, control))]
+        print(
+            f"vehicle alone, {control}, CPU per 10 ms quantum (best of 5 blocks of {n}): "
+            f"core {best[0] * 1e6:.1f} µs, core + encode {best[1] * 1e6:.1f} µs"
+        )
     return 0
 
 

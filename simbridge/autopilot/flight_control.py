@@ -87,6 +87,7 @@ class FlightControl:
         self.apply_thrust_curve()
         self._params_version = -1
         self.apply_rate_params()
+        self._actuator_for: tuple = (None, None, [], [])  # (setpoint, curve, motor_u, omega)
 
     def apply_rate_params(self) -> None:
         """MC_*RATE_*, MC_*_INT_LIM, MC_AIRMODE and the position and attitude loops' MPC_* /
@@ -164,8 +165,13 @@ class FlightControl:
             # per-motor normalized thrust (PX4's ActuatorMotors): the output module inverts
             # the THR_MDL_FAC curve (mixer_module FunctionMotors::updateValues), the motor
             # then follows it: the curve is applied once, here, not by the client
-            ctl.motor_u = [self.curve.command(t) for t in self.off.sp.motors]
-            ctl.omega_cmd = [self.curve.rotor_speed(v) for v in ctl.motor_u]
+            sp, curve = self.off.sp, self.curve
+            if sp is not self._actuator_for[0] or curve is not self._actuator_for[1]:
+                # a setpoint comes once a quantum, the loop runs five times in it: the same
+                # (frozen) setpoint through the same curve gives the same lists
+                u = [curve.command(t) for t in sp.motors]
+                self._actuator_for = (sp, curve, u, [curve.rotor_speed(v) for v in u])
+            ctl.motor_u, ctl.omega_cmd = self._actuator_for[2], self._actuator_for[3]
             return
         rates = (float(x[10]), float(x[11]), float(x[12]))
         att = self.cascade.att

@@ -56,7 +56,8 @@ class ThrustRecord:
             self._open = None
             return
         self.airborne_steps += 1
-        frac = self.k_f * sum(float(w) * float(w) for w in omega_cmd) / self.weight_N
+        w0, w1, w2, w3 = omega_cmd  # the sum of squares as sum() adds it, from int 0
+        frac = self.k_f * (0 + w0 * w0 + w1 * w1 + w2 * w2 + w3 * w3) / self.weight_N
         if self.min_fraction is None or frac < self.min_fraction:
             self.min_fraction = frac
         if frac >= LOW_FRACTION:
