@@ -47,6 +47,11 @@ class Allocator:
         self.scale = tuple(float(s) for s in scale)
         self._cols = [[float(mix[i, j]) for i in range(mix.shape[0])] for j in range(4)]
         self._n = mix.shape[0]
+        # per column, the (motor, entry) pairs computeDesaturationGain uses: the columns are
+        # fixed, so the |entry| < WEAK test is done once, not on every call
+        self._strong = [
+            [(i, di) for i, di in enumerate(c) if not abs(di) < WEAK] for c in self._cols
+        ]
         # achieved normalized wrench = scale * (B @ t): the rows of scale * B
         B = params.mixer * params.omega_max_rad_s**2
         self._eff = [[float(scale[j] * B[j, i]) for i in range(self._n)] for j in range(4)]
@@ -62,24 +67,25 @@ class Allocator:
 
     def allocate(self, thrust: float, roll: float, pitch: float, yaw: float) -> list[float]:
         cT, cR, cP, cY = self._cols
+        sT, sR, sP, sY = self._strong
         n, lo, hi = self._n, self.t_min, 1.0
         if self.airmode == 2:  # mixAirmodeRPY
             sp = [cT[i] * thrust + cR[i] * roll + cP[i] * pitch + cY[i] * yaw for i in range(n)]
-            _desaturate(sp, cT, lo, hi)
-            _desaturate(sp, cY, lo, hi)
+            _desaturate(sp, cT, sT, lo, hi)
+            _desaturate(sp, cY, sY, lo, hi)
         else:
             sp = [cT[i] * thrust + cR[i] * roll + cP[i] * pitch for i in range(n)]
             if self.airmode == 1:  # mixAirmodeRP
-                _desaturate(sp, cT, lo, hi)
+                _desaturate(sp, cT, sT, lo, hi)
             else:  # mixAirmodeDisabled: never increase thrust to unsaturate
-                _desaturate(sp, cT, lo, hi, reduce_only=True)
-                _desaturate(sp, cR, lo, hi)
-                _desaturate(sp, cP, lo, hi)
+                _desaturate(sp, cT, sT, lo, hi, reduce_only=True)
+                _desaturate(sp, cR, sR, lo, hi)
+                _desaturate(sp, cP, sP, lo, hi)
             # mixYaw: yaw within the range widened by 15 %, then thrust reduced to fit
             for i in range(n):
                 sp[i] += cY[i] * yaw
-            _desaturate(sp, cY, lo, hi + (hi - lo) * YAW_HEADROOM)
-            _desaturate(sp, cT, lo, hi, reduce_only=True)
+            _desaturate(sp, cY, sY, lo, hi + (hi - lo) * YAW_HEADROOM)
+            _desaturate(sp, cT, sT, lo, hi, reduce_only=True)
         t = [lo if v < lo else min(v, hi) for v in sp]
         e = self._eff
         got = [sum(e[j][i] * t[i] for i in range(n)) for j in (1, 2, 3)]
@@ -90,29 +96,48 @@ class Allocator:
         return t
 
 
-def _gain(d: list[float], sp: list[float], lo: float, hi: float) -> float:
-    """``computeDesaturationGain``: the move along d that best removes the saturation."""
+def _gain(strong: list[tuple[int, float]], sp: list[float], lo: float, hi: float) -> float:
+    """``computeDesaturationGain``: the move along the column that best removes the
+    saturation; ``strong`` its entries not below WEAK (``Allocator._strong``). ``k < k_min``
+    is ``min(k_min, k)``'s own test (and ``k > k_max`` max's), NaN included."""
     k_min = k_max = 0.0
-    for di, si in zip(d, sp):
-        if abs(di) < WEAK:
-            continue
+    for i, di in strong:
+        si = sp[i]
         if si < lo:
             k = (lo - si) / di
-            k_min, k_max = min(k_min, k), max(k_max, k)
+            if k < k_min:
+                k_min = k
+            if k > k_max:
+                k_max = k
         if si > hi:
             k = (hi - si) / di
-            k_min, k_max = min(k_min, k), max(k_max, k)
+            if k < k_min:
+                k_min = k
+            if k > k_max:
+                k_max = k
     return k_min + k_max
 
 
-def _desaturate(sp: list[float], d: list[float], lo: float, hi: float, reduce_only=False) -> None:
+def _desaturate(
+    sp: list[float],
+    d: list[float],
+    strong: list[tuple[int, float]],
+    lo: float,
+    hi: float,
+    reduce_only=False,
+) -> None:
     """``desaturateActuators``: move sp along d; ``reduce_only`` (PX4's ``increase_only``, on
-    PX4's negative thrust-z column) gives up when the first move would raise the thrust."""
-    k = _gain(d, sp, lo, hi)
+    PX4's negative thrust-z column) gives up when the first move would raise the thrust.
+    A zero gain (nothing saturated: the usual case) moves nothing: adding ``0 * d`` changes
+    at most the sign of a zero entry, which no output of ``allocate`` can tell."""
+    k = _gain(strong, sp, lo, hi)
     if reduce_only and k > 0.0:
         return
+    if k == 0.0:
+        return  # then the second gain is zero too: sp is unchanged but for zero signs
     for i in range(len(sp)):
         sp[i] += k * d[i]
-    k = 0.5 * _gain(d, sp, lo, hi)
-    for i in range(len(sp)):
-        sp[i] += k * d[i]
+    k = 0.5 * _gain(strong, sp, lo, hi)
+    if k != 0.0:
+        for i in range(len(sp)):
+            sp[i] += k * d[i]
