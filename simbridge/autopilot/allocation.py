@@ -88,10 +88,20 @@ class Allocator:
             _desaturate(sp, cT, sT, lo, hi, reduce_only=True)
         t = [lo if v < lo else min(v, hi) for v in sp]
         e = self._eff
-        got = [sum(e[j][i] * t[i] for i in range(n)) for j in (1, 2, 3)]
-        un = (roll - got[0], pitch - got[1], yaw - got[2])
+        if n == 4:  # the sums below written out, as sum() adds them (from int 0, in order)
+            t0, t1, t2, t3 = t
+            e0, e1, e2, e3 = e
+            un = (
+                roll - (0 + e1[0] * t0 + e1[1] * t1 + e1[2] * t2 + e1[3] * t3),
+                pitch - (0 + e2[0] * t0 + e2[1] * t1 + e2[2] * t2 + e2[3] * t3),
+                yaw - (0 + e3[0] * t0 + e3[1] * t1 + e3[2] * t2 + e3[3] * t3),
+            )
+            un_t = thrust - (0 + e0[0] * t0 + e0[1] * t1 + e0[2] * t2 + e0[3] * t3)
+        else:
+            got = [sum(e[j][i] * t[i] for i in range(n)) for j in (1, 2, 3)]
+            un = (roll - got[0], pitch - got[1], yaw - got[2])
+            un_t = thrust - sum(e[0][i] * t[i] for i in range(n))
         self.unallocated = un
-        un_t = thrust - sum(e[0][i] * t[i] for i in range(n))
         self.saturated = un[0] * un[0] + un[1] * un[1] + un[2] * un[2] + un_t * un_t >= ACHIEVED_SQ
         return t
 
