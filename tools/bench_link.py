@@ -2,7 +2,9 @@
 """The cost of a lockstep tick on each side of the link (issue 14 items 1 and 2): a
 ``simbridge --lockstep`` started by hand and ``offboard-mpc --connect`` flying a mission
 against it, as two processes, so that each side's CPU is its own. Prints per tick (one 10 ms
-quantum): wall time, the vehicle's CPU and the client's CPU (medians). Asserts nothing.
+quantum): wall time, the vehicle's CPU (all of it, and "of it flying": without its start-up,
+imports and set-up until it listens, ~0.1 ms a tick of a 56 s flight) and the client's CPU
+(medians). Asserts nothing.
 
 CPU time is what to compare on a shared machine: in lockstep the two processes take turns,
 so wall time is their CPU plus every wait for a core; CPU time grows under load too (caches),
@@ -16,6 +18,10 @@ functions the most, so read those as shares, not times.
                                [--mission helix] [--profile DIR]
     python -m tools.bench_link --micro [--ticks 2000]
     python -m tools.bench_link --vehicle [--ticks 2000]
+
+``--vehicle``: the vehicle alone, in one process, no socket: a ``VehicleCore``'s lockstep
+quantum on a position setpoint (the whole cascade) and on a motors setpoint, CPU per quantum,
+the best of 5 blocks; run it from two trees to compare them.
 
 ``--micro``: the link alone, in one process, on a loopback socket pair: the vehicle's answers
 to 2000 lockstep ticks (a real ``VehicleCore``'s, recorded once) encoded, sent, received and
@@ -79,6 +85,7 @@ def fly(mission: str, ctrl: str, control: str, prof_dir: Path | None, tag: str) 
     port = free_udp_port()
     cmd = python_m("simbridge", vprof)
     sim = spawn(lockstep=True, api_port=port, command=cmd, env=env, cwd=ROOT)
+    boot_cpu_s = cpu_s_of(sim.proc.pid)  # its imports and set-up: not a tick's
     with tempfile.TemporaryDirectory() as d:
         out = Path(d) / "r.json"
         argv = [*python_m("offboard", cprof), "--connect", sim.connect_url, "--quiet"]
@@ -107,6 +114,7 @@ def fly(mission: str, ctrl: str, control: str, prof_dir: Path | None, tag: str) 
         "ticks": ticks,
         "wall_ms": wall_s / ticks * 1e3,
         "vehicle_us": vehicle_cpu_s / ticks * 1e6,
+        "vehicle_flight_us": (vehicle_cpu_s - boot_cpu_s) / ticks * 1e6,
         "client_us": (usage.ru_utime + usage.ru_stime) / ticks * 1e6,
         "rtf": report["realtime_factor"],
         "rmse_mm": report["rmse_m"]["norm"] * 1e3,
@@ -294,7 +302,8 @@ def main() -> int:
         args.profile.mkdir(parents=True, exist_ok=True)
     con = Console(width=150)
     t = Table(title=f"lockstep {args.mission}, per 10 ms tick (medians of {args.repeats})")
-    for c in ("run", "ticks", "wall ms", "vehicle CPU µs", "client CPU µs", "RTF", "RMSE mm"):
+    cols = ("run", "ticks", "wall ms", "vehicle CPU µs", "of it flying", "client CPU µs", "RTF")
+    for c in (*cols, "RMSE mm"):
         t.add_column(c, justify="left" if c == "run" else "right")
     profiles = []
     for ctrl, control in runs:
@@ -314,6 +323,7 @@ def main() -> int:
             str(rs[0]["ticks"]),
             f"{med('wall_ms'):.3f}",
             f"{med('vehicle_us'):.0f}",
+            f"{med('vehicle_flight_us'):.0f}",
             f"{med('client_us'):.0f}",
             f"{med('rtf'):.1f}",
             f"{med('rmse_mm'):.2f}",
