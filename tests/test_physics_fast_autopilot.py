@@ -6,9 +6,13 @@
   motor thrusts, unallocated torque and saturation flag, to the bit (a zero's sign aside,
   which ``==`` ignores and nothing downstream can see).
 * ``ThrustRecord.sample``: the sum of squares written out, against sum() over a generator.
+* ``ThrustCurve.outputs``: the rate loop's motor commands and rotor speeds in one loop,
+  against the curve's methods.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 import pytest
@@ -20,6 +24,7 @@ from simbridge.autopilot.allocation import (
     Allocator,
 )
 from simbridge.autopilot.thrust_record import ThrustRecord
+from simbridge.model.thrust_curve import ThrustCurve
 from simbridge.model.vehicle import load_vehicle
 
 
@@ -120,3 +125,16 @@ def test_thrust_record_is_the_old_sum() -> None:
         assert rec.min_fraction == min(prev_min, old)
         prev_min = rec.min_fraction
     assert rec.steps > 0  # low-thrust steps seen
+
+
+@pytest.mark.parametrize("fac", [0.0, 1e-10, 0.3, 1.0])
+def test_thrust_curve_outputs_are_the_methods(fac: float) -> None:
+    """``ThrustCurve.outputs`` (the rate loop's motor outputs in one loop) against
+    ``command`` and ``rotor_speed``, to the bit, edges and non-finite thrusts included."""
+    curve = ThrustCurve.for_vehicle(load_vehicle("paper_quad"), fac)
+    rng = np.random.default_rng(5)
+    ts = [*rng.uniform(-0.2, 1.2, 2000), 0.0, -0.0, 1.0, 1e-12, math.nan, math.inf, -math.inf]
+    ts = [float(t) for t in ts]
+    us, ws = curve.outputs(ts)
+    assert us == [curve.command(t) for t in ts]
+    assert ws == [curve.rotor_speed(curve.command(t)) for t in ts]

@@ -192,9 +192,8 @@ class RateController:
         self.torque_sp = (tau[0], tau[1], tau[2])
         t = self.allocator.allocate(clip(thrust_norm, 0.0, 1.0), tau[0], tau[1], tau[2])
         self.saturated = self.allocator.saturated
-        curve = self.curve
-        self.motor_u = [curve.command(ti) for ti in t]
-        return [curve.rotor_speed(u) for u in self.motor_u]
+        self.motor_u, omega = self.curve.outputs(t)
+        return omega
 
 
 # --------------------------------------------------------------------------------------

@@ -69,6 +69,32 @@ class ThrustCurve:
         w = self.omega_max_rad_s * math.sqrt(max(0.0, t))
         return max(self.omega_min_rad_s, w)
 
+    def outputs(self, ts) -> tuple[list[float], list[float]]:
+        """``([command(t) ...], [rotor_speed(command(t)) ...])`` for the allocator's motor
+        thrusts, the rate loop's output at 500 Hz: the same operations as those methods, in
+        one loop without their calls (``min(a, b)`` is ``b if b < a else a``, ``max(a, b)``
+        ``b if b > a else a``: the builtins' own tests)."""
+        fac, om_lo, om_hi = self.fac, self.omega_min_rad_s, self.omega_max_rad_s
+        b = 1.0 - fac
+        us, ws = [], []
+        for t in ts:
+            if not t > 0.0:
+                u = 0.0
+            else:
+                t = 1.0 if 1.0 < t else t
+                if fac < 1e-9:
+                    u = t
+                else:
+                    u = 2.0 * t / (b + math.sqrt(b * b + 4.0 * fac * t))
+                    u = 1.0 if 1.0 < u else u
+            us.append(u)
+            # rotor_speed(u) = speed_for_fraction(thrust_fraction(u))
+            v = 0.0 if not u > 0.0 else (1.0 if 1.0 < u else u)
+            f = fac * v * v + (1.0 - fac) * v
+            w = om_hi * math.sqrt(f if f > 0.0 else 0.0)
+            ws.append(w if w > om_lo else om_lo)
+        return us, ws
+
     def fraction_for_speed(self, omega_rad_s: float) -> float:
         r = omega_rad_s / self.omega_max_rad_s
         return r * r
