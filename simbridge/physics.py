@@ -24,7 +24,7 @@ see ``simbridge.model.plant`` for the literature) adds to f_ext in (7) the in-pl
 the one without it, to the bit.
 
 The integrator is classic fixed-step RK4; the quaternion is renormalized after every step.
-The fast path (``physics_rk4``) is written in scalar Python (faster than numpy for 17
+The fast path (``model.rk4``) is written in scalar Python (faster than numpy for 17
 numbers); ``derivative`` is the plain vector form, used by the tests to check the fast path.
 """
 
@@ -35,8 +35,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .model.rk4 import make_rk4
 from .model.vehicle import VehicleParams
-from .physics_rk4 import make_rk4
 
 N_STATE = 17
 POS, VEL, QUAT, RATES, ROTORS = slice(0, 3), slice(3, 6), slice(6, 10), slice(10, 13), slice(13, 17)

@@ -1,4 +1,4 @@
-"""The plain-float RK4 (``simbridge.physics_rk4``) against the step it replaced, to the bit.
+"""The plain-float RK4 (``simbridge.model.rk4``) against the step it replaced, to the bit.
 
 ``Reference`` below is ``Plant.step`` as it was before the fast path (list comprehensions over
 the 13 stage states, one closure a step), kept verbatim: the golden reports depend on the
@@ -20,7 +20,7 @@ from simbridge.physics import Plant
 
 
 class Reference(Plant):
-    """The step before ``physics_rk4`` (verbatim), on the same plant."""
+    """The step before ``model.rk4`` (verbatim), on the same plant."""
 
     def clip_cmd(self, omega_cmd) -> list[float]:
         lo, hi = self.params.omega_min_rad_s, self.params.omega_max_rad_s

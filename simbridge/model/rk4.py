@@ -1,7 +1,9 @@
 """The RK4 step of ``physics.Plant`` on plain floats, its four stages written out inline.
 
-Why a module of its own: the vehicle spends most of its lockstep tick in ten physics steps a
-quantum (docs/benchmarks.md "Profile"), and in CPython the cost of a step is its bookkeeping,
+Why a module of its own (in ``model``: pure arithmetic on the vehicle parameters, which the
+import contract lets ``physics`` use): the vehicle spends most of its lockstep tick in ten
+physics steps a quantum (docs/benchmarks.md "Profile"), and in CPython the cost of a step is
+its bookkeeping,
 not its arithmetic: building the stage state lists (``[a + h * b for a, b in zip(...)]``),
 one closure made per step, reading the parameters off the dataclass, a call per stage.
 ``make_rk4`` binds the constants once per plant and the step below keeps every number in a
@@ -18,7 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from .model.vehicle import VehicleParams
+from .vehicle import VehicleParams
 
 # (x17 as a list, clipped command, fx, fy, fz, ex, ey, ez) -> (13 new values, rotor speeds);
 # the quaternion is not yet renormalized and the ground not applied (``Plant.step`` does both)
