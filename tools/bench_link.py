@@ -2,7 +2,9 @@
 """The cost of a lockstep tick on each side of the link (issue 14 items 1 and 2): a
 ``simbridge --lockstep`` started by hand and ``offboard-mpc --connect`` flying a mission
 against it, as two processes, so that each side's CPU is its own. Prints per tick (one 10 ms
-quantum): wall time, the vehicle's CPU and the client's CPU (medians). Asserts nothing.
+quantum): wall time, the vehicle's CPU (all of it, and "of it flying": without its start-up,
+imports and set-up until it listens, ~0.1 ms a tick of a 56 s flight) and the client's CPU
+(medians). Asserts nothing.
 
 CPU time is what to compare on a shared machine: in lockstep the two processes take turns,
 so wall time is their CPU plus every wait for a core; CPU time grows under load too (caches),
@@ -15,6 +17,11 @@ functions the most, so read those as shares, not times.
     python -m tools.bench_link [--repeats 3] [--runs paper/motors,tracking/rates]
                                [--mission helix] [--profile DIR]
     python -m tools.bench_link --micro [--ticks 2000]
+    python -m tools.bench_link --vehicle [--ticks 2000]
+
+``--vehicle``: the vehicle alone, in one process, no socket: a ``VehicleCore``'s lockstep
+quantum on a position setpoint (the whole cascade) and on a motors setpoint, CPU per quantum,
+the best of 5 blocks; run it from two trees to compare them.
 
 ``--micro``: the link alone, in one process, on a loopback socket pair: the vehicle's answers
 to 2000 lockstep ticks (a real ``VehicleCore``'s, recorded once) encoded, sent, received and
@@ -78,6 +85,7 @@ def fly(mission: str, ctrl: str, control: str, prof_dir: Path | None, tag: str) 
     port = free_udp_port()
     cmd = python_m("simbridge", vprof)
     sim = spawn(lockstep=True, api_port=port, command=cmd, env=env, cwd=ROOT)
+    boot_cpu_s = cpu_s_of(sim.proc.pid)  # its imports and set-up: not a tick's
     with tempfile.TemporaryDirectory() as d:
         out = Path(d) / "r.json"
         argv = [*python_m("offboard", cprof), "--connect", sim.connect_url, "--quiet"]
@@ -106,6 +114,7 @@ def fly(mission: str, ctrl: str, control: str, prof_dir: Path | None, tag: str) 
         "ticks": ticks,
         "wall_ms": wall_s / ticks * 1e3,
         "vehicle_us": vehicle_cpu_s / ticks * 1e6,
+        "vehicle_flight_us": (vehicle_cpu_s - boot_cpu_s) / ticks * 1e6,
         "client_us": (usage.ru_utime + usage.ru_stime) / ticks * 1e6,
         "rtf": report["realtime_factor"],
         "rmse_mm": report["rmse_m"]["norm"] * 1e3,
@@ -195,6 +204,82 @@ def main_micro(n: int) -> int:
     return 0
 
 
+def vehicle_block(n: int, control: str, seed_ticks: int = 600) -> tuple[float, float]:
+    """CPU seconds per lockstep quantum of a ``VehicleCore`` alone, and with its answers
+    encoded (no socket): armed in OFFBOARD on a position setpoint, then ``n`` quanta of one
+    setpoint a quantum as a lockstep client sends: ``position`` a 2 m circle (the whole
+    cascade runs), ``motors`` a hover by SET_ACTUATOR_CONTROL_TARGET (a vertical PD on the
+    collective: what the vehicle does for the MPC in motors mode). The vehicle's own tick,
+    what ``--vehicle`` compares between trees."""
+    import math
+
+    from pymavlink.dialects.v20 import common as M
+
+    from offboard.flight.exchange import HEALTH_INTERVALS_US, TWO_STREAMS, UNUSED_STREAMS
+    from simbridge.core import API, CoreConfig, VehicleCore
+    from simbridge.model.vehicle import load_vehicle
+    from simbridge.protocol.codec import LinkCodec
+
+    core = VehicleCore(CoreConfig(vehicle=load_vehicle("paper_quad")))
+    core.announce_lockstep(True)
+    want = {M.MAVLINK_MSG_ID_ODOMETRY: -1} | dict.fromkeys((*TWO_STREAMS, *UNUSED_STREAMS), -1)
+    for mid, interval in (want | HEALTH_INTERVALS_US).items():
+        core.streams.cmd_set_message_interval(API, [mid, interval, 0, 0, 0, 0, 0], [])
+    mav, wire, enc = M.MAVLink(None, 255, 190), LinkCodec(0, 0), LinkCodec(1, 1)
+
+    def send(msg):
+        core.receive(API, wire.decode(msg.pack(mav)).messages[0])
+
+    def setpoint(k: int):
+        if k and control == "motors":
+            x = core.x
+            u = min(1.0, max(0.0, hover_u + 0.05 * (float(x[2]) + 2.0) + 0.05 * float(x[5])))
+            send(M.MAVLink_set_actuator_control_target_message(0, 0, 1, 1, [u] * 4 + [0.0] * 4))
+            return
+        a = 2 * math.pi * k / 800  # one lap in 8 s
+        x, y, vx, vy = 2 * math.cos(a) - 2, 2 * math.sin(a), -1.57 * math.sin(a), 1.57 * math.cos(a)
+        send(
+            M.MAVLink_set_position_target_local_ned_message(
+                0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0x9C0 if k else 0x9F8,
+                x if k else 0.0, y, -2.0, vx, vy, 0, 0, 0, 0, 0, 0
+            )
+        )  # fmt: skip
+
+    setpoint(0)
+    send(M.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))
+    send(M.MAVLink_command_long_message(1, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0))
+    for _ in range(seed_ticks):  # take off and settle on the circle's start
+        setpoint(0)
+        core.lockstep_quantum()
+    hover_u = sum(core.motor_u) / 4
+    t0 = time.process_time()
+    for k in range(n):
+        setpoint(k + 1)
+        core.lockstep_quantum()
+    bare = (time.process_time() - t0) / n
+    t0 = time.process_time()
+    for k in range(n, 2 * n):
+        setpoint(k + 1)
+        for _link, m in core.lockstep_quantum():
+            enc.encode(m)
+    coded = (time.process_time() - t0) / n
+    if core.mode.label != "Offboard" or not -2.5 < float(core.x[2]) < -1.5:
+        raise RuntimeError(f"--vehicle: not flying the circle ({core.mode.label}, {core.x[:3]})")
+    return bare, coded
+
+
+def main_vehicle(n: int) -> int:
+    for control in ("position", "motors"):
+        best = [float("inf"), float("inf")]
+        for _ in range(5):
+            best = [min(a, b) for a, b in zip(best, vehicle_block(n, control))]
+        print(
+            f"vehicle alone, {control}, CPU per 10 ms quantum (best of 5 blocks of {n}): "
+            f"core {best[0] * 1e6:.1f} µs, core + encode {best[1] * 1e6:.1f} µs"
+        )
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeats", type=int, default=3)
@@ -202,10 +287,13 @@ def main() -> int:
     ap.add_argument("--mission", default="helix")
     ap.add_argument("--profile", type=Path, default=None, metavar="DIR")
     ap.add_argument("--micro", action="store_true", help="the link alone, in one process")
-    ap.add_argument("--ticks", type=int, default=2000, help="--micro: ticks per block")
+    ap.add_argument("--vehicle", action="store_true", help="the vehicle's tick alone, in-process")
+    ap.add_argument("--ticks", type=int, default=2000, help="--micro/--vehicle: ticks per block")
     args = ap.parse_args()
     if args.micro:
         return main_micro(args.ticks)
+    if args.vehicle:
+        return main_vehicle(args.ticks)
     runs = [tuple(r.split("/")) for r in args.runs.split(",")]
     if any(len(r) != 2 for r in runs):
         print(f"bench_link: --runs {args.runs!r}: expected CONTROLLER/CONTROL,...", file=sys.stderr)
@@ -214,7 +302,8 @@ def main() -> int:
         args.profile.mkdir(parents=True, exist_ok=True)
     con = Console(width=150)
     t = Table(title=f"lockstep {args.mission}, per 10 ms tick (medians of {args.repeats})")
-    for c in ("run", "ticks", "wall ms", "vehicle CPU µs", "client CPU µs", "RTF", "RMSE mm"):
+    cols = ("run", "ticks", "wall ms", "vehicle CPU µs", "of it flying", "client CPU µs", "RTF")
+    for c in (*cols, "RMSE mm"):
         t.add_column(c, justify="left" if c == "run" else "right")
     profiles = []
     for ctrl, control in runs:
@@ -234,6 +323,7 @@ def main() -> int:
             str(rs[0]["ticks"]),
             f"{med('wall_ms'):.3f}",
             f"{med('vehicle_us'):.0f}",
+            f"{med('vehicle_flight_us'):.0f}",
             f"{med('client_us'):.0f}",
             f"{med('rtf'):.1f}",
             f"{med('rmse_mm'):.2f}",
