@@ -85,12 +85,19 @@ def test_observer_equation_error_is_zero_on_a_manoeuvre_without_disturbance():
     assert float(np.abs(obs.d_force).max()) < 5e-4
 
 
-@pytest.mark.parametrize("control", ["motors", "rates"])
-def test_no_phantom_force_in_flight(control):
-    """circle_fast without disturbance: the force estimate stays below 1 mN (was 47 mN)."""
-    r, seen = _fly("circle_fast", V, adapt=False, control=control)
+@pytest.mark.parametrize(
+    "mission, control",
+    [(m, "motors") for m in ("helix", "lissajous", "circle_fast", "figure8", "loop", "step")]
+    + [("circle_fast", "rates")],
+)
+def test_no_phantom_force_in_flight(mission, control):
+    """Every mission without disturbance: the force estimate stays below 1 mN after the first
+    second (circle_fast was 47 mN; measured 2026-12-15: 0.0001-0.56 mN in motors, the step's
+    the largest). In rates the loop reaches 2.5 mN where PX4's allocator saturates at the top
+    (docs/known-issues.md): not asserted there."""
+    r, seen = _fly(mission, V, adapt=False, control=control)
     f = np.array([s["force_ned_N"] for s in seen])
-    assert r["completed"]
+    assert r["completed"] and len(f) > 100
     assert float(np.abs(f).max()) < 1e-3
 
 
