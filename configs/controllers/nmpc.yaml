@@ -18,6 +18,10 @@ observer:
   torque_time_constant_s: 1.0
   thrust_gain_time_constant_s: 0.3
   thrust_gain_excitation: 0.2
+  # steady_target is not set (none): NonlinearMPC.update (nmpc/rti.py) does not call the
+  # tracking MPC's _steady_target, so `full` flies bit-identically to none (helix on the
+  # mass_inertia plant: 0.1466 mm both; docs/plants.md, third round). Setting it here would
+  # claim an offset-free target nmpc does not have.
 rates_interface:
   rate_limit_rad_s: 12.0
   # 12 (tracking: 6): the NMPC's rate inputs weighted half as much; loop 34.9 -> 33.8 mm
