@@ -92,9 +92,16 @@ class VehicleView:
     def armed(self) -> bool:
         return bool(self.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
 
+    _mode_of: int | None = None  # the custom_mode ``_mode_name`` was named from
+    _mode_name: str = ""
+
     @property
     def mode(self) -> str:
-        return mode_name(self.custom_mode)
+        # asked every tick by the flight loop; named again only when the HEARTBEAT changed it
+        cm = self.custom_mode
+        if cm != self._mode_of:
+            self._mode_name, self._mode_of = mode_name(cm), cm
+        return self._mode_name
 
     @property
     def is_px4_quad(self) -> bool:
@@ -317,32 +324,44 @@ class ClientLink:
         return True
 
     def _on_odometry(self, m) -> bool:
-        """One sample of the whole estimate (PX4 >= 1.14 ``streams/ODOMETRY.hpp``)."""
+        """One sample of the whole estimate (PX4 >= 1.14 ``streams/ODOMETRY.hpp``). Once per
+        lockstep tick, so written in plain floats: the same checks in the same order, the
+        same numbers as ``unit_quat`` / ``velocity_ned`` give (one IEEE operation each)."""
         if m.frame_id != MAV_FRAME_LOCAL_NED:
             return self._reject("odometry_frame")
-        q = tuple(m.q)
-        p, vel, w = (m.x, m.y, m.z), (m.vx, m.vy, m.vz), (m.rollspeed, m.pitchspeed, m.yawspeed)
-        if not _finite(*p, *q, *vel, *w):
+        q0, q1, q2, q3 = m.q
+        px, py, pz, vx, vy, vz = m.x, m.y, m.z, m.vx, m.vy, m.vz
+        wx, wy, wz = m.rollspeed, m.pitchspeed, m.yawspeed
+        # v * 0.0 is 0 for a finite v and nan for inf or nan, so the sum is 0 iff all finite
+        if (
+            px * 0.0 + py * 0.0 + pz * 0.0 + q0 * 0.0 + q1 * 0.0 + q2 * 0.0 + q3 * 0.0
+            + vx * 0.0 + vy * 0.0 + vz * 0.0 + wx * 0.0 + wy * 0.0 + wz * 0.0
+        ) != 0.0:  # fmt: skip
             return self._reject("non_finite")
-        if abs(math.sqrt(sum(c * c for c in q)) - 1.0) >= QUAT_NORM_TOL:
+        n = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)  # sum()'s order
+        if abs(n - 1.0) >= QUAT_NORM_TOL:
             return self._reject("non_unit_quaternion")
         if (
-            max(abs(c) for c in p) > MAX_POS_M
-            or max(abs(c) for c in vel) > MAX_VEL_M_S
-            or max(abs(r) for r in w) > MAX_RATE_RAD_S
-        ):
+            abs(px) > MAX_POS_M or abs(py) > MAX_POS_M or abs(pz) > MAX_POS_M
+            or abs(vx) > MAX_VEL_M_S or abs(vy) > MAX_VEL_M_S or abs(vz) > MAX_VEL_M_S
+            or abs(wx) > MAX_RATE_RAD_S or abs(wy) > MAX_RATE_RAD_S or abs(wz) > MAX_RATE_RAD_S
+        ):  # fmt: skip
             return self._reject("out_of_range")
         if m.quality < 0:  # MAVLink: -1 = the estimate failed
             return self._reject("odometry_failed")
-        qn = unit_quat(q)
-        v_ned = velocity_ned(m.child_frame_id, qn, vel)
-        if v_ned is None:
-            return self._reject("odometry_frame")
-        if not self._fresh(self.odom_us, m.time_usec, per_ms=1000):
-            return False
-        x = np.concatenate([np.array(p, dtype=float), v_ned, qn, np.array(w, dtype=float)])
-        self.odom_x = self.resets.take(m.time_usec / 1e6, m.reset_counter, x)
-        self.odom_us, self.odom_quality = m.time_usec, m.quality
+        qn = (q0 / n, q1 / n, q2 / n, q3 / n)  # unit_quat's numbers
+        if m.child_frame_id == MAV_FRAME_LOCAL_NED:
+            v_ned = (vx, vy, vz)
+        else:
+            v_ned = velocity_ned(m.child_frame_id, np.array(qn), (vx, vy, vz))
+            if v_ned is None:
+                return self._reject("odometry_frame")
+        t_us, last = m.time_usec, self.odom_us
+        if not (last is not None and t_us > last) and not self._fresh(last, t_us, per_ms=1000):
+            return False  # (newer than the last: new, the common case, without the rule's call)
+        x = np.array([px, py, pz, *v_ned, *qn, wx, wy, wz], dtype=float)
+        self.odom_x = self.resets.take(t_us / 1e6, m.reset_counter, x)
+        self.odom_us, self.odom_quality = t_us, m.quality
         return True
 
     def _on_truth(self, m) -> bool:
@@ -394,6 +413,14 @@ class ClientLink:
     def odometry(self) -> bool:
         """The state comes from ODOMETRY (once one arrived: the vehicle streams it)."""
         return self.odom_us is not None
+
+    def state_time(self) -> float | None:
+        """The vehicle time (s) ``state()`` would give, without building the state."""
+        if self.odom_x is not None:
+            return self.odom_us / 1e6
+        if self.att_ms is None or self.pos_ms is None:
+            return None
+        return min(self.att_ms, self.pos_ms) / 1e3
 
     def state(self) -> tuple[float, np.ndarray] | None:
         """(vehicle time s, 13-state): the last ODOMETRY once one arrived; else once both

@@ -30,6 +30,7 @@ class DelayEstimator:
         self.applied_delay_s = 0.0  # what the controller compensates
         self.time_shift_s = 0.0  # the controller is asked for the state stamp + this
         self._set_t = -1e9
+        self._measured_n, self._measured = 0, None  # ``measured()`` of the first n samples
 
     def request(self, t_state_s: float):
         """A TIMESYNC request stamped with the state a setpoint was computed from."""
@@ -45,8 +46,14 @@ class DelayEstimator:
             self.samples_ms.append((m.tc1 - m.ts1) / 1e6)
 
     def measured(self) -> float | None:
-        d = self.samples_ms[-DELAY_SAMPLES:]
-        return None if not d else max(0.0, float(np.median(d))) / 1e3
+        # asked every control step; a new median only when a sample came (``on_timesync``
+        # appends: the list's length names its content)
+        n = len(self.samples_ms)
+        if n != self._measured_n:
+            d = self.samples_ms[-DELAY_SAMPLES:]
+            self._measured = None if not d else max(0.0, float(np.median(d))) / 1e3
+            self._measured_n = n
+        return self._measured
 
     def retune(self, t: float, first: bool = False) -> None:
         """Give the controller the measured delay in whole control periods (below half a

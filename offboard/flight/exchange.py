@@ -210,6 +210,12 @@ class Exchange(SafeSetpoints):
         )
 
     def _state_t(self) -> float | None:
+        """``_state()``'s time without building the state (a tick polls it several times):
+        the two-stream path's time is the older stamp in lockstep and the newer one when an
+        older sample is carried forward (``client_state``)."""
+        lk = self.link
+        if lk.odometry or self.lockstep:
+            return lk.state_time()
         s = self._state()
         return None if s is None else s[0]
 

@@ -147,21 +147,23 @@ def breach(
     why = stale(env, state_time_s, newest_time_s)
     if why:
         return why
-    p = np.asarray(x[0:3], dtype=float)
-    lo, hi = np.array(env.fence_lo_ned_m), np.array(env.fence_hi_ned_m)
-    if not (np.all(p >= lo) and np.all(p <= hi)):
+    # every tick: the checks on plain floats (the same comparisons as on arrays; nan fails)
+    px, py, pz, _, _, _, qw, qx, qy, qz = np.asarray(x, dtype=float)[0:10].tolist()
+    lo, hi = env.fence_lo_ned_m, env.fence_hi_ned_m
+    if not (lo[0] <= px <= hi[0] and lo[1] <= py <= hi[1] and lo[2] <= pz <= hi[2]):
         return (
-            f"left the geofence: position NED ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) m outside "
+            f"left the geofence: position NED ({px:.2f}, {py:.2f}, {pz:.2f}) m outside "
             f"({lo[0]:.2f}..{hi[0]:.2f}, {lo[1]:.2f}..{hi[1]:.2f}, {lo[2]:.2f}..{hi[2]:.2f})"
         )
     if ref_pos_ned_m is None:  # the take-off
         return None
-    tilt = quat.tilt_deg(x[6:10])
+    tilt = quat.tilt_deg((qw, qx, qy, qz))
     if tilt > env.max_tilt_deg:
         return (
             f"tilt {tilt:.1f} deg above the mission's {env.need_tilt_deg:.1f} deg + margin "
             f"({env.max_tilt_deg:.1f} deg)"
         )
+    p = np.array((px, py, pz))
     err = float(np.linalg.norm(p - np.asarray(ref_pos_ned_m, dtype=float)))
     if not math.isfinite(err) or err > env.position_error_m:
         return f"position error {err:.2f} m above {env.position_error_m:g} m"

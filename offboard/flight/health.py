@@ -18,7 +18,7 @@ PX4's meaning of the fields:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as M
 
@@ -70,10 +70,12 @@ class VehicleHealth:
     estimator_flags: int | None = None
     newest_time_s: float | None = None  # the newest vehicle time stamp of any telemetry
     heard: frozenset = frozenset()  # message types heard (of HEALTH_MESSAGES)
+    _problems_of: int | None = field(default=None, repr=False, compare=False)
+    _problems: list = field(default_factory=list, repr=False, compare=False)
 
     def on_message(self, m) -> None:
         t = m.get_type()
-        if t in HEALTH_MESSAGES:
+        if t in HEALTH_MESSAGES and t not in self.heard:
             self.heard = self.heard | {t}
         if t == "SYS_STATUS":
             self.sensors_enabled = m.onboard_control_sensors_enabled
@@ -113,5 +115,8 @@ class VehicleHealth:
         f = self.estimator_flags
         if f is None:
             return []
-        bad = [f"no valid {name}" for bit, name in ESTIMATOR_NEEDED.items() if not f & bit]
-        return bad + [name for bit, name in ESTIMATOR_ERRORS.items() if f & bit]
+        if f != self._problems_of:  # asked every tick; the flags change seldom
+            bad = [f"no valid {name}" for bit, name in ESTIMATOR_NEEDED.items() if not f & bit]
+            self._problems = bad + [name for bit, name in ESTIMATOR_ERRORS.items() if f & bit]
+            self._problems_of = f
+        return list(self._problems)

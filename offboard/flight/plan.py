@@ -117,6 +117,8 @@ class FlightPlan:
         self.phase = "approach"
         self.t_mission0 = math.inf
         self.abort = ""
+        self._point_key: tuple[float, float] | None = None  # mission_point's last (t, t0)
+        self._point: RefPoint | None = None
         self.log = FlightLog()
         self._ctrl = controller
         # precompute references outside the timed control steps
@@ -148,11 +150,20 @@ class FlightPlan:
             return False
         return True
 
+    def mission_point(self, t: float) -> RefPoint:
+        """The mission's reference at vehicle time ``t`` (in the mission ``ref.sample(t)``:
+        ``ref`` is the mission shifted by ``t_mission0``). The guard and the log both ask for
+        it every tick: sampled once a tick."""
+        key = (t, self.t_mission0)
+        if key != self._point_key:
+            self._point, self._point_key = self.mission.sample(t - self.t_mission0), key
+        return self._point
+
     def log_tick(self, t: float, x: np.ndarray) -> bool:
         if self.phase != "mission":
             return True
-        r = self.mission.sample(t - self.t_mission0)
-        self.log.add(t - self.t_mission0, x, r.pos, quat.tilt_deg(x[6:10]))
+        r = self.mission_point(t)
+        self.log.add(t - self.t_mission0, x, r.pos, quat.tilt_deg(x[6:10].tolist()))
         err = float(np.linalg.norm(x[0:3] - r.pos))
         if not math.isfinite(err) or err > self.mission.abort_error_m:
             self.abort = (

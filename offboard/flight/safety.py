@@ -105,7 +105,7 @@ class SafetyChecks(ModeChanges):
         return guard.breach(
             self.envelope,
             x,
-            plan.ref.sample(t).pos if plan.phase == "mission" else None,
+            plan.mission_point(t).pos if plan.phase == "mission" else None,
             estimator_problems=self.health.estimator_problems(),
             state_time_s=t,
             newest_time_s=self.health.newest_time_s,

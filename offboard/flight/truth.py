@@ -125,17 +125,29 @@ class CommandJitter:
     step, in order), per kind of command, over all its components."""
 
     def __init__(self) -> None:
-        self._last: dict[str, np.ndarray] = {}
+        self._last: dict[str, tuple[float, ...]] = {}
         self._sq: dict[str, float] = {}
         self._n: dict[str, int] = {}
 
     def add_values(self, kind: str, values) -> None:
-        v = np.atleast_1d(np.asarray(values, dtype=float))
+        # once per control step, on plain floats: the sum of squares in np.sum's order for a
+        # few elements (from 0.0, one after the other), so the figures are what they were
+        if isinstance(values, float):
+            v: tuple[float, ...] = (values,)
+        else:
+            v = tuple(np.asarray(values, dtype=float).ravel().tolist())
         last = self._last.get(kind)
-        if last is not None and last.shape == v.shape:
-            d = v - last
-            self._sq[kind] = self._sq.get(kind, 0.0) + float(np.sum(d * d))
-            self._n[kind] = self._n.get(kind, 0) + d.size
+        if last is not None and len(last) == len(v):
+            if len(v) < 8:  # numpy adds fewer than 8 elements in order (pairwise from 8 on)
+                sq = 0.0
+                for a, b in zip(v, last):
+                    d = a - b
+                    sq += d * d
+            else:
+                d = np.subtract(v, last)
+                sq = float(np.sum(d * d))
+            self._sq[kind] = self._sq.get(kind, 0.0) + sq
+            self._n[kind] = self._n.get(kind, 0) + len(v)
         self._last[kind] = v
 
     def add(self, cmd) -> None:
