@@ -288,3 +288,18 @@ def test_guard_in_floats_gives_the_old_verdict(env, p, q, ref):
     x = np.array([*p, 0.0, 0.0, 0.0, *q, 0.0, 0.0, 0.0])
     got = guard.breach(env, x, ref, estimator_problems=[])
     assert got == old_breach_tail(env, x, ref)
+
+
+@settings(max_examples=500, deadline=None)
+@given(
+    st.tuples(coord, coord, coord),
+    st.tuples(*[st.floats(-20.0, 20.0)] * 3),
+    st.floats(1e-3, 50.0),
+)
+def test_within_says_yes_only_where_numpy_s_norm_is_below_the_limit(p, ref, limit):
+    r = np.array(ref)
+    err = float(np.linalg.norm(np.array(p) - r))
+    if guard.within(*p, r, limit):
+        assert err < limit
+    elif math.isfinite(err):
+        assert err >= limit * (1.0 - 1e-6)  # only the rounding band goes to numpy

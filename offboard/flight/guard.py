@@ -129,6 +129,16 @@ def stale(env: Envelope, state_time_s: float | None, newest_time_s: float | None
     return None
 
 
+def within(px: float, py: float, pz: float, ref_pos, limit: float) -> bool:
+    """Is (px, py, pz) clearly nearer ``ref_pos`` than ``limit`` (by more than rounding)? The
+    distance on floats, for the every-tick case; a caller that gets False takes numpy's norm
+    and its own comparison, so what it decides and prints is what that norm gives (numpy's
+    dot adds in another order: a few ulps apart). nan and inf are never within."""
+    rx, ry, rz = np.asarray(ref_pos, dtype=float).tolist()
+    dx, dy, dz = px - rx, py - ry, pz - rz
+    return math.sqrt(dx * dx + dy * dy + dz * dz) < limit * (1.0 - 1e-9)
+
+
 def breach(
     env: Envelope,
     x: np.ndarray,
@@ -163,6 +173,8 @@ def breach(
             f"tilt {tilt:.1f} deg above the mission's {env.need_tilt_deg:.1f} deg + margin "
             f"({env.max_tilt_deg:.1f} deg)"
         )
+    if within(px, py, pz, ref_pos_ned_m, env.position_error_m):
+        return None
     p = np.array((px, py, pz))
     err = float(np.linalg.norm(p - np.asarray(ref_pos_ned_m, dtype=float)))
     if not math.isfinite(err) or err > env.position_error_m:

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from offboard.controllers.base import Command, Controller
+from offboard.flight import guard
 from offboard.missions import Mission, Reference, RefPoint, hold
 from offboard.report import FlightLog
 from simbridge.model import quat
@@ -163,8 +164,12 @@ class FlightPlan:
         if self.phase != "mission":
             return True
         r = self.mission_point(t)
-        self.log.add(t - self.t_mission0, x, r.pos, quat.tilt_deg(x[6:10].tolist()))
-        err = float(np.linalg.norm(x[0:3] - r.pos))
+        px, py, pz, _, _, _, qw, qx, qy, qz = x[0:10].tolist()
+        self.log.add(t - self.t_mission0, x, r.pos, quat.tilt_deg((qw, qx, qy, qz)))
+        if guard.within(px, py, pz, r.pos, self.mission.abort_error_m):
+            err = 0.0  # clearly below the bound: numpy's norm is not needed to decide
+        else:
+            err = float(np.linalg.norm(x[0:3] - r.pos))
         if not math.isfinite(err) or err > self.mission.abort_error_m:
             self.abort = (
                 f"tracking error {err:.2f} m exceeded abort_error_m {self.mission.abort_error_m:g}"
