@@ -37,6 +37,7 @@ from ..tracking.mpc import TrackingMPC
 from .model import MotorsModel, boxminus, boxplus
 from .qp import CondensedRTI
 from .rates_model import RatesModel, rates_jacobians
+from .steady import steady_attitude_error, steady_feedforward
 
 # ``linearize_at: auto``: where each control mode takes the QP's Jacobians. Motors: at the
 # guess (the RTI proper: circle_fast 0.0156 mm, loop 0.414). Rates: at the reference, as
@@ -175,6 +176,18 @@ class NonlinearMPC(TrackingMPC):
             else:
                 ff = ff.copy()
                 ff[:, 0] += dT / self.T_max
+        steady = self.cfg.observer.steady_target
+        if steady != "none":  # the offset-free target (steady.py): the input cost's zero
+            motors = self.control == Control.MOTORS
+            ff, _ = steady_feedforward(
+                fr.R[j : j + N],
+                self.d_force,
+                self.d_torque,
+                gain,
+                ff,
+                self.G_inv if motors else None,
+                self.T_max,
+            )
         xbar, ubar = self._initial_guess(i, ref, c, j, ff)
         xbar[0] = x
         xn = self._step_model(xbar[:N], ubar)
@@ -187,6 +200,14 @@ class NonlinearMPC(TrackingMPC):
         pb[N:] = self._ref_states(c)[j + 1 : j + N + 1]
         ge = boxminus(pa, pb)
         gaps, err = ge[:N], ge[N:]
+        if steady == "full" and self.attitude_target:  # the state cost's zero: a tilt
+            err = steady_attitude_error(
+                fr.R[j + 1 : j + N + 1],
+                self.d_force,
+                fr.thrust_N[j + 1 : j + N + 1],
+                0.1 * self.vehicle.weight_N,
+                err,
+            )
         if self.linearize_at == "guess":
             A, B = self._jacobians(xbar[:N], ubar, gain)
         else:
