@@ -18,10 +18,11 @@ observer:
   torque_time_constant_s: 1.0
   thrust_gain_time_constant_s: 0.3
   thrust_gain_excitation: 0.2
-  # steady_target is not set (none): NonlinearMPC.update (nmpc/rti.py) does not call the
-  # tracking MPC's _steady_target, so `full` flies bit-identically to none (helix on the
-  # mass_inertia plant: 0.1466 mm both; docs/plants.md, third round). Setting it here would
-  # claim an offset-free target nmpc does not have.
+  # steady_target is not set (none). NonlinearMPC.update applies it since issue 12's third
+  # round (nmpc/steady.py), but `full` fails the shipping rule of docs/adaptation.md section 4
+  # on the mismatch plants: 31 of 32 rows within 1.02x (helix com_offset motors 0.0734 ->
+  # 0.0527 mm, circle_fast mass_inertia 5.59 -> 5.23) but circle_fast com_offset motors
+  # 0.191 -> 0.224 mm (1.17x > 1.10x), from the torque feedforward (docs/plants.md, third round).
 rates_interface:
   rate_limit_rad_s: 12.0
   # 12 (tracking: 6): the NMPC's rate inputs weighted half as much; loop 34.9 -> 33.8 mm

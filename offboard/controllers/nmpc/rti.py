@@ -17,7 +17,8 @@ Gauss-Newton step per sample, Diehl et al. 2005), the model is the full quaterni
 Everything else is the tracking MPC's, reused by inheritance and unchanged: the flatness
 feedforward and its cache, the disturbance observer (its force and torque enter the model as
 known terms, its thrust gain scales the model's thrust), the latency predictor, the rates
-interface's PX4 rate-loop model, the explicit fallback.
+interface's PX4 rate-loop model, the explicit fallback. ``observer.steady_target`` (off unless
+the config says so) moves the cost's zero as tracking's does, in ``steady.py``.
 """
 
 from __future__ import annotations
