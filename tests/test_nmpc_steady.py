@@ -102,3 +102,26 @@ def test_full_tilts_against_a_force_across_the_thrust_axis(tmp_path):
     # no force along the (level) thrust axis: "thrust" is none, the tilt is full's alone
     assert np.allclose(thrust.u, none.u, atol=1e-9)
     assert abs(full.u[2] - none.u[2]) > 1e-4, (full.u, none.u)
+
+
+def _rmse(controller: str, mission: str, plant: str) -> float:
+    from tools import campaign
+
+    r = campaign.run_one(mission, controller, "none", 0, "paper_quad", plant)
+    assert r["completed"], r.get("abort_reason")
+    return r["rmse_m"]["norm"]
+
+
+def test_full_flies_the_helix_with_a_centre_of_mass_offset_better_and_is_not_shipped(tmp_path):
+    """Flown as the campaign flies it (``run_one``): helix on com_offset, motors, none
+    0.0734 -> full 0.0527 mm (the torque estimate into the motors' feedforward). nmpc.yaml
+    ships none: full loses 1.17x on circle_fast there (docs/plants.md, third round)."""
+    assert "steady_target" not in "".join(
+        line for line in CONFIG.read_text().splitlines(True) if not line.lstrip().startswith("#")
+    )
+    full = tmp_path / "nmpc_full.yaml"
+    _controller(tmp_path, "full")  # writes the copy
+    none = _rmse("nmpc@motors", "helix", "com_offset")
+    with_target = _rmse(f"{full}@motors", "helix", "com_offset")
+    assert 0.065e-3 < none < 0.080e-3, none
+    assert with_target < 0.8 * none, (with_target, none)
