@@ -462,9 +462,11 @@ def test_short_soak_memory_and_solve_time_stay_flat():
     sim, cli = r["rss_sim_mb"], r["rss_client_mb"]
     assert sim["end"] - sim["after_first"] < 5.0, sim  # measured +0.1 MB
     assert cli["end"] - cli["after_first"] < 25.0, cli  # measured +13.5 MB (flight 2), then flat
-    # flight to flight the allocator moves the RSS by up to ~10 MB either way (seen: 91 -> 79
-    # -> 80, 107 -> 91 -> 101 MB): a leak shows as growth over the flights (the bound above)
-    assert flights[-1]["rss_client_mb"] - flights[-2]["rss_client_mb"] < 12.0, cli
+    # flight to flight the allocator moves the RSS by up to ~20 MB either way (seen: 91 -> 79
+    # -> 80, 107 -> 91 -> 101, 108 -> 93 -> 111 MB under make test-loaded): a leak shows as
+    # growth over the flights, so the last flight against the highest before it
+    peak = max(cli["after_first"], *(f["rss_client_mb"] for f in flights[:-1]))
+    assert flights[-1]["rss_client_mb"] - peak < 12.0, cli
     sv = r["solve_median_ms"]
     assert sv["last"] < 1.5 * sv["first"] + 0.2, sv
     tw = r["tick_wall_median_ms"]
