@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from offboard.controllers import make_controller
-from offboard.controllers.nmpc.steady import steady_attitude_error, steady_feedforward
-from offboard.controllers.tracking.target import attitude_target
+from offboard.controllers.nmpc.steady import steady_attitude_error
+from offboard.controllers.tracking.target import attitude_target, steady_feedforward
 from offboard.missions import load_mission
 from simbridge.model.vehicle import load_vehicle
 from simbridge.physics import Plant

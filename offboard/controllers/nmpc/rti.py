@@ -35,10 +35,11 @@ from offboard.missions import Reference
 from simbridge.model.vehicle import VehicleParams
 
 from ..tracking.mpc import TrackingMPC
+from ..tracking.target import steady_feedforward
 from .model import MotorsModel, boxminus, boxplus
 from .qp import CondensedRTI
 from .rates_model import RatesModel, rates_jacobians
-from .steady import steady_attitude_error, steady_feedforward
+from .steady import steady_attitude_error
 
 # ``linearize_at: auto``: where each control mode takes the QP's Jacobians. Motors: at the
 # guess (the RTI proper: circle_fast 0.0156 mm, loop 0.414). Rates: at the reference, as

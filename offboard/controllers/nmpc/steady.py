@@ -3,10 +3,11 @@
 The tracking MPC moves the zero of its cost to where the observer's estimates say the vehicle
 must be (``tracking/target.py``, ``TrackingMPC._steady_target``); ``NonlinearMPC.update``
 replaced that ``update`` and never applied it, so ``full`` flew bit-identically to ``none``.
-Here the same target, with the same functions (``axial_force``, ``attitude_target``), in the
-real-time iteration's terms. The NMPC's model is absolute: the estimated force and torque are
-already in its dynamics (``model.py``), so nothing of the QP's dynamics changes (tracking moves
-them out of its affine term ``cdist``; here there is none). Only the cost's zero moves:
+Here the same target, with the same functions (``steady_feedforward``, ``axial_force``,
+``attitude_target``), in the real-time iteration's terms. The NMPC's model is absolute: the
+estimated force and torque are already in its dynamics (``model.py``), so nothing of the
+QP's dynamics changes (tracking moves them out of its affine term ``cdist``; here there is
+none). Only the cost's zero moves:
 
 - **thrust / torque** (``thrust`` and ``full``): the feedforward the inputs are weighted
   against gains the estimated force along each stage's thrust axis (with the thrust gain) and,
@@ -21,28 +22,6 @@ from __future__ import annotations
 import numpy as np
 
 from ..tracking.target import attitude_target, axial_force
-
-
-def steady_feedforward(
-    R: np.ndarray,
-    d_force: np.ndarray,
-    d_torque: np.ndarray,
-    gain: float,
-    ff: np.ndarray,
-    G_inv: np.ndarray | None,
-    T_max: float,
-) -> tuple[np.ndarray, np.ndarray]:
-    """The feedforward (N, 4) with the estimated axial force (and, motors: ``G_inv`` given,
-    the torque) cancelled, and the axial force per stage (N,). ``R`` (N, 3, 3) the reference's
-    attitude at the stages 0..N-1; ``ff`` is not changed."""
-    fa = axial_force(R, d_force)
-    if G_inv is not None:  # motors: W^2 per motor
-        ff = ff + (fa / gain)[:, None] * G_inv[:, 0]
-        ff = ff + G_inv[:, 1:4] @ -d_torque
-    else:  # rates: the thrust fraction only (the rate loop holds the torque)
-        ff = ff.copy()
-        ff[:, 0] += fa / (gain * T_max)
-    return ff, fa
 
 
 def steady_attitude_error(

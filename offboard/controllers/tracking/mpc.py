@@ -21,7 +21,6 @@
 
 from __future__ import annotations
 
-import math
 import time
 from collections import deque
 from collections.abc import Mapping
@@ -43,15 +42,11 @@ from .qp import NU, NX, make_qp
 from .ratemodel import RateLoopModel
 from .refcache import Chunk, ReferenceCache
 from .refresidual import ReferenceResidual, Residual
-from .target import attitude_target, axial_force, shift_states
+from .solvers import finite
+from .target import attitude_target, shift_states, steady_feedforward
 
 CHUNK = 400
 GRID_TOL_S = 2e-4  # a state this far off the time grid moves the grid (see _step_index)
-
-
-def _finite(x: np.ndarray) -> bool:
-    """``np.all(np.isfinite(x))`` for a short vector, without numpy's reduction overhead."""
-    return all(map(math.isfinite, x.tolist()))
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
@@ -460,11 +455,11 @@ class TrackingMPC:
         j = i - c.i0
         N = self.N
         self._observe(x)
-        if self.delay_steps and _finite(x):
+        if self.delay_steps and finite(x):
             x = self._predict(x, self._commands_in_flight())
         dx0 = self.error_state(x, fr, j)
         status = "ok"
-        if not _finite(dx0):
+        if not finite(dx0):
             return self._fallback(t0, "non-finite state", ff_w2[j])
         # affine disturbance term per stage (force in world, torque in body of the reference)
         dt = self.period_s
@@ -535,15 +530,20 @@ class TrackingMPC:
         error is not the body rotation vector). Returns (ff, cdist, dx0)."""
         dt, m = self.period_s, self.m
         R = fr.R[j : j + N + 1]
-        fa = axial_force(R[:N], self.d_force)
+        motors = self.control == Control.MOTORS
+        ff, fa = steady_feedforward(
+            R[:N],
+            self.d_force,
+            self.d_torque,
+            self.thrust_gain,
+            ff,
+            self.G_inv if motors else None,
+            self.T_max,
+        )
         cdist = cdist.copy()
         cdist[:, 3:6] -= (dt / m) * fa[:, None] * R[:N, :, 2]
-        if self.control == Control.MOTORS:
-            ff = ff + (fa / self.thrust_gain)[:, None] * self.G_inv[:, 0]  # np.outer's product
-            ff = ff + self.G_inv[:, 1:4] @ -self.d_torque
+        if motors:
             cdist[:, 9:12] -= dt * self.d_torque / self.I
-        else:
-            ff = ff + np.outer(fa / (self.thrust_gain * self.T_max), [1.0, 0.0, 0.0, 0.0])
         if self.cfg.observer.steady_target == "full" and self.attitude_target:
             f_perp = (m / dt) * cdist[:, 3:6]
             f_perp = np.concatenate((f_perp, f_perp[-1:]))

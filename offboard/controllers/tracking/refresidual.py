@@ -43,6 +43,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from simbridge.model import quat
 from simbridge.model.vehicle import VehicleParams
 
 from .ratemodel import RateLoopModel
@@ -67,18 +68,8 @@ class Residual:
 
 
 def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product of (n, 4) quaternions (w, x, y, z)."""
-    aw, ax, ay, az = a.T
-    bw, bx, by, bz = b.T
-    return np.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        axis=1,
-    )
+    """Hamilton product of (n, 4) quaternions (w, x, y, z): ``quat.multiply`` on the columns."""
+    return quat.multiply(a.T, b.T).T
 
 
 class ReferenceResidual:

@@ -20,6 +20,7 @@ asking for one that is not installed is a ``SolverUnavailable`` naming the packa
 from __future__ import annotations
 
 import importlib
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -63,8 +64,9 @@ class Solution:
     ok: bool  # usable: solved (or, for OSQP, inexact / capped) and finite
 
 
-def _finite(x: np.ndarray) -> bool:
-    return bool(np.all(np.isfinite(x)))
+def finite(x: np.ndarray) -> bool:
+    """``np.all(np.isfinite(x))`` for a short vector, without numpy's reduction overhead."""
+    return all(map(math.isfinite, x.tolist()))
 
 
 def _require(module: str, package: str):
@@ -120,7 +122,7 @@ class OSQPBackend:
         s.solve()
         info = s.info
         x = s.solution.x  # a fresh array (the solver's own memory is not exposed)
-        ok = info.status_val in OSQP_USABLE and _finite(x)
+        ok = info.status_val in OSQP_USABLE and finite(x)
         return Solution(x, info.status, ok)
 
 
@@ -147,7 +149,7 @@ class DAQPBackend:
             self._model.update(H=H, f=f, bupper=ub, blower=lb)
         x, _fval, flag, _info = self._model.solve()
         x = np.asarray(x)
-        return Solution(x, f"exitflag {flag}", flag in (1, 2) and _finite(x))
+        return Solution(x, f"exitflag {flag}", flag in (1, 2) and finite(x))
 
 
 class ProxQPBackend:
@@ -175,7 +177,7 @@ class ProxQPBackend:
         qp.solve()
         r = qp.results
         x = np.array(r.x)
-        return Solution(x, str(r.info.status), r.info.status == self._solved and _finite(x))
+        return Solution(x, str(r.info.status), r.info.status == self._solved and finite(x))
 
 
 class PIQPBackend:
@@ -200,7 +202,7 @@ class PIQPBackend:
             self._s.update(P=Hf, c=f, x_l=lb, x_u=ub)
         status = self._s.solve()
         x = np.array(self._s.result.x)
-        return Solution(x, str(status), status == self._piqp.PIQP_SOLVED and _finite(x))
+        return Solution(x, str(status), status == self._piqp.PIQP_SOLVED and finite(x))
 
 
 class QPALMBackend:
@@ -237,7 +239,7 @@ class QPALMBackend:
         s = self._solver
         s.solve()
         self._x, self._y = np.array(s.solution.x), np.array(s.solution.y)
-        ok = s.info.status_val == q.Info.SOLVED and _finite(self._x)
+        ok = s.info.status_val == q.Info.SOLVED and finite(self._x)
         return Solution(self._x, str(s.info.status), ok)
 
 
@@ -274,7 +276,7 @@ class ClarabelBackend:
             self._solver.update(P=Pv, q=f, b=b)
         sol = self._solver.solve()
         x = np.array(sol.x)
-        ok = sol.status == cl.SolverStatus.Solved and _finite(x)
+        ok = sol.status == cl.SolverStatus.Solved and finite(x)
         return Solution(x, str(sol.status), ok)
 
 

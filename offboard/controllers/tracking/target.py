@@ -59,3 +59,26 @@ def shift_states(
     the affine terms ``c'_k = c_k + Ad_k x_t,k - x_t,k+1``."""
     c = cdist + np.einsum("nij,nj->ni", Ad, xt[:-1]) - xt[1:]
     return dx0 - xt[0], c
+
+
+def steady_feedforward(
+    R: np.ndarray,
+    d_force: np.ndarray,
+    d_torque: np.ndarray,
+    gain: float,
+    ff: np.ndarray,
+    G_inv: np.ndarray | None,
+    T_max: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The feedforward (N, 4) with the estimated axial force (and, motors: ``G_inv`` given,
+    the torque) cancelled, and the axial force per stage (N,). ``R`` (N, 3, 3) the reference's
+    attitude at the stages 0..N-1; ``ff`` is not changed. The tracking MPC and the NMPC
+    (``nmpc/steady.py``) both take their feedforward target from here."""
+    fa = axial_force(R, d_force)
+    if G_inv is not None:  # motors: W^2 per motor
+        ff = ff + (fa / gain)[:, None] * G_inv[:, 0]
+        ff = ff + G_inv[:, 1:4] @ -d_torque
+    else:  # rates: the thrust fraction only (the rate loop holds the torque)
+        ff = ff.copy()
+        ff[:, 0] += fa / (gain * T_max)
+    return ff, fa
