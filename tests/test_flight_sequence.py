@@ -156,8 +156,15 @@ def test_keepalives_at_the_frozen_time_never_move_the_flight(hover1):
 
 
 def test_in_memory_equals_the_udp_lockstep_golden_report():
-    """tests/golden/ was flown over UDP against a simbridge process (tools/golden.py)."""
-    flight = ("step", "paper", "rates")
+    """tests/golden/ was flown over UDP against a simbridge process (tools/golden.py). The
+    flight is one that tests/test_golden.py flies over UDP (``OVER_UDP``; the other 20 it flies
+    in memory), so that one run of the suite compares both ways of flying it with one report
+    (was ``step``, 6000 ticks, which test_golden.py now flies in memory: the loop's 1500 ticks
+    are the same comparison)."""
+    from test_golden import OVER_UDP
+
+    flight = ("loop", "paper", "rates")
+    assert flight in OVER_UDP
     assert diff(load(flight), comparable(report(*flight))) == []
 
 

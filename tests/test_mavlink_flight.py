@@ -93,9 +93,10 @@ def inproc_report(mission, controller, control, disturbance="none", seed=0):
     ],
 )
 def test_flies_over_mavlink_as_well_as_in_process(mission, controller, control):
-    # the MAVLink flight is the golden report: tests/test_golden.py flies it over UDP against
-    # an embedded lockstep simbridge in this same run and requires it bit-identical, so it is
-    # not flown a second time here
+    # the MAVLink flight is the golden report (flown over UDP against an embedded lockstep
+    # simbridge): tests/test_golden.py flies it again in this same run and requires it
+    # bit-identical (in memory: the same flight sequence, vehicle core and MAVLink bytes,
+    # byte for byte the UDP flight's report), so it is not flown a second time here
     r = golden.load((mission, controller, control))
     assert r["exit_code"] == 0
     assert r["completed"] and r["transport"] == "mavlink" and r["control"] == control
