@@ -1,8 +1,12 @@
 """A real package: build the sdist and the wheel (``python -m build``, the wheel from the sdist),
-install the wheel into a fresh venv outside the repo, and fly the helix with its console
-scripts from a folder outside the repo, with no PYTHONPATH and no $QUATMPC_CONFIGS: in process,
-over MAVLink against the installed ``simbridge`` script, and with the embedded simbridge (the
-two MAVLink flights with the ``paper`` controller, which is the faster in lockstep).
+install the wheel into a fresh venv outside the repo, and fly a shipped mission with its
+console scripts from a folder outside the repo, with no PYTHONPATH and no $QUATMPC_CONFIGS: in
+process, over MAVLink against the installed ``simbridge`` script, and with the embedded
+simbridge (the two MAVLink flights with the ``paper`` controller, which is the faster in
+lockstep). The mission is the shipped ``loop`` (4.8 s, the shortest; was the 42 s helix):
+what these tests claim is that the installed package finds its configs and its console
+scripts fly a whole flight, not how well (the golden set holds the loop's figures; the helix
+is still the mission the config test looks up by name).
 
 No network and no reinstall of numpy & co.: the build uses this environment's setuptools
 (``--no-isolation``), pip installs the wheel alone (``--no-deps --no-index``), and the venv
@@ -45,6 +49,11 @@ IGNORE = shutil.ignore_patterns(
 )
 
 
+# the shortest shipped mission (configs/missions/loop.yaml): a whole flight, take-off to
+# disarm, in 7-8 s of vehicle time
+MISSION = "loop"
+
+
 class Installed:
     def __init__(self, venv: Path, wheel: Path, sdist: Path, run_dir: Path):
         self.venv, self.wheel, self.sdist, self.run_dir = venv, wheel, sdist, run_dir
@@ -71,7 +80,7 @@ class Installed:
         p = self.run(
             "offboard-mpc",
             "--mission",
-            "helix",
+            MISSION,
             "--quiet",
             "--report-json",
             str(out),
@@ -178,12 +187,12 @@ def test_installed_package_imports_itself_and_finds_its_configs(installed):
     assert Path(root).name == "configs" and "helix" in missions.split(",")
 
 
-def test_installed_offboard_mpc_flies_the_helix_in_process(installed):
+def test_installed_offboard_mpc_flies_a_shipped_mission_in_process(installed):
     r = installed.fly("--sim", "inprocess")
-    assert r["mission"] == "helix" and r["transport"] == "inprocess" and r["completed"] is True
+    assert r["mission"] == MISSION and r["transport"] == "inprocess" and r["completed"] is True
 
 
-def test_installed_console_scripts_fly_the_helix_over_mavlink(installed):
+def test_installed_console_scripts_fly_a_shipped_mission_over_mavlink(installed):
     """The installed ``simbridge`` script in lockstep (as fast as the two go, and not at the
     mercy of a busy machine's scheduling), flown by the installed ``offboard-mpc --connect``."""
     with spawn(
@@ -199,6 +208,6 @@ def test_installed_console_scripts_fly_the_helix_over_mavlink(installed):
     assert r["completed"] is True and r["vehicle_landed_disarmed"] is True
 
 
-def test_installed_offboard_mpc_flies_the_helix_with_its_embedded_simbridge(installed):
+def test_installed_offboard_mpc_flies_a_shipped_mission_with_its_embedded_simbridge(installed):
     r = installed.fly("--sim", "embedded", "--controller", "paper")
     assert r["transport"] == "mavlink" and r["embedded_sim"] is True and r["completed"] is True
