@@ -33,6 +33,9 @@ from tools.bench_solvers import CANDIDATES, REFERENCE, Recorder
 
 V = load_vehicle("paper_quad")
 TRACKING_YAML = Path(__file__).parents[1] / "configs/controllers/tracking.yaml"
+# one worker records each mode's QPs once (the module's `qps` fixture, a loop flight per mode,
+# read by every backend's test; make test: pytest -n 2 --dist loadgroup)
+pytestmark = pytest.mark.xdist_group("solvers")
 
 
 def _recorded_qps(control: str) -> list:

@@ -32,6 +32,9 @@ import pytest
 from simbridge.spawn import spawn
 
 ROOT = Path(__file__).resolve().parent.parent
+# one worker builds and installs the wheel once (the module's `installed` fixture, read by
+# every test here; make test: pytest -n 2 --dist loadgroup; it was built on both workers)
+pytestmark = pytest.mark.xdist_group("wheel")
 # not part of a source tree (build output, caches, local venvs)
 IGNORE = shutil.ignore_patterns(
     ".git",
