@@ -29,6 +29,9 @@ from simbridge_helpers import run_offboard
 from tools.golden import comparable, golden_path
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+# one worker flies the module's `clean` circle once (read by three tests; make test: pytest -n 2
+# --dist loadgroup)
+pytestmark = pytest.mark.xdist_group("link_flights")
 
 
 def _fly(mission, vehicle, *, control="rates", lockstep=True, telemetry=None, before=None):
