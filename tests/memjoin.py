@@ -113,3 +113,46 @@ def report(mission, controller: str, control: str, **kw) -> dict:
     """The report as the CLI writes it (JSON) for an embedded flight, with its exit code."""
     flight, code = fly(mission, controller, control, **kw)
     return dict(json.loads(to_json(dict(flight.report, embedded_sim=True))), exit_code=code)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python tests/memjoin.py [-k NAME]``: each golden flight over UDP (``tools.golden.fly``,
+    ``offboard-mpc --sim embedded``) and in memory (``report``), both written as
+    ``tools.golden --write`` writes them and compared byte for byte, with each one's CPU
+    seconds (docs/benchmarks.md "Test suite", 2026-12-25)."""
+    import argparse
+    import resource
+    import time
+
+    from tools.golden import FLIGHTS, comparable, fly, name
+
+    ap = argparse.ArgumentParser(description=main.__doc__)
+    ap.add_argument("-k", default="", help="only flights whose name contains this")
+    args = ap.parse_args(argv)
+
+    def children_cpu() -> float:
+        c = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return c.ru_utime + c.ru_stime
+
+    differ = 0
+    for f in (f for f in FLIGHTS if args.k in name(f)):
+        c0 = children_cpu()
+        udp = json.dumps(fly(f), indent=1, sort_keys=True)
+        c_udp = children_cpu() - c0
+        c0 = time.process_time()
+        mem = json.dumps(comparable(report(*f)), indent=1, sort_keys=True)
+        c_mem = time.process_time() - c0
+        differ += udp != mem
+        print(
+            f"{'SAME' if udp == mem else 'DIFF'} {name(f)}  CPU s: UDP {c_udp:.2f}, "
+            f"in memory {c_mem:.2f}",
+            flush=True,
+        )
+    print(f"{differ} of the flights differ")
+    return 1 if differ else 0
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(main())
