@@ -6,6 +6,7 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent  # first on sys.path: pyproject's pytest `pythonpath`
 os.environ.setdefault("QUATMPC_CONFIGS", str(ROOT / "configs"))
 import offboard  # noqa: E402,F401  (before numpy: one BLAS thread per process)
+import tools.kernels  # noqa: E402,F401  (before numpy: the same kernels on every x86-64 machine)
 
 
 @pytest.fixture(scope="session")

@@ -13,7 +13,12 @@ while anything is in flight and jumps to the client's deadline when nothing is.
 from __future__ import annotations
 
 import json
+import sys
+from pathlib import Path
 
+if __name__ == "__main__":  # run as a script: the repository root, for tools
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+import tools.kernels  # noqa: E402,F401  (before numpy: the goldens' kernels)
 from offboard.controllers import make_controller
 from offboard.flight.plan import Flight
 from offboard.flight.sequence import FlightSequence
@@ -153,6 +158,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    import sys
-
     sys.exit(main())

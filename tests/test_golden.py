@@ -56,3 +56,20 @@ def test_the_golden_set_means_something():
     # circle_fast
     assert load(("helix", "tracking", "motors"))["rmse_m"]["norm"] < 1e-3
     assert load(("circle_fast", "paper", "rates"))["rmse_m"]["norm"] > 0.5
+
+
+def test_the_kernels_are_pinned():
+    """The goldens are bits of one set of floating-point kernels (tools/kernels.py): on
+    x86-64 the suite must run with them, whatever this CPU would pick, or a golden
+    difference says the machine changed, not the code."""
+    from threadpoolctl import threadpool_info
+
+    from tools.kernels import PINNED, pinned
+
+    blas = [i for i in threadpool_info() if i["internal_api"] == "openblas"]
+    assert blas, "numpy's OpenBLAS not found"
+    if pinned():
+        assert {i["architecture"] for i in blas} == {PINNED["OPENBLAS_CORETYPE"]}
+        from numpy._core._multiarray_umath import __cpu_features__
+
+        assert not [f for f in ("AVX512_SKX", "AVX512_ICL", "AVX512_SPR") if __cpu_features__[f]]

@@ -20,6 +20,8 @@ import tempfile
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+import tools.kernels  # noqa: F401  (before any flight: the kernels the goldens were written with)
+
 ROOT = Path(__file__).resolve().parent.parent
 GOLDEN_DIR = ROOT / "tests" / "golden"
 MISSIONS = ("step", "helix", "lissajous", "circle_fast", "figure8", "loop")
