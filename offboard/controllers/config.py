@@ -136,6 +136,18 @@ class RatesInterfaceConfig:
     rate_input_scale_rad_s: float = 6.0  # normalizes the rate inputs in the cost
     thrust_min: float = 0.02
     thrust_input_weight_factor: float = 4.0
+    # how much of PX4's rate loop the model has beyond its P/D/FF samples (ratemodel.py):
+    # "plain" (the samples only; the integrator and the allocator left to the observer) or
+    # "px4" (also the integrator, replicated on the client, the torque estimate in the
+    # feedforward, and the allocator's motor range as a bound on the collective thrust)
+    loop_model: str = "plain"
+
+    @property
+    def model_integrator(self) -> bool:
+        return self.loop_model == "px4"
+
+
+LOOP_MODELS = ("plain", "px4")
 
 
 @dataclass(frozen=True)
@@ -212,6 +224,7 @@ def _rates_interface(rl: Reader) -> RatesInterfaceConfig:
         rate_input_scale_rad_s=rl.number("rate_input_scale_rad_s", 6.0, gt=0.0),
         thrust_min=rl.number("thrust_min", 0.02, ge=0.0, le=1.0),
         thrust_input_weight_factor=rl.number("thrust_input_weight_factor", 4.0, gt=0.0),
+        loop_model=rl.string("loop_model", "plain", choices=LOOP_MODELS),
     )
 
 

@@ -171,6 +171,8 @@ class TrackingMPC:
         self._cmds = deque(maxlen=self.delay_steps + 1)
         if self.adapt is not None:
             self.adapt.reset(self.delay_steps + 1)
+        # rates: the client's replica of the vehicle's rate-loop integrator (normalized torque)
+        self.rate_integrator = np.zeros(3)
         self.fallbacks = 0
         self.qp.reset()
 
@@ -367,7 +369,11 @@ class TrackingMPC:
     def _observe(self, x: np.ndarray) -> None:
         x0 = self._x_seen_prev
         self._x_seen_prev = x.copy()
-        if x0 is None or not self.observer.enabled or len(self._cmds) < self._cmds.maxlen:
+        if x0 is None or len(self._cmds) < self._cmds.maxlen:
+            return
+        if self.control == Control.RATES and self.cfg.rates_interface.model_integrator:
+            self._integrate_rate_loop(x0, x, self._cmds[0])
+        if not self.observer.enabled:
             return
         u = self._cmds[0]  # the command that acted between the two seen states
         # the model's angular acceleration per axis in floats (the numpy arithmetic, element
@@ -405,12 +411,28 @@ class TrackingMPC:
                 [-(q_ * bz - r_ * by) / Ix, -(r_ * bx - p_ * bz) / Iy, -(p_ * by - q_ * bx) / Iz]
             )
             w0a = x0[10:13]
+            if self.cfg.rates_interface.model_integrator:
+                g = g + self.rate_model.integrator_accel(self._int_prev)
             al_model = (self.rate_model.advance(w0a, u[1:4], g) - w0a) / self.period_s
             if ad is not None:
                 ratio = float(ad.rotor_ratio_from_thrust(T))
         self.observer.update(x0, x, T, al_model, ratio)
         if ad is not None and self.control == Control.MOTORS:
             self.observer.d_torque = ad.learn_lag(self.observer.torque_residual, dz)
+
+    def _integrate_rate_loop(self, x0: np.ndarray, x: np.ndarray, u: np.ndarray) -> None:
+        """One period of the vehicle's rate integrator (``RateLoopModel.integrate``) from the
+        two seen states and the command that acted between them; ``_int_prev`` keeps the
+        value at the interval's start (the observer's model of that interval)."""
+        rm = self.rate_model
+        w0, w1 = x0[10:13], x[10:13]
+        g = self._gyro_accel((0.5 * (w0 + w1))[None, :])[0]
+        integ = self.rate_integrator
+        self._int_prev = integ
+        held = None
+        if rm.saturates(u[0], u[1:4], w0):
+            held = np.sign(rm.first_torque(u[1:4], w0, integ))
+        self.rate_integrator = rm.integrate(integ, w0, u[1:4], g, held)
 
     def _commands_in_flight(self) -> list:
         """The commands that act while the state seen travels. Before the controller has
@@ -440,8 +462,11 @@ class TrackingMPC:
             return self._predictor.predict(
                 x13, cmds, o.d_force, o.d_torque, o.thrust_gain, adapt=terms
             )
+        d_torque = o.d_torque
+        if self.cfg.rates_interface.model_integrator:  # the integrator's torque, N m
+            d_torque = d_torque + self.rate_model.integrator_accel(self.rate_integrator) * self.I
         return self._predictor.predict(
-            x13, cmds, o.d_force, o.d_torque, o.thrust_gain, self.T_max, adapt=terms
+            x13, cmds, o.d_force, d_torque, o.thrust_gain, self.T_max, adapt=terms
         )
 
     # -- the step ------------------------------------------------------------------
@@ -496,6 +521,8 @@ class TrackingMPC:
             )
         if self.adapt is None:
             Ad_s = Ad[j : j + N]
+        if self.control == Control.RATES and self.cfg.rates_interface.model_integrator:
+            ff, cdist = self._rate_loop_terms(ff, cdist)
         if self.cfg.observer.steady_target != "none":
             ff, cdist, dx0 = self._steady_target(fr, j, N, ff, cdist, dx0, Ad_s)
         lb = ((self.u_lo - ff) / self.u_scale).ravel()
@@ -522,6 +549,22 @@ class TrackingMPC:
         if self.adapt is not None:
             self.adapt.commanded(uc)
         return self._command(uc, saturated, status, t0)
+
+    def _rate_loop_terms(self, ff: np.ndarray, cdist: np.ndarray):
+        """``rates`` with ``loop_model: px4``: the rate setpoints that make the modelled loop
+        follow the reference also against the vehicle's integrator torque (the replica,
+        ``_integrate_rate_loop``) and the observer's torque estimate, both held over the
+        horizon (``RateLoopModel.feedforward``'s ``g``); the estimate then leaves the QP's
+        affine term, where it was an acceleration held for a period that the closed loop in
+        fact answers within the period. Returns (ff, cdist)."""
+        rm = self.rate_model
+        _, gam, gam_g = rm.period_map()
+        acc = rm.integrator_accel(self.rate_integrator) + self.d_torque / self.I
+        ff = ff.copy()
+        ff[:, 1:4] -= gam_g * acc / gam
+        cdist = cdist.copy()
+        cdist[:, 9:12] -= self.period_s * self.d_torque / self.I
+        return ff, cdist
 
     def _steady_target(self, fr, j: int, N: int, ff, cdist, dx0, Ad_s):
         """Offset-free target (``target.py``): the estimated force along the thrust axis and

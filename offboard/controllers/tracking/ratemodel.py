@@ -36,7 +36,8 @@ from simbridge.model.rate_control import (
 from simbridge.model.vehicle import VehicleParams
 
 RATE_LOOP_HZ_PARAM = "IMU_GYRO_RATEMAX"  # PX4: gyro publication rate = rate-loop rate (Hz)
-PX4_RATE_LOOP_HZ = 400.0  # PX4's default IMU_GYRO_RATEMAX
+PX4_RATE_LOOP_HZ = 400.0
+I_FACTOR_RATE = np.radians(400.0)  # RateControl::updateIntegral: I reduced on large errors  # PX4's default IMU_GYRO_RATEMAX
 PARAM_NAMES: tuple[str, ...] = (*(n for n in PX4_DEFAULTS if n != "MC_AIRMODE"), RATE_LOOP_HZ_PARAM)
 
 
@@ -86,6 +87,14 @@ class RateLoopModel:
     @cached_property
     def kd(self) -> np.ndarray:
         return np.asarray(self.gains.d, float)
+
+    @cached_property
+    def ki(self) -> np.ndarray:
+        return np.asarray(self.gains.i, float)
+
+    @cached_property
+    def int_lim(self) -> np.ndarray:
+        return np.asarray(self.gains.int_lim, float)
 
     @property
     def ku(self) -> np.ndarray:
@@ -144,11 +153,65 @@ class RateLoopModel:
         phi, gam, gam_g = self.period_map()
         return phi * w0 + gam * u + gam_g * g
 
+    @cached_property
+    def _tick_sums(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per axis, the sum of the rates the loop samples in one period (at each tick's
+        start, the first = ``w0``) as ``Sw w0 + Su u + Sg g``: what PX4's integrator sums."""
+        Mw, Mu, Mg = self._tick_maps()
+        X = np.tile(np.eye(2), (3, 1, 1))
+        U = np.zeros((3, 2))
+        Gg = np.zeros((3, 2))
+        Sw, Su, Sg = np.zeros(3), np.zeros(3), np.zeros(3)
+        for _ in range(self.ticks):
+            Sw += X[:, 0, 0] + X[:, 0, 1]
+            Su += U[:, 0]
+            Sg += Gg[:, 0]
+            X = np.einsum("aij,ajk->aik", Mw, X)
+            U = np.einsum("aij,aj->ai", Mw, U) + Mu
+            Gg = np.einsum("aij,aj->ai", Mw, Gg) + Mg
+        return Sw, Su, Sg
+
+    def integrator_accel(self, integ: np.ndarray) -> np.ndarray:
+        """The angular acceleration (rad/s^2) of the loop's integrator torque ``integ``
+        (normalized): an extra ``g`` for ``advance`` / ``feedforward``."""
+        return self.authority * integ
+
+    def integrate(
+        self,
+        integ: np.ndarray,
+        w0: np.ndarray,
+        u: np.ndarray,
+        g: np.ndarray,
+        held: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """PX4's rate integrator (``RateControl::updateIntegral``) after one period from
+        ``integ`` (normalized torque), the rates ``w0`` at its start, the setpoint ``u`` and
+        the extra acceleration ``g`` (the integrator's own torque not included: it is added
+        here): ``int += f I e h`` per tick, ``e`` the setpoint minus the sampled rate (the
+        model's ticks), ``f = max(0, 1 - (e / 400 deg/s)^2)`` on the period's mean error,
+        limited to MC_*_INT_LIM. ``held`` (signs per axis, 0 = free): the allocator could not
+        give that torque, so the integrator is not pushed further that way (PX4's
+        unallocated-torque test). The client's replica of a state the vehicle does not send."""
+        Sw, Su, Sg = self._tick_sums
+        g_all = g + self.authority * integ
+        e_sum = self.ticks * u - (Sw * w0 + Su * u + Sg * g_all)
+        if held is not None:
+            e_sum = np.where(held > 0, np.minimum(e_sum, 0.0), e_sum)
+            e_sum = np.where(held < 0, np.maximum(e_sum, 0.0), e_sum)
+        f = e_sum / (self.ticks * I_FACTOR_RATE)
+        f = np.maximum(0.0, 1.0 - f * f)
+        lim = self.int_lim
+        return np.clip(integ + f * self.ki * self.h_s * e_sum, -lim, lim)
+
     def feedforward(self, w0: np.ndarray, w1: np.ndarray, g: np.ndarray) -> np.ndarray:
         """The rate setpoint that takes the rates from ``w0`` to ``w1`` (n x 3 each) in one
         period under the extra acceleration ``g``: the reference's input."""
         phi, gam, gam_g = self.period_map()
         return (w1 - phi * w0 - gam_g * g) / gam
+
+    def first_torque(self, u: np.ndarray, w0: np.ndarray, integ: np.ndarray) -> np.ndarray:
+        """The normalized torque the loop asks at a period's first sample."""
+        return self.kp * (u - w0) + self.kff * u + integ
 
     def saturates(self, thrust: float, u: np.ndarray, w0: np.ndarray) -> bool:
         """Would the vehicle's allocator have to change the first sample's demand (collective
