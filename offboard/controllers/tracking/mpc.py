@@ -259,6 +259,9 @@ class TrackingMPC:
         else:  # thrust fraction and rate setpoints that make the modelled rate loop follow w_ref
             w1 = np.vstack([fr.omega[1:], fr.omega[-1:] + fr.alpha[-1:] * self.period_s])
             g = self._gyro_accel(0.5 * (fr.omega + w1))
+            if self.cfg.rates_interface.model_integrator:  # and the rotors' (eq. 8)
+                w2 = np.einsum("ij,nj->ni", self.G_inv, np.column_stack([fr.thrust_N, fr.torque_Nm]))
+                g = g + self._rotor_gyro_accel(0.5 * (fr.omega + w1), w2)
             ff_w2 = np.column_stack(
                 [fr.thrust_N / self.T_max, self.rate_model.feedforward(fr.omega, w1, g)]
             )
@@ -330,6 +333,21 @@ class TrackingMPC:
             X = np.einsum("nij,njk->nik", M, X)
             U = np.einsum("nij,njk->nik", M, U) + Nu
         return X[:, :NX, :], U[:, :NX, :]
+
+    def _rotor_gyro_accel(self, w: np.ndarray, w2: np.ndarray) -> np.ndarray:
+        """-(w x (0, 0, J_r omega_r)) / I per row (eq. 8's rotor term; the rates interface's
+        vehicle has it, the rate loop does not know it): ``w`` (n x 3) the body rates,
+        ``w2`` (n x 4) the rotors' W^2."""
+        hr = self.vehicle.rotor_inertia_kg_m2 * (np.sqrt(np.maximum(w2, 0.0)) @ self.vehicle.spins)
+        return np.column_stack([-w[:, 1] * hr, w[:, 0] * hr, np.zeros(len(w))]) / self.I
+
+    def _rotor_w2_seen(self, w0: np.ndarray, w1: np.ndarray, thrust_N: float) -> np.ndarray:
+        """The rotors' W^2 over an interval as the client can know them in ``rates``: from
+        the collective thrust sent and the torque the seen rates needed (rigid body, rotor
+        drag; the external torque is not known here)."""
+        wm = 0.5 * (w0 + w1)
+        tau = self.I * (w1 - w0) / self.period_s + np.cross(wm, wm * self.I) + self.kr * wm
+        return self.G_inv @ np.array([thrust_N, *tau])
 
     def _gyro_accel(self, w: np.ndarray) -> np.ndarray:
         """-(w x I w) / I per row: the body's own angular acceleration at rates w (n x 3)."""
@@ -412,7 +430,7 @@ class TrackingMPC:
             )
             w0a = x0[10:13]
             if self.cfg.rates_interface.model_integrator:
-                g = g + self.rate_model.integrator_accel(self._int_prev)
+                g = g + self.rate_model.integrator_accel(self._int_prev) + self._g_rotor
             al_model = (self.rate_model.advance(w0a, u[1:4], g) - w0a) / self.period_s
             if ad is not None:
                 ratio = float(ad.rotor_ratio_from_thrust(T))
@@ -426,7 +444,11 @@ class TrackingMPC:
         value at the interval's start (the observer's model of that interval)."""
         rm = self.rate_model
         w0, w1 = x0[10:13], x[10:13]
-        g = self._gyro_accel((0.5 * (w0 + w1))[None, :])[0]
+        wm = (0.5 * (w0 + w1))[None, :]
+        self._g_rotor = self._rotor_gyro_accel(
+            wm, self._rotor_w2_seen(w0, w1, u[0] * self.T_max)[None, :]
+        )[0]
+        g = self._gyro_accel(wm)[0] + self._g_rotor
         integ = self.rate_integrator
         self._int_prev = integ
         held = None
