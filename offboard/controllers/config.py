@@ -139,8 +139,12 @@ class RatesInterfaceConfig:
     # how much of PX4's rate loop the model has beyond its P/D/FF samples (ratemodel.py):
     # "plain" (the samples only; the integrator and the allocator left to the observer) or
     # "px4" (also the integrator, replicated on the client, the torque estimate in the
-    # feedforward, and the allocator's motor range as a bound on the collective thrust)
+    # feedforward, the rotors' gyroscopic torque in the loop's interval model)
     loop_model: str = "plain"
+    # the vehicle allocator's motor range (roll and pitch at the loop's first sample) as QP
+    # rows on every stage (condensed QP, OSQP): the model then holds at the loop's top, but
+    # at N = 20 the loop flies worse (docs/controllers.md, 2026-12-25), so off by default
+    allocator_rows: bool = False
 
     @property
     def model_integrator(self) -> bool:
@@ -225,7 +229,15 @@ def _rates_interface(rl: Reader) -> RatesInterfaceConfig:
         thrust_min=rl.number("thrust_min", 0.02, ge=0.0, le=1.0),
         thrust_input_weight_factor=rl.number("thrust_input_weight_factor", 4.0, gt=0.0),
         loop_model=rl.string("loop_model", "plain", choices=LOOP_MODELS),
+        allocator_rows=_flag(rl, "allocator_rows", False),
     )
+
+
+def _flag(r: Reader, key: str, default: bool) -> bool:
+    v = r.raw(key, default)
+    if not isinstance(v, bool):
+        raise r.fail(key, "must be true or false")
+    return v
 
 
 def parse_tracking(r: Reader) -> TrackingConfig:

@@ -260,7 +260,8 @@ class TrackingMPC:
             w1 = np.vstack([fr.omega[1:], fr.omega[-1:] + fr.alpha[-1:] * self.period_s])
             g = self._gyro_accel(0.5 * (fr.omega + w1))
             if self.cfg.rates_interface.model_integrator:  # and the rotors' (eq. 8)
-                w2 = np.einsum("ij,nj->ni", self.G_inv, np.column_stack([fr.thrust_N, fr.torque_Nm]))
+                wrench = np.column_stack([fr.thrust_N, fr.torque_Nm])
+                w2 = np.einsum("ij,nj->ni", self.G_inv, wrench)
                 g = g + self._rotor_gyro_accel(0.5 * (fr.omega + w1), w2)
             ff_w2 = np.column_stack(
                 [fr.thrust_N / self.T_max, self.rate_model.feedforward(fr.omega, w1, g)]
@@ -558,7 +559,10 @@ class TrackingMPC:
                 lb=lb.reshape(N, NU).copy(),
                 ub=ub.reshape(N, NU).copy(),
             )
-        res = self.qp.solve(Ad_s, Bd[j : j + N], dx0, cdist, lb, ub, lag=lag)
+        rows = None
+        if self.control == Control.RATES and self.cfg.rates_interface.allocator_rows:
+            rows = self._allocator_rows(ff, fr.omega[j : j + N])
+        res = self.qp.solve(Ad_s, Bd[j : j + N], dx0, cdist, lb, ub, lag=lag, rows=rows)
         self.last_solution = res.x
         self.last_inputs = res.inputs
         if not res.ok:
@@ -571,6 +575,27 @@ class TrackingMPC:
         if self.adapt is not None:
             self.adapt.commanded(uc)
         return self._command(uc, saturated, status, t0)
+
+    def _allocator_rows(self, ff: np.ndarray, w_ref: np.ndarray):
+        """The vehicle allocator's motor range as QP rows (``CondensedQP.stage_rows``): per
+        stage and motor, the thrust fraction the loop's first sample asks for roll and pitch,
+        ``c0 T + m (P (u - w) + FF u + int)``, within ``[t_min, 1]``, with ``w`` the state at
+        the stage's start. PX4's allocator (MC_AIRMODE 0) never raises the thrust for them and
+        cuts roll and pitch where they do not fit: there the model no longer holds (the loop's
+        top: 5-10 % thrust). Yaw is left out (it is mixed after, with 15 % headroom)."""
+        rm = self.rate_model
+        mix = rm.mix
+        use = np.abs(mix[:, 1:3]).sum(axis=1) > 1e-6
+        m = mix[use]
+        kp, k = rm.kp[:2], (rm.kp + rm.kff)[:2]
+        Ew = np.zeros((len(m), NX))
+        Ew[:, 9:11] = -m[:, 1:3] * kp
+        Eu = np.zeros((len(m), NU))
+        Eu[:, 0] = m[:, 0] * self.u_scale[0]
+        Eu[:, 1:3] = m[:, 1:3] * (k * self.u_scale[1:3])
+        tau = k * ff[:, 1:3] - kp * w_ref[:, 0:2] + self.rate_integrator[:2]
+        const = np.outer(ff[:, 0], m[:, 0]) + tau @ m[:, 1:3].T
+        return Ew, Eu, rm.t_min - const, 1.0 - const
 
     def _rate_loop_terms(self, ff: np.ndarray, cdist: np.ndarray):
         """``rates`` with ``loop_model: px4``: the rate setpoints that make the modelled loop

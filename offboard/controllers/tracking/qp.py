@@ -23,7 +23,7 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from .solvers import OSQP_USABLE, OSQPBackend, make_backend
+from .solvers import OSQP_USABLE, OSQPBackend, OSQPRowsBackend, make_backend
 
 NX, NU = 12, 4
 H_GROUP = 4  # stages per column group of the upper-triangle Hessian (measured: 4-5 fastest)
@@ -89,6 +89,8 @@ class CondensedQP:
         # the Hessian's upper triangle in column groups of H_GROUP stages (see condense)
         self._groups = [(b, min(b + H_GROUP, N)) for b in range(0, N, H_GROUP)]
         self.backend = make_backend(solver, nU, **settings)
+        self._settings = settings
+        self._rows_backend: OSQPRowsBackend | None = None  # made at the first rows
 
     def reset(self) -> None:
         """Nothing to forget: the warm start carries over, as it always did."""
@@ -102,13 +104,37 @@ class CondensedQP:
         lb: np.ndarray,
         ub: np.ndarray,
         lag: np.ndarray | None = None,
+        rows: tuple | None = None,
     ) -> QPResult:
         """``Ad`` (N, 12, 12), ``Bd`` (N, 12, 4), ``cdist`` (N, 12) of the stages from now.
+        ``rows``: ``(Ew, Eu, lo, hi)`` per-stage rows on state and input (``stage_rows``;
+        the OSQP backend only, without ``lag``; otherwise left out).
         ``lag`` (N, N): the inputs reach the stages through it (``e_k = sum_j lag[k, j] u_j``
         per input channel: a motor lag, ``adaptive.py``); None = directly."""
         H, f = self.condense(Ad, Bd, dx0, cdist, lag)
-        sol = self.backend.solve(H, f, lb, ub)
+        if rows is not None and lag is None and isinstance(self.backend, OSQPBackend):
+            C, rl, ru = self.stage_rows(dx0, *rows)
+            if self._rows_backend is None:
+                self._rows_backend = OSQPRowsBackend(self.nv, len(rl), **self._settings)
+            sol = self._rows_backend.solve(H, f, lb, ub, C, rl, ru)
+        else:
+            sol = self.backend.solve(H, f, lb, ub)
         return QPResult(sol.x, sol.status, sol.ok, 0)
+
+    def stage_rows(self, dx0, Ew, Eu, lo, hi):
+        """Rows ``lo_k <= Ew x_k + Eu u_k <= hi_k`` per stage on the state at the stage's
+        start (``x_0 = dx0``, later the predicted) and its input, after ``condense``: as rows
+        on the stacked inputs ``(C, rl, ru)``. ``Ew`` (r x 12), ``Eu`` (r x 4), ``lo``/``hi``
+        (N x r)."""
+        N, nr = self.N, Ew.shape[0]
+        G, xf = self._Gam, self._xf
+        C = np.zeros((N, nr, self.nv))
+        off = np.empty((N, nr))
+        off[0] = Ew @ dx0
+        C[1:] = np.einsum("ri,kin->krn", Ew, G[: N - 1])
+        off[1:] = xf[: N - 1] @ Ew.T
+        C[self._bk, :, self._bc] = np.broadcast_to(Eu.T, (N, NU, nr))
+        return C.reshape(N * nr, -1), (lo - off).ravel(), (hi - off).ravel()
 
     def condense(
         self,
@@ -232,9 +258,10 @@ class SparseQP:
         lb: np.ndarray,
         ub: np.ndarray,
         lag: np.ndarray | None = None,
+        rows: tuple | None = None,
     ) -> QPResult:
-        """As ``CondensedQP.solve``; a ``lag`` map is not modelled in this form (the
-        adaptation's motor lag needs ``qp_form: condensed``)."""
+        """As ``CondensedQP.solve``; a ``lag`` map and ``rows`` are not modelled in this form
+        (the adaptation's motor lag and the rates allocator rows need ``qp_form: condensed``)."""
         N = self.N
         vals = np.concatenate([-Ad[1:N].ravel(), -Bd[0:N].ravel()])
         self._Adata[~self._const_mask] = vals[self._perm]

@@ -36,8 +36,8 @@ from simbridge.model.rate_control import (
 from simbridge.model.vehicle import VehicleParams
 
 RATE_LOOP_HZ_PARAM = "IMU_GYRO_RATEMAX"  # PX4: gyro publication rate = rate-loop rate (Hz)
-PX4_RATE_LOOP_HZ = 400.0
-I_FACTOR_RATE = np.radians(400.0)  # RateControl::updateIntegral: I reduced on large errors  # PX4's default IMU_GYRO_RATEMAX
+PX4_RATE_LOOP_HZ = 400.0  # PX4's default IMU_GYRO_RATEMAX
+I_FACTOR_RATE = np.radians(400.0)  # RateControl::updateIntegral: I reduced on large errors
 PARAM_NAMES: tuple[str, ...] = (*(n for n in PX4_DEFAULTS if n != "MC_AIRMODE"), RATE_LOOP_HZ_PARAM)
 
 

@@ -126,6 +126,64 @@ class OSQPBackend:
         return Solution(x, info.status, ok)
 
 
+class OSQPRowsBackend:
+    """OSQP with ``m`` general rows below the box: ``lb <= u <= ub``, ``rl <= C u <= ru``
+    (``C`` m x n, structurally dense: its values updated each step with the Hessian's, one
+    factorization as before). The tracking MPC's rates mode puts the vehicle allocator's
+    motor range there (``mpc.TrackingMPC._allocator_rows``)."""
+
+    name = "osqp"
+
+    def __init__(self, n: int, m: int, **settings):
+        iu = np.triu_indices(n)
+        order = np.lexsort((iu[0], iu[1]))
+        self._r, self._c = iu[0][order], iu[1][order]
+        P = sp.csc_matrix((np.ones(len(order)), (self._r, self._c)), shape=(n, n))
+        P.sort_indices()
+        # [I; C] in CSC: per column its identity entry, then the m rows of C
+        A = sp.vstack([sp.identity(n), sp.csc_matrix(np.ones((m, n)))], format="csc")
+        A.sort_indices()
+        opts = {**OSQP_DEFAULTS, **settings, "verbose": False}
+        st = ext.OSQPSettings()
+        ext.osqp_set_default_settings(st)
+        for key, value in opts.items():
+            if key not in OSQP_SETTINGS:
+                raise ValueError(f"unknown OSQP setting {key!r}")
+            setattr(st, key, value)
+        self.settings = st
+        ones = np.ones(n + m)
+        self._solver = ext.OSQPSolver(
+            ext.CSC(P), np.zeros(n), ext.CSC(A), -ones, ones, n + m, n, st
+        )
+        self._warm = bool(opts["warm_starting"])
+        self._zero_x, self._zero_y = np.zeros(n), np.zeros(n + m)
+        self._tri = self._r * n + self._c
+        self._Px = np.empty(len(self._tri))
+        self._Ax = np.empty(n * (m + 1))
+        self._Ax_I = np.arange(n) * (m + 1)  # each column's identity entry
+        self._Ax_C = (self._Ax_I[:, None] + 1 + np.arange(m)[None, :]).ravel()
+        self._Ax[self._Ax_I] = 1.0
+        self._l, self._u = np.empty(n + m), np.empty(n + m)
+        self.n, self.m = n, m
+
+    def solve(self, H, f, lb, ub, C, rl, ru) -> Solution:
+        s = self._solver
+        n = self.n
+        self._l[:n], self._l[n:] = lb, rl
+        self._u[:n], self._u[n:] = ub, ru
+        s.update_data_vec(q=f, l=self._l, u=self._u)
+        np.take(H.reshape(-1), self._tri, out=self._Px)
+        self._Ax[self._Ax_C] = C.T.ravel()  # CSC: column by column
+        s.update_data_mat(P_x=self._Px, P_i=None, A_x=self._Ax, A_i=None)
+        if not self._warm:
+            s.warm_start(self._zero_x, self._zero_y)
+        s.solve()
+        info = s.info
+        x = s.solution.x
+        ok = info.status_val in OSQP_USABLE and finite(x)
+        return Solution(x, info.status, ok)
+
+
 class DAQPBackend:
     """``daqp.Model``: the workspace allocated once; the previous solution's active set is the
     warm start (``primal_start``)."""
