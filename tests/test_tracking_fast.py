@@ -179,6 +179,7 @@ def test_observe_models_the_interval_as_the_numpy_version(control):
         c._x_seen_prev = x0.copy()
         x = x0 + rng.normal(size=13) * 0.01
         n = len(seen)
+        integ = c.rate_integrator.copy()  # the replica of the vehicle's integrator (rates)
         c._observe(x)
         w_mid = 0.5 * (x0[10:13] + x[10:13])
         if control == "motors":
@@ -195,6 +196,14 @@ def test_observe_models_the_interval_as_the_numpy_version(control):
                 continue
             T = u[0] * c.T_max
             g = (-np.cross(w_mid[None, :], w_mid[None, :] * c.I) / c.I)[0]
+            if c.cfg.rates_interface.model_integrator:  # loop_model px4 (tracking.yaml)
+                # the rotors' W^2 from the thrust sent and the torque the seen rates needed
+                tau = c.I * (x[10:13] - x0[10:13]) / c.period_s
+                tau = tau + np.cross(w_mid, w_mid * c.I) + c.kr * w_mid
+                w2 = (c.G_inv @ np.array([T, *tau]))[None, :]
+                hr = V.rotor_inertia_kg_m2 * (np.sqrt(np.maximum(w2, 0.0)) @ V.spins)
+                rot = np.column_stack([-w_mid[1] * hr, w_mid[0] * hr, np.zeros(1)]) / c.I
+                g = g + (c.rate_model.authority * integ + rot[0])
             al = (c.rate_model.advance(x0[10:13], u[1:4], g) - x0[10:13]) / c.period_s
         assert seen[-1][0] == T and np.array_equal(seen[-1][1], al)
         x0 = x

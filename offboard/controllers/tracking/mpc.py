@@ -431,7 +431,7 @@ class TrackingMPC:
             )
             w0a = x0[10:13]
             if self.cfg.rates_interface.model_integrator:
-                g = g + self.rate_model.integrator_accel(self._int_prev) + self._g_rotor
+                g = g + self._g_extra
             al_model = (self.rate_model.advance(w0a, u[1:4], g) - w0a) / self.period_s
             if ad is not None:
                 ratio = float(ad.rotor_ratio_from_thrust(T))
@@ -439,22 +439,30 @@ class TrackingMPC:
         if ad is not None and self.control == Control.MOTORS:
             self.observer.d_torque = ad.learn_lag(self.observer.torque_residual, dz)
 
-    def _integrate_rate_loop(self, x0: np.ndarray, x: np.ndarray, u: np.ndarray) -> None:
-        """One period of the vehicle's rate integrator (``RateLoopModel.integrate``) from the
-        two seen states and the command that acted between them; ``_int_prev`` keeps the
-        value at the interval's start (the observer's model of that interval)."""
-        rm = self.rate_model
+    def interval_accel(
+        self, x0: np.ndarray, x: np.ndarray, u: np.ndarray, integ: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``loop_model: px4``: what the rate loop's model adds over a seen interval (``x0``
+        to ``x`` under the command ``u``, the replica's integrator ``integ`` at its start) to
+        the body's own ``-(w x I w) / I``, as angular accelerations: (the integrator's
+        torque plus the rotors' gyroscopic term, the rotors' term alone)."""
         w0, w1 = x0[10:13], x[10:13]
         wm = (0.5 * (w0 + w1))[None, :]
-        self._g_rotor = self._rotor_gyro_accel(
+        g_rotor = self._rotor_gyro_accel(
             wm, self._rotor_w2_seen(w0, w1, u[0] * self.T_max)[None, :]
         )[0]
-        g = self._gyro_accel(wm)[0] + self._g_rotor
+        return self.rate_model.integrator_accel(integ) + g_rotor, g_rotor
+
+    def _integrate_rate_loop(self, x0: np.ndarray, x: np.ndarray, u: np.ndarray) -> None:
+        """One period of the vehicle's rate integrator (``RateLoopModel.integrate``) from the
+        two seen states and the command that acted between them; ``_g_extra`` keeps the
+        interval's extra acceleration (``interval_accel``) for the observer."""
+        rm = self.rate_model
+        w0, w1 = x0[10:13], x[10:13]
         integ = self.rate_integrator
-        self._int_prev = integ
-        held = None
-        if rm.saturates(u[0], u[1:4], w0):
-            held = np.sign(rm.first_torque(u[1:4], w0, integ))
+        self._g_extra, g_rotor = self.interval_accel(x0, x, u, integ)
+        g = self._gyro_accel((0.5 * (w0 + w1))[None, :])[0] + g_rotor
+        held = rm.held(u[0], u[1:4], w0, integ)
         self.rate_integrator = rm.integrate(integ, w0, u[1:4], g, held)
 
     def _commands_in_flight(self) -> list:

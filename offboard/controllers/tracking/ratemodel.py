@@ -37,6 +37,7 @@ from simbridge.model.vehicle import VehicleParams
 
 RATE_LOOP_HZ_PARAM = "IMU_GYRO_RATEMAX"  # PX4: gyro publication rate = rate-loop rate (Hz)
 PX4_RATE_LOOP_HZ = 400.0  # PX4's default IMU_GYRO_RATEMAX
+YAW_HEADROOM = 0.15  # PX4's mixYaw: the motor range widened by 15 % for yaw
 I_FACTOR_RATE = np.radians(400.0)  # RateControl::updateIntegral: I reduced on large errors
 PARAM_NAMES: tuple[str, ...] = (*(n for n in PX4_DEFAULTS if n != "MC_AIRMODE"), RATE_LOOP_HZ_PARAM)
 
@@ -212,6 +213,21 @@ class RateLoopModel:
     def first_torque(self, u: np.ndarray, w0: np.ndarray, integ: np.ndarray) -> np.ndarray:
         """The normalized torque the loop asks at a period's first sample."""
         return self.kp * (u - w0) + self.kff * u + integ
+
+    def held(self, thrust: float, u: np.ndarray, w0: np.ndarray, integ: np.ndarray) -> np.ndarray:
+        """Per axis the sign of the first sample's torque where PX4's allocator (MC_AIRMODE
+        0) would not give it (0 = given): roll and pitch when their motors leave ``[t_min,
+        1]`` at this thrust, yaw when it leaves the range widened by 15 % (``mixYaw``; the
+        thrust is cut for the rest). What stops PX4's integrator on that axis."""
+        tau = self.first_torque(u, w0, integ)
+        t = self.mix[:, 0] * thrust + self.mix[:, 1:3] @ tau[:2]
+        out = np.zeros(3)
+        if t.min() < self.t_min or t.max() > 1.0:
+            out[:2] = np.sign(tau[:2])
+        ty = np.clip(t, self.t_min, 1.0) + self.mix[:, 3] * tau[2]
+        if ty.min() < self.t_min or ty.max() > 1.0 + YAW_HEADROOM * (1.0 - self.t_min):
+            out[2] = np.sign(tau[2])
+        return out
 
     def saturates(self, thrust: float, u: np.ndarray, w0: np.ndarray) -> bool:
         """Would the vehicle's allocator have to change the first sample's demand (collective
