@@ -138,8 +138,8 @@ class RatesInterfaceConfig:
     thrust_input_weight_factor: float = 4.0
     # how much of PX4's rate loop the model has beyond its P/D/FF samples (ratemodel.py):
     # "plain" (the samples only; the integrator and the allocator left to the observer) or
-    # "px4" (also the integrator, replicated on the client, the torque estimate in the
-    # feedforward, the rotors' gyroscopic torque in the loop's interval model)
+    # "px4" (also PX4's integrator, replicated on the client, its torque in the rate
+    # feedforward, and the rotors' gyroscopic torque in the feedforward and the interval model)
     loop_model: str = "plain"
     # the vehicle allocator's motor range (roll and pitch at the loop's first sample) as QP
     # rows on every stage (condensed QP, OSQP): the model then holds at the loop's top, but

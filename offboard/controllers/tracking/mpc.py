@@ -553,7 +553,7 @@ class TrackingMPC:
         if self.adapt is None:
             Ad_s = Ad[j : j + N]
         if self.control == Control.RATES and self.cfg.rates_interface.model_integrator:
-            ff, cdist = self._rate_loop_terms(ff, cdist)
+            ff = self._rate_loop_terms(ff)
         if self.cfg.observer.steady_target != "none":
             ff, cdist, dx0 = self._steady_target(fr, j, N, ff, cdist, dx0, Ad_s)
         lb = ((self.u_lo - ff) / self.u_scale).ravel()
@@ -605,21 +605,17 @@ class TrackingMPC:
         const = np.outer(ff[:, 0], m[:, 0]) + tau @ m[:, 1:3].T
         return Ew, Eu, rm.t_min - const, 1.0 - const
 
-    def _rate_loop_terms(self, ff: np.ndarray, cdist: np.ndarray):
+    def _rate_loop_terms(self, ff: np.ndarray) -> np.ndarray:
         """``rates`` with ``loop_model: px4``: the rate setpoints that make the modelled loop
         follow the reference also against the vehicle's integrator torque (the replica,
-        ``_integrate_rate_loop``) and the observer's torque estimate, both held over the
-        horizon (``RateLoopModel.feedforward``'s ``g``); the estimate then leaves the QP's
-        affine term, where it was an acceleration held for a period that the closed loop in
-        fact answers within the period. Returns (ff, cdist)."""
+        ``_integrate_rate_loop``), held over the horizon (``RateLoopModel.feedforward``'s
+        ``g``). The observer's torque estimate stays in the QP's affine term (moving it here
+        too measured the same: it is small once the integrator is modelled)."""
         rm = self.rate_model
         _, gam, gam_g = rm.period_map()
-        acc = rm.integrator_accel(self.rate_integrator) + self.d_torque / self.I
         ff = ff.copy()
-        ff[:, 1:4] -= gam_g * acc / gam
-        cdist = cdist.copy()
-        cdist[:, 9:12] -= self.period_s * self.d_torque / self.I
-        return ff, cdist
+        ff[:, 1:4] -= gam_g * rm.integrator_accel(self.rate_integrator) / gam
+        return ff
 
     def _steady_target(self, fr, j: int, N: int, ff, cdist, dx0, Ad_s):
         """Offset-free target (``target.py``): the estimated force along the thrust axis and
