@@ -44,8 +44,9 @@ rates_interface:
   thrust_min: 0.02
   thrust_input_weight_factor: 4.0   # dT/T_max weighs like dW^2/W_max^2 on all 4 motors
   # the rate loop's model beyond its P/D/FF samples: px4 = also PX4's integrator (replicated
-  # on the client, its torque in the rate feedforward) and the rotors' gyroscopic torque (docs/controllers.md, 2026-12-25: helix 0.022 -> 0.0013 mm, circle_fast 1.46 ->
-  # 0.10); plain = the samples only
+  # on the client, its torque in the rate feedforward) and the rotors' gyroscopic torque
+  # (docs/controllers.md, 2026-12-25: helix 0.022 -> 0.0013 mm, circle_fast 1.46 -> 0.10 mm);
+  # plain = the samples only
   loop_model: px4
   # the allocator's motor range as QP rows: the model holds at the loop's top, the loop flies
   # worse at this horizon (34 -> 42 mm; 32 -> 25 mm at N = 40)
