@@ -216,14 +216,23 @@ class RateLoopModel:
 
     def held(self, thrust: float, u: np.ndarray, w0: np.ndarray, integ: np.ndarray) -> np.ndarray:
         """Per axis the sign of the first sample's torque where PX4's allocator (MC_AIRMODE
-        0) would not give it (0 = given): roll and pitch when their motors leave ``[t_min,
-        1]`` at this thrust, yaw when it leaves the range widened by 15 % (``mixYaw``; the
-        thrust is cut for the rest). What stops PX4's integrator on that axis."""
+        0) would not give it (0 = given): roll or pitch when a motor of its column leaves
+        ``[t_min, 1]`` once the thrust is cut to fit the top, yaw when it leaves the range
+        widened by 15 % (``mixYaw``). What stops PX4's integrator on that axis (an
+        approximation of the allocator's sequential desaturation: tests/test_rates_loop_model)."""
         tau = self.first_torque(u, w0, integ)
-        t = self.mix[:, 0] * thrust + self.mix[:, 1:3] @ tau[:2]
+        c0 = self.mix[:, 0]
+        t = c0 * thrust + self.mix[:, 1:3] @ tau[:2]
+        over = t.max() - 1.0
+        if over > 0.0:  # PX4 cuts the thrust first (never raises it)
+            t = t - c0 * over
         out = np.zeros(3)
-        if t.min() < self.t_min or t.max() > 1.0:
-            out[:2] = np.sign(tau[:2])
+        eps = 1e-9
+        for a in (0, 1):
+            strong = np.abs(self.mix[:, 1 + a]) >= 0.2
+            ts = t[strong]
+            if ts.size and (ts.min() < self.t_min - eps or ts.max() > 1.0 + eps):
+                out[a] = np.sign(tau[a])
         ty = np.clip(t, self.t_min, 1.0) + self.mix[:, 3] * tau[2]
         if ty.min() < self.t_min or ty.max() > 1.0 + YAW_HEADROOM * (1.0 - self.t_min):
             out[2] = np.sign(tau[2])
