@@ -21,6 +21,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from collections import deque
 from collections.abc import Mapping
@@ -105,6 +106,7 @@ class TrackingMPC:
         self.kr = np.asarray(p.drag_rotational_N_m_s)
         self._I = [float(v) for v in self.I]  # as floats, for the per-step scalar code
         self._kr = [float(v) for v in self.kr]
+        self._spins = [float(v) for v in p.spins]
         rl = cfg.rates_interface
         # PX4's defaults until the vehicle's own parameters are read (set_rate_params)
         self.rate_model = RateLoopModel.from_params(p, {}, self.period_s)
@@ -342,14 +344,6 @@ class TrackingMPC:
         hr = self.vehicle.rotor_inertia_kg_m2 * (np.sqrt(np.maximum(w2, 0.0)) @ self.vehicle.spins)
         return np.column_stack([-w[:, 1] * hr, w[:, 0] * hr, np.zeros(len(w))]) / self.I
 
-    def _rotor_w2_seen(self, w0: np.ndarray, w1: np.ndarray, thrust_N: float) -> np.ndarray:
-        """The rotors' W^2 over an interval as the client can know them in ``rates``: from
-        the collective thrust sent and the torque the seen rates needed (rigid body, rotor
-        drag; the external torque is not known here)."""
-        wm = 0.5 * (w0 + w1)
-        tau = self.I * (w1 - w0) / self.period_s + np.cross(wm, wm * self.I) + self.kr * wm
-        return self.G_inv @ np.array([thrust_N, *tau])
-
     def _gyro_accel(self, w: np.ndarray) -> np.ndarray:
         """-(w x I w) / I per row: the body's own angular acceleration at rates w (n x 3)."""
         return -np.cross(w, w * self.I) / self.I
@@ -441,29 +435,43 @@ class TrackingMPC:
 
     def interval_accel(
         self, x0: np.ndarray, x: np.ndarray, u: np.ndarray, integ: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``loop_model: px4``: what the rate loop's model adds over a seen interval (``x0``
         to ``x`` under the command ``u``, the replica's integrator ``integ`` at its start) to
         the body's own ``-(w x I w) / I``, as angular accelerations: (the integrator's
-        torque plus the rotors' gyroscopic term, the rotors' term alone)."""
-        w0, w1 = x0[10:13], x[10:13]
-        wm = (0.5 * (w0 + w1))[None, :]
-        g_rotor = self._rotor_gyro_accel(
-            wm, self._rotor_w2_seen(w0, w1, u[0] * self.T_max)[None, :]
-        )[0]
-        return self.rate_model.integrator_accel(integ) + g_rotor, g_rotor
+        torque plus the rotors' gyroscopic term, the rotors' term alone, the body's own term).
+        The rotors' speeds from the thrust sent and the torque the seen rates needed (rigid
+        body and rotor drag; the external torque is not known here). In floats: numpy's
+        ``cross`` on 3-vectors was a third of the step (cProfile)."""
+        a0, b0, c0 = x0[10:13].tolist()
+        a1, b1, c1 = x[10:13].tolist()
+        p_, q_, r_ = 0.5 * (a0 + a1), 0.5 * (b0 + b1), 0.5 * (c0 + c1)
+        Ix, Iy, Iz = self._I
+        krx, kry, krz = self._kr
+        # w x (I w), per axis
+        cx, cy, cz = (Iz - Iy) * q_ * r_, (Ix - Iz) * p_ * r_, (Iy - Ix) * p_ * q_
+        dt = self.period_s
+        tau = (
+            Ix * (a1 - a0) / dt + cx + krx * p_,
+            Iy * (b1 - b0) / dt + cy + kry * q_,
+            Iz * (c1 - c0) / dt + cz + krz * r_,
+        )
+        w2 = (self.G_inv @ np.array([float(u[0]) * self.T_max, *tau])).tolist()
+        wr = sum(s * math.sqrt(v) for s, v in zip(self._spins, w2) if v > 0.0)
+        hr = self.vehicle.rotor_inertia_kg_m2 * wr
+        g_rotor = np.array([-q_ * hr / Ix, p_ * hr / Iy, 0.0])
+        g_body = np.array([-cx / Ix, -cy / Iy, -cz / Iz])
+        return self.rate_model.integrator_accel(integ) + g_rotor, g_rotor, g_body
 
     def _integrate_rate_loop(self, x0: np.ndarray, x: np.ndarray, u: np.ndarray) -> None:
         """One period of the vehicle's rate integrator (``RateLoopModel.integrate``) from the
         two seen states and the command that acted between them; ``_g_extra`` keeps the
         interval's extra acceleration (``interval_accel``) for the observer."""
         rm = self.rate_model
-        w0, w1 = x0[10:13], x[10:13]
         integ = self.rate_integrator
-        self._g_extra, g_rotor = self.interval_accel(x0, x, u, integ)
-        g = self._gyro_accel((0.5 * (w0 + w1))[None, :])[0] + g_rotor
-        held = rm.held(u[0], u[1:4], w0, integ)
-        self.rate_integrator = rm.integrate(integ, w0, u[1:4], g, held)
+        self._g_extra, g_rotor, g_body = self.interval_accel(x0, x, u, integ)
+        held = rm.held(u[0], u[1:4], x0[10:13], integ)
+        self.rate_integrator = rm.integrate(integ, x0[10:13], u[1:4], g_body + g_rotor, held)
 
     def _commands_in_flight(self) -> list:
         """The commands that act while the state seen travels. Before the controller has

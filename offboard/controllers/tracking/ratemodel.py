@@ -214,29 +214,40 @@ class RateLoopModel:
         """The normalized torque the loop asks at a period's first sample."""
         return self.kp * (u - w0) + self.kff * u + integ
 
+    @cached_property
+    def _mix_rows(self) -> tuple[list[list[float]], tuple[list[int], list[int]]]:
+        """The allocation matrix as float rows, and per roll / pitch column its motors with an
+        entry of at least 0.2 (PX4's ``computeDesaturationGain`` uses only those)."""
+        rows = [[float(v) for v in r] for r in self.mix]
+        strong = tuple([i for i, r in enumerate(rows) if abs(r[1 + a]) >= 0.2] for a in (0, 1))
+        return rows, strong
+
     def held(self, thrust: float, u: np.ndarray, w0: np.ndarray, integ: np.ndarray) -> np.ndarray:
         """Per axis the sign of the first sample's torque where PX4's allocator (MC_AIRMODE
         0) would not give it (0 = given): roll or pitch when a motor of its column leaves
         ``[t_min, 1]`` once the thrust is cut to fit the top, yaw when it leaves the range
         widened by 15 % (``mixYaw``). What stops PX4's integrator on that axis (an
-        approximation of the allocator's sequential desaturation: tests/test_rates_loop_model)."""
-        tau = self.first_torque(u, w0, integ)
-        c0 = self.mix[:, 0]
-        t = c0 * thrust + self.mix[:, 1:3] @ tau[:2]
-        over = t.max() - 1.0
+        approximation of the allocator's sequential desaturation: tests/test_rates_loop_model).
+        In floats (four motors: numpy's overhead was most of it)."""
+        tr, tp, ty = self.first_torque(u, w0, integ).tolist()
+        rows, strong = self._mix_rows
+        thrust = float(thrust)
+        t = [r[0] * thrust + r[1] * tr + r[2] * tp for r in rows]
+        over = max(t) - 1.0
         if over > 0.0:  # PX4 cuts the thrust first (never raises it)
-            t = t - c0 * over
-        out = np.zeros(3)
-        eps = 1e-9
-        for a in (0, 1):
-            strong = np.abs(self.mix[:, 1 + a]) >= 0.2
-            ts = t[strong]
-            if ts.size and (ts.min() < self.t_min - eps or ts.max() > 1.0 + eps):
-                out[a] = np.sign(tau[a])
-        ty = np.clip(t, self.t_min, 1.0) + self.mix[:, 3] * tau[2]
-        if ty.min() < self.t_min or ty.max() > 1.0 + YAW_HEADROOM * (1.0 - self.t_min):
-            out[2] = np.sign(tau[2])
-        return out
+            t = [v - r[0] * over for v, r in zip(t, rows)]
+        lo, eps = self.t_min, 1e-9
+        out = [0.0, 0.0, 0.0]
+        for a, tau in ((0, tr), (1, tp)):
+            if any(t[i] < lo - eps or t[i] > 1.0 + eps for i in strong[a]):
+                out[a] = float(np.sign(tau))
+        hi_y = 1.0 + YAW_HEADROOM * (1.0 - lo)
+        for v, r in zip(t, rows):
+            y = min(max(v, lo), 1.0) + r[3] * ty
+            if y < lo or y > hi_y:
+                out[2] = float(np.sign(ty))
+                break
+        return np.array(out)
 
     def saturates(self, thrust: float, u: np.ndarray, w0: np.ndarray) -> bool:
         """Would the vehicle's allocator have to change the first sample's demand (collective
