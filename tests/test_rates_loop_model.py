@@ -100,8 +100,8 @@ def test_loop_in_rates_stays_within_its_measured_figure():
 
 def test_allocator_rows_make_the_model_hold_at_the_loops_top(monkeypatch):
     """With the allocator's motor range as QP rows the vehicle's allocator no longer cuts
-    the demand: the pitch prediction error over the loop measured 0.015 rad/s rms (without
-    the rows 1.27: the allocator gave a tenth of the torque asked at the top)."""
+    the demand: the pitch prediction error over the loop measured 0.019 rad/s rms (without
+    the rows 1.26: the allocator gave a tenth of the torque asked at the top)."""
     c, report, steps, _ = _fly_recorded("loop", monkeypatch, allocator_rows=True)
     assert report["completed"]
     rms = np.sqrt((_prediction_errors(c, steps) ** 2).mean(axis=0))

@@ -48,8 +48,8 @@ rates_interface:
   # (docs/controllers.md, 2026-12-25: helix 0.022 -> 0.0013 mm, circle_fast 1.46 -> 0.10 mm);
   # plain = the samples only
   loop_model: px4
-  # the allocator's motor range as QP rows: the model holds at the loop's top, the loop flies
-  # worse at this horizon (34 -> 42 mm; 32 -> 25 mm at N = 40)
+  # the allocator's motor range as QP rows: the model holds at the loop's top; the loop 34.0 ->
+  # 33.7 mm at this horizon (15.0 at N = 40), step 143 -> 149 mm and the step time 1.8x: off
   allocator_rows: false
   # the autopilot's rate loop is modelled from its MC_*RATE_* parameters, read over MAVLink
 adaptation:

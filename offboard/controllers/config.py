@@ -143,7 +143,8 @@ class RatesInterfaceConfig:
     loop_model: str = "plain"
     # the vehicle allocator's motor range (roll and pitch at the loop's first sample) as QP
     # rows on every stage (condensed QP, OSQP): the model then holds at the loop's top, but
-    # at N = 20 the loop flies worse (docs/controllers.md, 2026-12-25), so off by default
+    # at N = 20 the loop gains little, the step mission loses 5 % and the step costs 1.8x
+    # (docs/controllers.md, 2026-12-25), so off by default
     allocator_rows: bool = False
 
     @property
