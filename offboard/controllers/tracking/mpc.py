@@ -67,7 +67,8 @@ class TrackingMPC:
     """``control="motors"``: inputs are per-motor W^2 / W_max^2. ``control="rates"``: inputs
     are normalized collective thrust (1.0 = all motors at max) and body-rate setpoints / the
     rate limit, for an autopilot whose rate loop is PX4's, modelled from its MC_* parameters
-    (``ratemodel.RateLoopModel``, ``set_rate_params``; its integrator is left to the observer).
+    (``ratemodel.RateLoopModel``, ``set_rate_params``; its integrator replicated on the client
+    with ``rates_interface.loop_model: px4``, left to the observer with ``plain``).
 
     ``faults``: solver-failure injection (``offboard.controllers.faults``); None = off."""
 

@@ -11,8 +11,9 @@ obeys ``dw/dt = authority tau - (k_r / I) w`` (rotor drag, from the client's veh
 
 The model is discrete at the loop's true timing: ``ticks`` samples per controller period
 (``IMU_GYRO_RATEMAX``, PX4's inner-loop rate), the first at the start of the period (where a
-lockstep vehicle applies the new setpoint). The integrator is slow and left to the
-disturbance observer. The D term's memory of the previous sample is kept within a period and
+lockstep vehicle applies the new setpoint). The integrator is replicated by the client
+(``integrate``, ``held``: the MPC's ``loop_model: px4``) or left to the disturbance observer
+(``plain``). The D term's memory of the previous sample is kept within a period and
 taken equal to the first sample at its start (no derivative kick from the previous period).
 
 ``RateLoopModel.from_params(vehicle, params, period_s)``: ``params`` maps PX4 names to values
