@@ -43,6 +43,14 @@ rates_interface:
   rate_input_scale_rad_s: 6.0   # normalizes the rate inputs in the cost
   thrust_min: 0.02
   thrust_input_weight_factor: 4.0   # dT/T_max weighs like dW^2/W_max^2 on all 4 motors
+  # the rate loop's model beyond its P/D/FF samples: px4 = also PX4's integrator (replicated
+  # on the client, its torque in the rate feedforward) and the rotors' gyroscopic torque
+  # (docs/controllers.md, 2026-12-25: helix 0.022 -> 0.0013 mm, circle_fast 1.46 -> 0.10 mm);
+  # plain = the samples only
+  loop_model: px4
+  # the allocator's motor range as QP rows: the model holds at the loop's top; the loop 34.0 ->
+  # 33.7 mm at this horizon (15.0 at N = 40), step 143 -> 149 mm and the step time 1.8x: off
+  allocator_rows: false
   # the autopilot's rate loop is modelled from its MC_*RATE_* parameters, read over MAVLink
 adaptation:
   # online model adaptation (docs/adaptation.md): linear drag per body axis and rotor drag

@@ -21,6 +21,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from collections import deque
 from collections.abc import Mapping
@@ -66,7 +67,8 @@ class TrackingMPC:
     """``control="motors"``: inputs are per-motor W^2 / W_max^2. ``control="rates"``: inputs
     are normalized collective thrust (1.0 = all motors at max) and body-rate setpoints / the
     rate limit, for an autopilot whose rate loop is PX4's, modelled from its MC_* parameters
-    (``ratemodel.RateLoopModel``, ``set_rate_params``; its integrator is left to the observer).
+    (``ratemodel.RateLoopModel``, ``set_rate_params``; its integrator replicated on the client
+    with ``rates_interface.loop_model: px4``, left to the observer with ``plain``).
 
     ``faults``: solver-failure injection (``offboard.controllers.faults``); None = off."""
 
@@ -105,6 +107,7 @@ class TrackingMPC:
         self.kr = np.asarray(p.drag_rotational_N_m_s)
         self._I = [float(v) for v in self.I]  # as floats, for the per-step scalar code
         self._kr = [float(v) for v in self.kr]
+        self._spins = [float(v) for v in p.spins]
         rl = cfg.rates_interface
         # PX4's defaults until the vehicle's own parameters are read (set_rate_params)
         self.rate_model = RateLoopModel.from_params(p, {}, self.period_s)
@@ -171,6 +174,8 @@ class TrackingMPC:
         self._cmds = deque(maxlen=self.delay_steps + 1)
         if self.adapt is not None:
             self.adapt.reset(self.delay_steps + 1)
+        # rates: the client's replica of the vehicle's rate-loop integrator (normalized torque)
+        self.rate_integrator = np.zeros(3)
         self.fallbacks = 0
         self.qp.reset()
 
@@ -257,6 +262,10 @@ class TrackingMPC:
         else:  # thrust fraction and rate setpoints that make the modelled rate loop follow w_ref
             w1 = np.vstack([fr.omega[1:], fr.omega[-1:] + fr.alpha[-1:] * self.period_s])
             g = self._gyro_accel(0.5 * (fr.omega + w1))
+            if self.cfg.rates_interface.model_integrator:  # and the rotors' (eq. 8)
+                wrench = np.column_stack([fr.thrust_N, fr.torque_Nm])
+                w2 = np.einsum("ij,nj->ni", self.G_inv, wrench)
+                g = g + self._rotor_gyro_accel(0.5 * (fr.omega + w1), w2)
             ff_w2 = np.column_stack(
                 [fr.thrust_N / self.T_max, self.rate_model.feedforward(fr.omega, w1, g)]
             )
@@ -329,6 +338,13 @@ class TrackingMPC:
             U = np.einsum("nij,njk->nik", M, U) + Nu
         return X[:, :NX, :], U[:, :NX, :]
 
+    def _rotor_gyro_accel(self, w: np.ndarray, w2: np.ndarray) -> np.ndarray:
+        """-(w x (0, 0, J_r omega_r)) / I per row (eq. 8's rotor term; the rates interface's
+        vehicle has it, the rate loop does not know it): ``w`` (n x 3) the body rates,
+        ``w2`` (n x 4) the rotors' W^2."""
+        hr = self.vehicle.rotor_inertia_kg_m2 * (np.sqrt(np.maximum(w2, 0.0)) @ self.vehicle.spins)
+        return np.column_stack([-w[:, 1] * hr, w[:, 0] * hr, np.zeros(len(w))]) / self.I
+
     def _gyro_accel(self, w: np.ndarray) -> np.ndarray:
         """-(w x I w) / I per row: the body's own angular acceleration at rates w (n x 3)."""
         return -np.cross(w, w * self.I) / self.I
@@ -367,7 +383,11 @@ class TrackingMPC:
     def _observe(self, x: np.ndarray) -> None:
         x0 = self._x_seen_prev
         self._x_seen_prev = x.copy()
-        if x0 is None or not self.observer.enabled or len(self._cmds) < self._cmds.maxlen:
+        if x0 is None or len(self._cmds) < self._cmds.maxlen:
+            return
+        if self.control == Control.RATES and self.cfg.rates_interface.model_integrator:
+            self._integrate_rate_loop(x0, x, self._cmds[0])
+        if not self.observer.enabled:
             return
         u = self._cmds[0]  # the command that acted between the two seen states
         # the model's angular acceleration per axis in floats (the numpy arithmetic, element
@@ -405,12 +425,54 @@ class TrackingMPC:
                 [-(q_ * bz - r_ * by) / Ix, -(r_ * bx - p_ * bz) / Iy, -(p_ * by - q_ * bx) / Iz]
             )
             w0a = x0[10:13]
+            if self.cfg.rates_interface.model_integrator:
+                g = g + self._g_extra
             al_model = (self.rate_model.advance(w0a, u[1:4], g) - w0a) / self.period_s
             if ad is not None:
                 ratio = float(ad.rotor_ratio_from_thrust(T))
         self.observer.update(x0, x, T, al_model, ratio)
         if ad is not None and self.control == Control.MOTORS:
             self.observer.d_torque = ad.learn_lag(self.observer.torque_residual, dz)
+
+    def interval_accel(
+        self, x0: np.ndarray, x: np.ndarray, u: np.ndarray, integ: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``loop_model: px4``: what the rate loop's model adds over a seen interval (``x0``
+        to ``x`` under the command ``u``, the replica's integrator ``integ`` at its start) to
+        the body's own ``-(w x I w) / I``, as angular accelerations: (the integrator's
+        torque plus the rotors' gyroscopic term, the rotors' term alone, the body's own term).
+        The rotors' speeds from the thrust sent and the torque the seen rates needed (rigid
+        body and rotor drag; the external torque is not known here). In floats: numpy's
+        ``cross`` on 3-vectors was a third of the step (cProfile)."""
+        a0, b0, c0 = x0[10:13].tolist()
+        a1, b1, c1 = x[10:13].tolist()
+        p_, q_, r_ = 0.5 * (a0 + a1), 0.5 * (b0 + b1), 0.5 * (c0 + c1)
+        Ix, Iy, Iz = self._I
+        krx, kry, krz = self._kr
+        # w x (I w), per axis
+        cx, cy, cz = (Iz - Iy) * q_ * r_, (Ix - Iz) * p_ * r_, (Iy - Ix) * p_ * q_
+        dt = self.period_s
+        tau = (
+            Ix * (a1 - a0) / dt + cx + krx * p_,
+            Iy * (b1 - b0) / dt + cy + kry * q_,
+            Iz * (c1 - c0) / dt + cz + krz * r_,
+        )
+        w2 = (self.G_inv @ np.array([float(u[0]) * self.T_max, *tau])).tolist()
+        wr = sum(s * math.sqrt(v) for s, v in zip(self._spins, w2) if v > 0.0)
+        hr = self.vehicle.rotor_inertia_kg_m2 * wr
+        g_rotor = np.array([-q_ * hr / Ix, p_ * hr / Iy, 0.0])
+        g_body = np.array([-cx / Ix, -cy / Iy, -cz / Iz])
+        return self.rate_model.integrator_accel(integ) + g_rotor, g_rotor, g_body
+
+    def _integrate_rate_loop(self, x0: np.ndarray, x: np.ndarray, u: np.ndarray) -> None:
+        """One period of the vehicle's rate integrator (``RateLoopModel.integrate``) from the
+        two seen states and the command that acted between them; ``_g_extra`` keeps the
+        interval's extra acceleration (``interval_accel``) for the observer."""
+        rm = self.rate_model
+        integ = self.rate_integrator
+        self._g_extra, g_rotor, g_body = self.interval_accel(x0, x, u, integ)
+        held = rm.held(u[0], u[1:4], x0[10:13], integ)
+        self.rate_integrator = rm.integrate(integ, x0[10:13], u[1:4], g_body + g_rotor, held)
 
     def _commands_in_flight(self) -> list:
         """The commands that act while the state seen travels. Before the controller has
@@ -440,8 +502,11 @@ class TrackingMPC:
             return self._predictor.predict(
                 x13, cmds, o.d_force, o.d_torque, o.thrust_gain, adapt=terms
             )
+        d_torque = o.d_torque
+        if self.cfg.rates_interface.model_integrator:  # the integrator's torque, N m
+            d_torque = d_torque + self.rate_model.integrator_accel(self.rate_integrator) * self.I
         return self._predictor.predict(
-            x13, cmds, o.d_force, o.d_torque, o.thrust_gain, self.T_max, adapt=terms
+            x13, cmds, o.d_force, d_torque, o.thrust_gain, self.T_max, adapt=terms
         )
 
     # -- the step ------------------------------------------------------------------
@@ -496,6 +561,8 @@ class TrackingMPC:
             )
         if self.adapt is None:
             Ad_s = Ad[j : j + N]
+        if self.control == Control.RATES and self.cfg.rates_interface.model_integrator:
+            ff = self._rate_loop_terms(ff)
         if self.cfg.observer.steady_target != "none":
             ff, cdist, dx0 = self._steady_target(fr, j, N, ff, cdist, dx0, Ad_s)
         lb = ((self.u_lo - ff) / self.u_scale).ravel()
@@ -509,7 +576,10 @@ class TrackingMPC:
                 lb=lb.reshape(N, NU).copy(),
                 ub=ub.reshape(N, NU).copy(),
             )
-        res = self.qp.solve(Ad_s, Bd[j : j + N], dx0, cdist, lb, ub, lag=lag)
+        rows = None
+        if self.control == Control.RATES and self.cfg.rates_interface.allocator_rows:
+            rows = self._allocator_rows(ff, fr.omega[j : j + N])
+        res = self.qp.solve(Ad_s, Bd[j : j + N], dx0, cdist, lb, ub, lag=lag, rows=rows)
         self.last_solution = res.x
         self.last_inputs = res.inputs
         if not res.ok:
@@ -522,6 +592,39 @@ class TrackingMPC:
         if self.adapt is not None:
             self.adapt.commanded(uc)
         return self._command(uc, saturated, status, t0)
+
+    def _allocator_rows(self, ff: np.ndarray, w_ref: np.ndarray):
+        """The vehicle allocator's motor range as QP rows (``CondensedQP.stage_rows``): per
+        stage and motor, the thrust fraction the loop's first sample asks for roll and pitch,
+        ``c0 T + m (P (u - w) + FF u + int)``, within ``[t_min, 1]``, with ``w`` the state at
+        the stage's start. PX4's allocator (MC_AIRMODE 0) never raises the thrust for them and
+        cuts roll and pitch where they do not fit: there the model no longer holds (the loop's
+        top: 5-10 % thrust). Yaw is left out (it is mixed after, with 15 % headroom)."""
+        rm = self.rate_model
+        mix = rm.mix
+        use = np.abs(mix[:, 1:3]).sum(axis=1) > 1e-6
+        m = mix[use]
+        kp, k = rm.kp[:2], (rm.kp + rm.kff)[:2]
+        Ew = np.zeros((len(m), NX))
+        Ew[:, 9:11] = -m[:, 1:3] * kp
+        Eu = np.zeros((len(m), NU))
+        Eu[:, 0] = m[:, 0] * self.u_scale[0]
+        Eu[:, 1:3] = m[:, 1:3] * (k * self.u_scale[1:3])
+        tau = k * ff[:, 1:3] - kp * w_ref[:, 0:2] + self.rate_integrator[:2]
+        const = np.outer(ff[:, 0], m[:, 0]) + tau @ m[:, 1:3].T
+        return Ew, Eu, rm.t_min - const, 1.0 - const
+
+    def _rate_loop_terms(self, ff: np.ndarray) -> np.ndarray:
+        """``rates`` with ``loop_model: px4``: the rate setpoints that make the modelled loop
+        follow the reference also against the vehicle's integrator torque (the replica,
+        ``_integrate_rate_loop``), held over the horizon (``RateLoopModel.feedforward``'s
+        ``g``). The observer's torque estimate stays in the QP's affine term (moving it here
+        too measured the same: it is small once the integrator is modelled)."""
+        rm = self.rate_model
+        _, gam, gam_g = rm.period_map()
+        ff = ff.copy()
+        ff[:, 1:4] -= gam_g * rm.integrator_accel(self.rate_integrator) / gam
+        return ff
 
     def _steady_target(self, fr, j: int, N: int, ff, cdist, dx0, Ad_s):
         """Offset-free target (``target.py``): the estimated force along the thrust axis and

@@ -11,8 +11,9 @@ obeys ``dw/dt = authority tau - (k_r / I) w`` (rotor drag, from the client's veh
 
 The model is discrete at the loop's true timing: ``ticks`` samples per controller period
 (``IMU_GYRO_RATEMAX``, PX4's inner-loop rate), the first at the start of the period (where a
-lockstep vehicle applies the new setpoint). The integrator is slow and left to the
-disturbance observer. The D term's memory of the previous sample is kept within a period and
+lockstep vehicle applies the new setpoint). The integrator is replicated by the client
+(``integrate``, ``held``: the MPC's ``loop_model: px4``) or left to the disturbance observer
+(``plain``). The D term's memory of the previous sample is kept within a period and
 taken equal to the first sample at its start (no derivative kick from the previous period).
 
 ``RateLoopModel.from_params(vehicle, params, period_s)``: ``params`` maps PX4 names to values
@@ -37,6 +38,8 @@ from simbridge.model.vehicle import VehicleParams
 
 RATE_LOOP_HZ_PARAM = "IMU_GYRO_RATEMAX"  # PX4: gyro publication rate = rate-loop rate (Hz)
 PX4_RATE_LOOP_HZ = 400.0  # PX4's default IMU_GYRO_RATEMAX
+YAW_HEADROOM = 0.15  # PX4's mixYaw: the motor range widened by 15 % for yaw
+I_FACTOR_RATE = np.radians(400.0)  # RateControl::updateIntegral: I reduced on large errors
 PARAM_NAMES: tuple[str, ...] = (*(n for n in PX4_DEFAULTS if n != "MC_AIRMODE"), RATE_LOOP_HZ_PARAM)
 
 
@@ -86,6 +89,14 @@ class RateLoopModel:
     @cached_property
     def kd(self) -> np.ndarray:
         return np.asarray(self.gains.d, float)
+
+    @cached_property
+    def ki(self) -> np.ndarray:
+        return np.asarray(self.gains.i, float)
+
+    @cached_property
+    def int_lim(self) -> np.ndarray:
+        return np.asarray(self.gains.int_lim, float)
 
     @property
     def ku(self) -> np.ndarray:
@@ -144,11 +155,100 @@ class RateLoopModel:
         phi, gam, gam_g = self.period_map()
         return phi * w0 + gam * u + gam_g * g
 
+    @cached_property
+    def _tick_sums(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per axis, the sum of the rates the loop samples in one period (at each tick's
+        start, the first = ``w0``) as ``Sw w0 + Su u + Sg g``: what PX4's integrator sums."""
+        Mw, Mu, Mg = self._tick_maps()
+        X = np.tile(np.eye(2), (3, 1, 1))
+        U = np.zeros((3, 2))
+        Gg = np.zeros((3, 2))
+        Sw, Su, Sg = np.zeros(3), np.zeros(3), np.zeros(3)
+        for _ in range(self.ticks):
+            Sw += X[:, 0, 0] + X[:, 0, 1]
+            Su += U[:, 0]
+            Sg += Gg[:, 0]
+            X = np.einsum("aij,ajk->aik", Mw, X)
+            U = np.einsum("aij,aj->ai", Mw, U) + Mu
+            Gg = np.einsum("aij,aj->ai", Mw, Gg) + Mg
+        return Sw, Su, Sg
+
+    def integrator_accel(self, integ: np.ndarray) -> np.ndarray:
+        """The angular acceleration (rad/s^2) of the loop's integrator torque ``integ``
+        (normalized): an extra ``g`` for ``advance`` / ``feedforward``."""
+        return self.authority * integ
+
+    def integrate(
+        self,
+        integ: np.ndarray,
+        w0: np.ndarray,
+        u: np.ndarray,
+        g: np.ndarray,
+        held: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """PX4's rate integrator (``RateControl::updateIntegral``) after one period from
+        ``integ`` (normalized torque), the rates ``w0`` at its start, the setpoint ``u`` and
+        the extra acceleration ``g`` (the integrator's own torque not included: it is added
+        here): ``int += f I e h`` per tick, ``e`` the setpoint minus the sampled rate (the
+        model's ticks), ``f = max(0, 1 - (e / 400 deg/s)^2)`` on the period's mean error,
+        limited to MC_*_INT_LIM. ``held`` (signs per axis, 0 = free): the allocator could not
+        give that torque, so the integrator is not pushed further that way (PX4's
+        unallocated-torque test). The client's replica of a state the vehicle does not send."""
+        Sw, Su, Sg = self._tick_sums
+        g_all = g + self.authority * integ
+        e_sum = self.ticks * u - (Sw * w0 + Su * u + Sg * g_all)
+        if held is not None:
+            e_sum = np.where(held > 0, np.minimum(e_sum, 0.0), e_sum)
+            e_sum = np.where(held < 0, np.maximum(e_sum, 0.0), e_sum)
+        f = e_sum / (self.ticks * I_FACTOR_RATE)
+        f = np.maximum(0.0, 1.0 - f * f)
+        lim = self.int_lim
+        return np.clip(integ + f * self.ki * self.h_s * e_sum, -lim, lim)
+
     def feedforward(self, w0: np.ndarray, w1: np.ndarray, g: np.ndarray) -> np.ndarray:
         """The rate setpoint that takes the rates from ``w0`` to ``w1`` (n x 3 each) in one
         period under the extra acceleration ``g``: the reference's input."""
         phi, gam, gam_g = self.period_map()
         return (w1 - phi * w0 - gam_g * g) / gam
+
+    def first_torque(self, u: np.ndarray, w0: np.ndarray, integ: np.ndarray) -> np.ndarray:
+        """The normalized torque the loop asks at a period's first sample."""
+        return self.kp * (u - w0) + self.kff * u + integ
+
+    @cached_property
+    def _mix_rows(self) -> tuple[list[list[float]], tuple[list[int], list[int]]]:
+        """The allocation matrix as float rows, and per roll / pitch column its motors with an
+        entry of at least 0.2 (PX4's ``computeDesaturationGain`` uses only those)."""
+        rows = [[float(v) for v in r] for r in self.mix]
+        strong = tuple([i for i, r in enumerate(rows) if abs(r[1 + a]) >= 0.2] for a in (0, 1))
+        return rows, strong
+
+    def held(self, thrust: float, u: np.ndarray, w0: np.ndarray, integ: np.ndarray) -> np.ndarray:
+        """Per axis the sign of the first sample's torque where PX4's allocator (MC_AIRMODE
+        0) would not give it (0 = given): roll or pitch when a motor of its column leaves
+        ``[t_min, 1]`` once the thrust is cut to fit the top, yaw when it leaves the range
+        widened by 15 % (``mixYaw``). What stops PX4's integrator on that axis (an
+        approximation of the allocator's sequential desaturation: tests/test_rates_loop_model).
+        In floats (four motors: numpy's overhead was most of it)."""
+        tr, tp, ty = self.first_torque(u, w0, integ).tolist()
+        rows, strong = self._mix_rows
+        thrust = float(thrust)
+        t = [r[0] * thrust + r[1] * tr + r[2] * tp for r in rows]
+        over = max(t) - 1.0
+        if over > 0.0:  # PX4 cuts the thrust first (never raises it)
+            t = [v - r[0] * over for v, r in zip(t, rows)]
+        lo, eps = self.t_min, 1e-9
+        out = [0.0, 0.0, 0.0]
+        for a, tau in ((0, tr), (1, tp)):
+            if any(t[i] < lo - eps or t[i] > 1.0 + eps for i in strong[a]):
+                out[a] = float(np.sign(tau))
+        hi_y = 1.0 + YAW_HEADROOM * (1.0 - lo)
+        for v, r in zip(t, rows):
+            y = min(max(v, lo), 1.0) + r[3] * ty
+            if y < lo or y > hi_y:
+                out[2] = float(np.sign(ty))
+                break
+        return np.array(out)
 
     def saturates(self, thrust: float, u: np.ndarray, w0: np.ndarray) -> bool:
         """Would the vehicle's allocator have to change the first sample's demand (collective
