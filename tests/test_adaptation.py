@@ -12,13 +12,14 @@ import pytest
 
 from offboard.controllers import build_controller
 from offboard.controllers.config import ObserverConfig, load_controller_config
-from offboard.controllers.tracking.adapt import MotorLag, drag_columns, drag_force_batch
+from offboard.controllers.tracking.adapt import MotorLag, TorqueKF, drag_columns, drag_force_batch
 from offboard.controllers.tracking.observer import DisturbanceObserver, mean_thrust_axis
 from offboard.flight.inprocess import fly_inprocess, make_disturbance
 from offboard.missions import load_mission
 from simbridge.disturbances import Disturbance
 from simbridge.model import quat
 from simbridge.model.config import ConfigError
+from simbridge.model.plant import load_plant
 from simbridge.model.vehicle import load_vehicle
 from simbridge.physics import Plant, State
 
@@ -192,3 +193,143 @@ def test_bounded_under_wind():
     assert r_on["rmse_m"]["norm"] < 1.2 * r_off["rmse_m"]["norm"]
     dk = np.array([s["drag_body_N_s_m"] for s in seen])
     assert float(np.abs(dk).max()) < 0.1
+
+
+# -- the fourth round's gates (docs/adaptation.md section 5) -----------------------------
+def _observer(**kw) -> DisturbanceObserver:
+    cfg = _cfg(True, **kw)
+    return DisturbanceObserver(V, 0.01, cfg.observer, cfg.adaptation)
+
+
+def _level(v) -> np.ndarray:
+    x = State.make(pos_ned_m=(0.0, 0.0, -1.0), vel_ned_m_s=tuple(v))
+    return x[:13]
+
+
+def test_drag_gate_per_column_opens_only_the_excited_states():
+    """``drag_gate: columns``: level flight whose velocity swings in x only opens dk_x and
+    the rotor drag (their regressors change) and leaves dk_y, dk_z shut (their variances stay
+    0); the single velocity gate (``velocity``) opens all four."""
+    var = {}
+    for mode in ("columns", "velocity"):
+        obs = _observer(drag_gate=mode, drag_excitation_m_s=0.15)
+        x0 = _level((0.0, 0.0, 0.0))
+        for k in range(300):
+            v = (1.0 * np.sin(2.0 * np.pi * 0.5 * (k + 1) * 0.01), 0.0, 0.0)
+            x1 = _level(v)
+            x1[0] = x0[0] + 0.01 * 0.5 * (x0[3] + v[0])
+            obs.update(x0, x1, V.weight_N, np.zeros(3))
+            x0 = x1
+        var[mode] = np.diag(obs._kf_P)[4:8]
+    assert var["columns"][0] > 0 and var["columns"][3] > 0
+    assert var["columns"][1] == 0.0 and var["columns"][2] == 0.0
+    assert np.all(var["velocity"] > 0)
+
+
+def test_a_small_drag_estimate_is_held_as_a_force():
+    """``drag_use_min_N_s_m``: an estimate below it is not used along the horizon, one at
+    twice it fully, between in proportion; the part not used is returned as the force it
+    makes now, so the total force the MPC sees is the filter's."""
+    obs = _observer(drag_use_min_N_s_m=0.03)
+    x0 = _level((1.0, -0.5, 0.2))
+    x1 = x0.copy()
+    x1[0:3] += 0.01 * x0[3:6]
+    obs.update(x0, x1, V.weight_N, np.zeros(3))
+    obs.drag = np.array([0.01, -0.045, 0.1, 0.0])
+    used, rest = obs.drag_split()
+    np.testing.assert_allclose(used, [0.0, -0.045 * 0.5, 0.1, 0.0], atol=1e-12)
+    H = obs._drag_cols
+    np.testing.assert_allclose(H @ used + rest, H @ obs.drag, atol=1e-12)
+    assert float(np.linalg.norm(rest)) > 0.0
+    obs0 = _observer(drag_use_min_N_s_m=0.0)
+    assert obs0.drag_split()[1] is None  # the bound off: everything used, no rest
+
+
+def test_without_the_lag_estimate_the_torque_is_the_plain_low_pass():
+    """``motor_lag_max_s: 0``: the torque filter's lag state never moves from the model's
+    time constant and its bias is the observer's first-order low-pass to the last bit of
+    float noise, whatever the regressor does (the lag state took up the centre-of-mass
+    torque, which grows with the thrust, on the loop: 1.61 -> 3.90 mm)."""
+    kf = TorqueKF(0.01, 1.0, 0.3, 1.0, 0.02, 0.0)
+    rng = np.random.default_rng(1)
+    k = 0.01 / 1.01
+    d = np.zeros(3)
+    for _ in range(500):
+        r, J = rng.normal(size=3), 10.0 * rng.normal(size=3)
+        kf.update(r, J)
+        d += k * (r - d)
+    assert kf.tau == 0.02
+    np.testing.assert_allclose(kf.torque, d, atol=1e-9)
+
+
+def _hover_mission(tmp_path: Path, seconds: float = 6.0) -> str:
+    m = tmp_path / "hover.yaml"
+    m.write_text(
+        f"name: hover\ndescription: hover\nduration_s: {seconds}\nyaw_deg: 0\n"
+        "trajectory:\n  type: steps\n  start_ned_m: [0.0, 0.0, -1.0]\n  steps: []\n"
+    )
+    return str(m)
+
+
+class _VerticalGusts(Disturbance):
+    """A vertical force switching between +-0.2 N (3 % of the weight) every 0.5 s."""
+
+    name = "vertical gusts"
+
+    def update(self, t_s, x):
+        return (0.0, 0.0, 0.2 if int(t_s / 0.5) % 2 else -0.2), (0.0, 0.0, 0.0)
+
+
+def test_the_thrust_gain_does_not_take_up_vertical_gusts(tmp_path):
+    """Hover under vertical gusts: with the shipped gate (0.2 x weight of thrust-vector
+    change) the thrust gain stays within 1.5 % of 1 (measured 0.8 %: the gusts stay in the
+    force estimate); with the gate at 0.05 x weight (the second round's lead, which lost on
+    helix and lissajous under turbulence) it moves by more than 4 % (measured 6.3 %;
+    ungated 12 %), so this test sees a gate that lets gusts in."""
+    moved = {}
+    for exc in (None, 0.05):
+        cfg = _cfg(True)
+        if exc is not None:
+            cfg = dataclasses.replace(
+                cfg, observer=dataclasses.replace(cfg.observer, thrust_gain_excitation=exc)
+            )
+        c = build_controller(cfg, V, "motors")
+        gains: list[float] = []
+
+        def hook(t, x, ref, cmd, c=c, gains=gains):
+            if t > 1.0:
+                gains.append(c.thrust_gain)
+
+        m = load_mission(_hover_mission(tmp_path))
+        fl = fly_inprocess(m, c, V, _VerticalGusts(), seed=0, on_step=hook)
+        assert fl.report["completed"]
+        moved[exc] = float(np.max(np.abs(np.array(gains) - 1.0)))
+    assert moved[None] < 0.015
+    assert moved[0.05] > 0.04
+
+
+def test_loop_with_a_centre_of_mass_offset_is_not_worse_with_the_adaptation():
+    """The loop on the `com_offset` plant, motors: the centre-of-mass torque grows with the
+    thrust, and the lag estimate took it up (tau 57 ms for a plant without lag: 1.61 ->
+    3.90 mm in the second round). With the shipped adaptation the lag stays at the model's
+    and the flight is within 2 % of the one without adaptation."""
+    plant = load_plant("com_offset").apply(V)
+    r_off, _ = _fly("loop", plant, adapt=False)
+    r_on, seen = _fly("loop", plant, adapt=True)
+    assert r_on["completed"] and r_off["completed"]
+    assert r_on["rmse_m"]["norm"] <= 1.02 * r_off["rmse_m"]["norm"]
+    assert seen[-1]["motor_time_constant_s"] == V.motor_time_constant_s
+
+
+def test_mass_error_thrust_gain_converges_with_the_adaptation():
+    """circle_fast on the `mass_inertia` plant (mass +20 %), motors, shipped adaptation: the
+    thrust gain reaches 1 / 1.2 within 1 % by the end and the drag estimates stay small (the
+    faster drag of the first rounds absorbed the mass error: 5.28 -> 6.00 mm); RMSE within
+    2 % of the adaptation off (measured 5.268 against 5.281 mm)."""
+    plant = load_plant("mass_inertia").apply(V)
+    r_off, _ = _fly("circle_fast", plant, adapt=False)
+    r_on, seen = _fly("circle_fast", plant, adapt=True)
+    assert r_on["completed"]
+    assert abs(seen[-1]["thrust_gain"] - 1.0 / 1.2) < 0.01
+    assert float(np.abs(seen[-1]["drag_body_N_s_m"]).max()) < 0.02
+    assert r_on["rmse_m"]["norm"] <= 1.02 * r_off["rmse_m"]["norm"]

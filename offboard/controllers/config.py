@@ -118,6 +118,13 @@ class AdaptationConfig:
     enabled: bool = False
     drag_time_constant_s: float = 0.3  # body-axis and rotor drag random walk (at excitation)
     drag_excitation_m_s: float = 0.5  # velocity change vs its 1 s average that opens the gate
+    # what that change is measured on: "velocity" (one gate for all four drag states) or
+    # "columns" (each state's own regressor, e.g. body-z velocity for dk_z)
+    drag_gate: str = "velocity"
+    # a drag estimate enters the prediction along the horizon only once it is this large
+    # (N s/m; fully at twice it); below, its force now is held over the horizon as the
+    # observer's force is: a small estimate is as likely a lag or thrust error as a drag
+    drag_use_min_N_s_m: float = 0.0
     drag_max_N_s_m: float = 1.0  # bound on each drag estimate (|correction|)
     motor_lag_time_constant_s: float = 1.0  # motor-lag random walk (at excitation)
     motor_lag_excitation: float = 0.05  # x hover W^2 per period: command change that gates it
@@ -250,12 +257,15 @@ def parse_tracking(r: Reader) -> TrackingConfig:
         burst_steps=inj.integer("burst_steps", 0, ge=0),
     )
     ad = r.sub("adaptation", {})
+
     if not isinstance(ad.raw("enabled", False), bool):
         raise ad.fail("enabled", "must be true or false")
     adaptation = AdaptationConfig(
         enabled=ad.raw("enabled", False),
         drag_time_constant_s=ad.number("drag_time_constant_s", 0.3, gt=0.0),
         drag_excitation_m_s=ad.number("drag_excitation_m_s", 0.5, gt=0.0),
+        drag_gate=ad.string("drag_gate", "velocity", choices=("velocity", "columns")),
+        drag_use_min_N_s_m=ad.number("drag_use_min_N_s_m", 0.0, ge=0.0),
         drag_max_N_s_m=ad.number("drag_max_N_s_m", 1.0, ge=0.0),
         motor_lag_time_constant_s=ad.number("motor_lag_time_constant_s", 1.0, gt=0.0),
         motor_lag_excitation=ad.number("motor_lag_excitation", 0.05, gt=0.0),

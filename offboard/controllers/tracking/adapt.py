@@ -118,7 +118,8 @@ class TorqueKF:
         tau_max: float,
     ):
         k = dt / (torque_time_constant_s + dt)
-        q_tau = walk_noise(lag_time_constant_s, dt, J_ref)
+        # tau_max = 0: no lag estimate (tau stays at tau0, the bias is the plain low-pass)
+        q_tau = walk_noise(lag_time_constant_s, dt, J_ref) if tau_max > 0 else 0.0
         self._q = np.array([k * k / (1.0 - k)] * 3 + [q_tau])
         self._p_max = 100.0 * q_tau
         self.J_ref = J_ref
@@ -141,7 +142,8 @@ class TorqueKF:
         K = np.linalg.solve(H @ PHt + np.eye(3), PHt.T).T
         s += K @ (r - s[0:3])  # r was formed at the current tau: J dtau = 0 there
         P -= K @ H @ P
-        s[3] = min(max(s[3], 0.0), self.tau_max)
+        if self.tau_max > 0:
+            s[3] = min(max(s[3], 0.0), self.tau_max)
 
     @property
     def torque(self) -> np.ndarray:

@@ -464,7 +464,9 @@ class TrackingMPC:
         # affine disturbance term per stage (force in world, torque in body of the reference)
         dt = self.period_s
         cdist = np.zeros((N, NX))
-        cdist[:, 3:6] = dt * self.d_force / self.m
+        drag, f_rest = self.observer.drag_split()
+        d_force = self.d_force if f_rest is None else self.d_force + f_rest
+        cdist[:, 3:6] = dt * d_force / self.m
         cdist[:, 9:12] = dt * self.d_torque / self.I
         if self._res is not None and self._res[0] is c:
             last = self._cmds[-1] if self._cmds and self.control == Control.MOTORS else None
@@ -477,7 +479,7 @@ class TrackingMPC:
                 j,
                 N,
                 ff_w2[j:],
-                self.observer.drag,
+                drag,
                 self.thrust_gain,
                 Ad[j : j + N],
                 Bd[j : j + N],
@@ -497,7 +499,7 @@ class TrackingMPC:
         if self.adapt is None:
             Ad_s = Ad[j : j + N]
         if self.cfg.observer.steady_target != "none":
-            ff, cdist, dx0 = self._steady_target(fr, j, N, ff, cdist, dx0, Ad_s)
+            ff, cdist, dx0 = self._steady_target(fr, j, N, ff, cdist, dx0, Ad_s, d_force)
         lb = ((self.u_lo - ff) / self.u_scale).ravel()
         ub = ((self.u_hi - ff) / self.u_scale).ravel()
         if self.keep_qp:  # for tools/bench_mpc.py: the same QP handed to another modelling tool
@@ -523,7 +525,7 @@ class TrackingMPC:
             self.adapt.commanded(uc)
         return self._command(uc, saturated, status, t0)
 
-    def _steady_target(self, fr, j: int, N: int, ff, cdist, dx0, Ad_s):
+    def _steady_target(self, fr, j: int, N: int, ff, cdist, dx0, Ad_s, d_force):
         """Offset-free target (``target.py``): the estimated force along the thrust axis and
         (motors) the estimated torque into the feedforward, the force across it into an
         attitude target (``steady_target: full``; not for the Euler baseline, whose attitude
@@ -533,7 +535,7 @@ class TrackingMPC:
         motors = self.control == Control.MOTORS
         ff, fa = steady_feedforward(
             R[:N],
-            self.d_force,
+            d_force,
             self.d_torque,
             self.thrust_gain,
             ff,

@@ -106,6 +106,7 @@ class DisturbanceObserver:
             self._drag_lo = np.array([*np.maximum(lo, -a.drag_max_N_s_m), 0.0])
             self._drag_hi = np.full(4, a.drag_max_N_s_m)
         self._kf_q = np.array(q)
+        self._drag_cols = None
         self._kf_s = np.zeros(n)
         # steady-state force variance (r = 1); beta (and the drag) known at the start
         self._kf_P = np.diag([k, k, k] + [0.0] * (n - 3))
@@ -152,12 +153,18 @@ class DisturbanceObserver:
         if self.adapt is not None:
             v = np.array(v_avg)
             Hd = drag_columns(quat.to_dcm(np.array(qm)), v, rotor_ratio)
-            if self._v_lp is None:
-                self._v_lp = v.copy()
-            self._v_lp += self._exc_k * (v - self._v_lp)
-            self._drag_exc = gate(
-                float(np.linalg.norm(v - self._v_lp)), self.adapt.drag_excitation_m_s
-            )
+            ref = self.adapt.drag_excitation_m_s
+            if self.adapt.drag_gate == "columns":  # each state's regressor against its average
+                if self._v_lp is None:
+                    self._v_lp = Hd.copy()
+                self._v_lp += self._exc_k * (Hd - self._v_lp)
+                e = self._v_lp - Hd
+                self._drag_exc = np.minimum(1.0, np.einsum("ij,ij->j", e, e) / ref**2)
+            else:
+                if self._v_lp is None:
+                    self._v_lp = v.copy()
+                self._v_lp += self._exc_k * (v - self._v_lp)
+                self._drag_exc = gate(float(np.linalg.norm(v - self._v_lp)), ref)
         self._update_force(r, phi, Hd)
         inertia = self._I
         res = [inertia[i] * ((s1[10 + i] - s0[10 + i]) / dt - al_model[i]) for i in range(3)]
@@ -205,3 +212,18 @@ class DisturbanceObserver:
         if n > 4:
             np.clip(s[4:8], self._drag_lo, self._drag_hi, out=s[4:8])
             self.drag = s[4:8].copy()
+            self._drag_cols = Hd
+
+    def drag_split(self) -> tuple[np.ndarray, np.ndarray | None]:
+        """The drag estimates for the prediction along the horizon, and the force (world, N)
+        of the rest at the last interval, to hold as the observer's force is held
+        (``adaptation.drag_use_min_N_s_m``: an estimate below it is not used along the
+        horizon, fully from twice it). No rest (None) without adaptation or that bound."""
+        if self.adapt is None or self._drag_cols is None:
+            return self.drag, None
+        lo = self.adapt.drag_use_min_N_s_m
+        if lo <= 0.0:
+            return self.drag, None
+        w = np.clip(np.abs(self.drag) / lo - 1.0, 0.0, 1.0)
+        used = w * self.drag
+        return used, self._drag_cols @ (self.drag - used)
