@@ -33,8 +33,19 @@ def _cfg(adapt: bool, **kw):
     )
 
 
-def _fly(mission, plant, adapt, control="motors", disturbance=None, **kw):
-    c = build_controller(_cfg(adapt), V, control)
+# the first rounds' fast estimator (drag in 0.3 s behind one velocity gate, the lag estimate
+# on): what the estimators can find; the shipped settings are slower (section 5)
+FAST = dict(
+    drag_time_constant_s=0.3,
+    drag_excitation_m_s=0.5,
+    drag_gate="velocity",
+    drag_use_min_N_s_m=0.0,
+    motor_lag_max_s=0.1,
+)
+
+
+def _fly(mission, plant, adapt, control="motors", disturbance=None, adapt_kw=None, **kw):
+    c = build_controller(_cfg(adapt, **(adapt_kw or {})), V, control)
     seen = []
 
     def hook(t, x, ref, cmd):
@@ -137,11 +148,11 @@ def test_adaptation_config_errors_name_the_key(tmp_path):
 
 # -- in flight -----------------------------------------------------------------------------
 def test_drag_estimate_converges_on_a_drag_free_plant():
-    """Plant without linear drag (the model has 0.1 N s/m in x, y): the body-axis estimates
-    reach the true correction -0.1 within 0.02 in one circle_fast, and the tracking error
-    is less than half of the non-adaptive one."""
+    """Plant without linear drag (the model has 0.1 N s/m in x, y), the fast estimator: the
+    body-axis estimates reach the true correction -0.1 within 0.02 in one circle_fast, and
+    the tracking error is less than half of the non-adaptive one."""
     plant = V.with_changes(drag_translational_N_s_m=(0.0, 0.0, 0.0))
-    r_on, seen = _fly("circle_fast", plant, adapt=True)
+    r_on, seen = _fly("circle_fast", plant, adapt=True, adapt_kw=FAST)
     dk = np.array(seen[-1]["drag_body_N_s_m"]) + seen[-1]["rotor_drag_N_s_m"] * np.array([1, 1, 0])
     assert r_on["completed"]
     assert abs(dk[0] + 0.1) < 0.02 and abs(dk[1] + 0.1) < 0.02
@@ -149,10 +160,10 @@ def test_drag_estimate_converges_on_a_drag_free_plant():
 
 
 def test_motor_lag_estimate_converges():
-    """A 30 ms motor lag (the model has none): the estimate is within 3 ms of it by the end
-    of circle_fast."""
+    """A 30 ms motor lag (the model has none), the fast estimator with the lag estimate on:
+    the estimate is within 3 ms of it by the end of circle_fast."""
     plant = V.with_changes(motor_time_constant_s=0.03)
-    r, seen = _fly("circle_fast", plant, adapt=True)
+    r, seen = _fly("circle_fast", plant, adapt=True, adapt_kw=FAST)
     assert r["completed"]
     assert abs(seen[-1]["motor_time_constant_s"] - 0.03) < 3e-3
 

@@ -47,14 +47,22 @@ rates_interface:
 adaptation:
   # online model adaptation (docs/adaptation.md): linear drag per body axis and rotor drag
   # (force Kalman filter, with the thrust gain), motor time constant and torque bias (torque
-  # Kalman filter, motors); each random walk runs only while its regressor is excited
-  enabled: false
-  drag_time_constant_s: 0.3
-  drag_excitation_m_s: 0.5      # velocity change vs its 1 s average that opens the gate
+  # Kalman filter, motors); each random walk runs only while its regressor is excited.
+  # On since section 5 (better or equal within 2 % on 118 of 120 rows, worst 1.027x)
+  enabled: true
+  # a parameter, not a disturbance: 10 s (0.3 s learnt spurious drag from lag and thrust
+  # errors: figure8 lag 0.17 -> 0.26 mm, circle_fast motors_uneven 0.57 -> 0.81)
+  drag_time_constant_s: 10.0
+  drag_excitation_m_s: 0.15     # regressor change vs its 1 s average that opens the gate
+  drag_gate: columns            # each drag state on its own regressor's change
+  drag_use_min_N_s_m: 0.03      # smaller estimates are held as the force now, not predicted
   drag_max_N_s_m: 1.0
   motor_lag_time_constant_s: 0.3
   motor_lag_excitation: 0.01    # x hover W^2 per period of one motor's command change
-  motor_lag_max_s: 0.1
+  # 0: no lag estimate. With lag_compensation none the estimate only hid the lag from the
+  # observer, whose force then no longer made up for it (circle_fast lag 0.35 -> 0.39 mm),
+  # and it took up the centre-of-mass torque on the loop (tau 57 ms, 1.59 -> 3.51 mm)
+  motor_lag_max_s: 0.0
   # the lag estimate in the prediction (motors): none = observer and latency predictor only;
   # feedforward = lead ff + tau dff/dt; qp = also the lag's map in the condensed QP. Measured
   # (30 ms lag plant, circle_fast, tau known): none 0.55 mm, feedforward 0.73, qp 1.63

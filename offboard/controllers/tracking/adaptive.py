@@ -43,6 +43,8 @@ class Adaptation:
         self.w2_hover = vehicle.hover_omega_rad_s**2
         self.sum_w_hover = vehicle.n_rotors * vehicle.hover_omega_rad_s
         self.tau0 = vehicle.motor_time_constant_s
+        # motor_lag_max_s: 0 = no lag estimate: the observer's own torque low-pass stands
+        self.learns_lag = cfg.motor_lag_max_s > 0
         self.torque_tc = torque_time_constant_s
         # the torque of one motor's command changing by ``motor_lag_excitation`` x hover W^2
         # within a period, per second of lag: where the lag's gate opens fully

@@ -409,7 +409,7 @@ class TrackingMPC:
             if ad is not None:
                 ratio = float(ad.rotor_ratio_from_thrust(T))
         self.observer.update(x0, x, T, al_model, ratio)
-        if ad is not None and self.control == Control.MOTORS:
+        if ad is not None and self.control == Control.MOTORS and ad.learns_lag:
             self.observer.d_torque = ad.learn_lag(self.observer.torque_residual, dz)
 
     def _commands_in_flight(self) -> list:
