@@ -36,7 +36,11 @@ def test_every_controller_keeps_the_whole_contract(paper_quad, name, control):
     est = c.estimates()
     assert json.loads(json.dumps(est)) == est
     if name != "paper":
-        assert set(est) == {"force_ned_N", "torque_frd_Nm", "thrust_gain"}
+        adapt = {"drag_body_N_s_m", "rotor_drag_N_s_m", "motor_time_constant_s"}
+        base = {"force_ned_N", "torque_frd_Nm", "thrust_gain"}
+        # tracking ships the online adaptation (docs/adaptation.md section 5), euler does not
+        assert set(est) == (base | adapt if c.adapt is not None else base)
+        assert (c.adapt is not None) == (name == "tracking")
         assert d["limits"]["rate_limit_rad_s"] == c.rate_lim and d["horizon"] == 20
 
 

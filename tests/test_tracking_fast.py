@@ -7,10 +7,13 @@ the condensed QP's full products."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
-from offboard.controllers import make_controller
+from offboard.controllers import build_controller, make_controller
+from offboard.controllers.config import load_controller_config
 from offboard.controllers.tracking.observer import mean_thrust_axis
 from offboard.controllers.tracking.predict import RatesPredictor, rotvec_quat
 from offboard.controllers.tracking.qp import NU, NX, CondensedQP
@@ -21,6 +24,16 @@ from simbridge.model import quat
 from simbridge.model.vehicle import load_vehicle
 
 V = load_vehicle("paper_quad")
+
+
+def _without_adaptation(control: str):
+    """The shipped tracking MPC with ``adaptation.enabled: false`` (on since
+    docs/adaptation.md section 5): the observer's own filter, which these tests pin."""
+    cfg = load_controller_config("tracking")
+    cfg = dataclasses.replace(cfg, adaptation=dataclasses.replace(cfg.adaptation, enabled=False))
+    return build_controller(cfg, V, control)
+
+
 RNG_SEEDS = range(5)
 
 
@@ -144,7 +157,7 @@ def test_observer_filter_is_the_numpy_version_bit_for_bit():
     """Random intervals with a thrust that swings (the thrust-gain gate opens, the variance
     bound binds): force, thrust gain, torque and the covariance equal to the last bit."""
     rng = np.random.default_rng(2)
-    o = make_controller("tracking", V, "motors").observer
+    o = _without_adaptation("motors").observer
     ref = _RefObserver(o)
     x0 = _state(rng)
     for k in range(400):
@@ -166,7 +179,7 @@ def test_observe_models_the_interval_as_the_numpy_version(control):
     """``_observe``'s thrust and expected angular acceleration (motors: eq. 8's gyroscopic and
     rotor terms; rates: the modelled rate loop) equal the numpy formulas bit for bit."""
     rng = np.random.default_rng(3)
-    c = make_controller("tracking", V, control)
+    c = _without_adaptation(control)
     seen = []
     c.observer.update = lambda x0, x, T, al, ratio=1.0: seen.append((T, np.array(al)))
     u = c._hover_u() * (1.0 + 0.05 * rng.normal(size=4)) if control == "motors" else None
