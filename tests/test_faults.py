@@ -461,9 +461,10 @@ def test_short_soak_memory_and_solve_time_stay_flat():
     ]
     sim, cli = r["rss_sim_mb"], r["rss_client_mb"]
     assert sim["end"] - sim["after_first"] < 5.0, sim  # measured +0.1 MB
-    assert cli["end"] - cli["after_first"] < 25.0, cli  # measured +13.5 MB (flight 2), then flat
-    # flight to flight the allocator moves the RSS by up to ~20 MB either way (seen: 91 -> 79
-    # -> 80, 107 -> 91 -> 101, 108 -> 93 -> 111 MB under make test-loaded): a leak shows as
+    assert cli["end"] - cli["after_first"] < 25.0, cli  # measured +1.0 MB (flight 2), then flat
+    # the RSS is read after tools.soak.settle() (gc, then glibc's malloc_trim): without it the
+    # allocator's heap moved the RSS by up to 35 MB from flight to flight either way (91 -> 79
+    # -> 80, 108 -> 93 -> 111, 89 -> 124 MB); with it 76.7 -> 77.7 -> 77.7. A leak shows as
     # growth over the flights, so the last flight against the highest before it
     peak = max(cli["after_first"], *(f["rss_client_mb"] for f in flights[:-1]))
     assert flights[-1]["rss_client_mb"] - peak < 12.0, cli

@@ -16,6 +16,7 @@ Lockstep by default (deterministic, as fast as the two processes go: a helix fli
 from __future__ import annotations
 
 import argparse
+import ctypes
 import gc
 import json
 import sys
@@ -27,6 +28,18 @@ from offboard.mavclient import MavlinkFlight, UdpTransport
 from offboard.missions import load_mission
 from simbridge.model.vehicle import load_vehicle
 from simbridge.spawn import SimProcess, SpawnError, spawn
+
+
+def settle() -> None:
+    """Free what the last flight left for the collector and hand the allocator's free
+    pages back to the system (glibc ``malloc_trim``), so that the RSS read next is what the
+    process still holds, not where the allocator's heap happened to end (it swung by up to
+    35 MB from flight to flight without it)."""
+    gc.collect()
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):  # not glibc: the RSS keeps the allocator's swing
+        pass
 
 
 def rss_mb(pid: int | str = "self") -> float:
@@ -105,7 +118,7 @@ def soak(
     rows = []
     clock = 0.0
     try:
-        gc.collect()
+        settle()
         rows.append(
             {
                 "flight": 0,
@@ -127,7 +140,7 @@ def soak(
             clock = st[0] if st is not None else clock
             r = flight.report
             del flight, fl
-            gc.collect()
+            settle()
             row = {
                 "flight": k,
                 "exit_code": code,
