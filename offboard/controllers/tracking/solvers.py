@@ -78,6 +78,30 @@ def _require(module: str, package: str):
         ) from e
 
 
+def _upper_triangle(n: int):
+    """Rows and columns of an n x n upper triangle in CSC order (column, then row) and the
+    structurally full upper-triangular P that OSQP is set up with (values updated each step)."""
+    iu = np.triu_indices(n)
+    order = np.lexsort((iu[0], iu[1]))
+    r, c = iu[0][order], iu[1][order]
+    P = sp.csc_matrix((np.ones(len(order)), (r, c)), shape=(n, n))
+    P.sort_indices()
+    return r, c, P
+
+
+def _osqp_settings(settings: dict):
+    """The project's OSQP defaults under the caller's settings, as the merged dict and as the
+    extension's settings object; an unknown key is a ValueError naming it."""
+    opts = {**OSQP_DEFAULTS, **settings, "verbose": False}
+    st = ext.OSQPSettings()
+    ext.osqp_set_default_settings(st)
+    for key, value in opts.items():
+        if key not in OSQP_SETTINGS:
+            raise ValueError(f"unknown OSQP setting {key!r}")
+        setattr(st, key, value)
+    return opts, st
+
+
 class OSQPBackend:
     """OSQP on the full upper triangle (structurally dense, fixed pattern: values updated).
 
@@ -90,19 +114,9 @@ class OSQPBackend:
     name = "osqp"
 
     def __init__(self, n: int, **settings):
-        iu = np.triu_indices(n)
-        order = np.lexsort((iu[0], iu[1]))  # CSC order of the upper triangle: column, then row
-        self._r, self._c = iu[0][order], iu[1][order]
-        P = sp.csc_matrix((np.ones(len(order)), (self._r, self._c)), shape=(n, n))
-        P.sort_indices()
+        self._r, self._c, P = _upper_triangle(n)
         A = sp.identity(n, format="csc")
-        opts = {**OSQP_DEFAULTS, **settings, "verbose": False}
-        st = ext.OSQPSettings()
-        ext.osqp_set_default_settings(st)
-        for key, value in opts.items():
-            if key not in OSQP_SETTINGS:
-                raise ValueError(f"unknown OSQP setting {key!r}")
-            setattr(st, key, value)
+        opts, st = _osqp_settings(settings)
         self.settings = st
         ones = np.ones(n)
         self._solver = ext.OSQPSolver(ext.CSC(P), 0 * ones, ext.CSC(A), -ones, ones, n, n, st)
@@ -135,21 +149,11 @@ class OSQPRowsBackend:
     name = "osqp"
 
     def __init__(self, n: int, m: int, **settings):
-        iu = np.triu_indices(n)
-        order = np.lexsort((iu[0], iu[1]))
-        self._r, self._c = iu[0][order], iu[1][order]
-        P = sp.csc_matrix((np.ones(len(order)), (self._r, self._c)), shape=(n, n))
-        P.sort_indices()
+        self._r, self._c, P = _upper_triangle(n)
         # [I; C] in CSC: per column its identity entry, then the m rows of C
         A = sp.vstack([sp.identity(n), sp.csc_matrix(np.ones((m, n)))], format="csc")
         A.sort_indices()
-        opts = {**OSQP_DEFAULTS, **settings, "verbose": False}
-        st = ext.OSQPSettings()
-        ext.osqp_set_default_settings(st)
-        for key, value in opts.items():
-            if key not in OSQP_SETTINGS:
-                raise ValueError(f"unknown OSQP setting {key!r}")
-            setattr(st, key, value)
+        opts, st = _osqp_settings(settings)
         self.settings = st
         ones = np.ones(n + m)
         self._solver = ext.OSQPSolver(
