@@ -5,6 +5,7 @@
     python -m tools.noise_table                        # embedded simbridge, lockstep
     python -m tools.noise_table --sim inprocess        # the same sensor model in-process
     python -m tools.noise_table --missions helix --controls motors --sim-configs noisy_white
+    python -m tools.noise_table --filters off,on       # each row also with --state-filter
 """
 
 from __future__ import annotations
@@ -21,7 +22,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def fly(mission: str, control: str, sim: str, sim_config: str, seed: int) -> dict:
+def fly(
+    mission: str, control: str, sim: str, sim_config: str, seed: int, state_filter: bool = False
+) -> dict:
     with tempfile.TemporaryDirectory() as d:
         out = Path(d) / "r.json"
         argv = [
@@ -45,6 +48,8 @@ def fly(mission: str, control: str, sim: str, sim_config: str, seed: int) -> dic
         ]
         if sim_config != "noiseless":
             argv += ["--sim-config", sim_config]
+        if state_filter:
+            argv.append("--state-filter")
         env = dict(os.environ, PYTHONPATH=str(ROOT))
         p = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, env=env, timeout=900)
         if not out.exists():
@@ -70,39 +75,46 @@ def main(argv: list[str] | None = None) -> int:
         default="noiseless,noisy_no_latency,noisy",
         help="telemetry configs to compare (noiseless: none)",
     )
+    ap.add_argument(
+        "--filters", default="off", help="the client state filter: off, on or off,on (each row)"
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("-j", type=int, default=2)
     a = ap.parse_args(argv)
+    filters = a.filters.split(",")
+    if not filters or any(f not in ("off", "on") for f in filters):
+        ap.error(f"--filters: {a.filters!r}: a list of off and on")
     runs = [
-        (m, c, cfg)
+        (m, c, cfg, f)
         for m in a.missions.split(",")
         for c in a.controls.split(",")
         for cfg in a.sim_configs.split(",")
+        for f in filters
     ]
 
-    def one(run: tuple[str, str, str]) -> dict | str:
+    def one(run: tuple[str, str, str, str]) -> dict | str:
         err = ""
         for _ in range(2):  # a lockstep flight on a saturated machine may time out
             try:
-                return fly(run[0], run[1], a.sim, run[2], a.seed)
+                return fly(run[0], run[1], a.sim, run[2], a.seed, run[3] == "on")
             except RuntimeError as e:
                 err = str(e)
         return err
 
     print(
-        "| mission | control | telemetry | completed | rmse_m norm (mm) | rmse_truth_m norm (mm)"
-        " | truth x / y / z (mm) | command jitter |"
+        "| mission | control | telemetry | filter | completed | rmse_m norm (mm)"
+        " | rmse_truth_m norm (mm) | truth x / y / z (mm) | command jitter |"
     )
-    print("| --- | --- | --- | --- | ---: | ---: | ---: | --- |")
+    print("| --- | --- | --- | --- | --- | ---: | ---: | ---: | --- |")
     with ThreadPoolExecutor(a.j) as ex:
-        for (m, c, cfg), r in zip(runs, ex.map(one, runs)):
-            _row(m, c, cfg, r)
+        for (m, c, cfg, f), r in zip(runs, ex.map(one, runs)):
+            _row(m, c, f"{cfg} | {f}", r)
     return 0
 
 
 def _row(m: str, c: str, cfg: str, r: dict | str) -> None:
     if isinstance(r, str):
-        print(f"| {m} | {c} | {cfg} | error: {r[-120:]} | | | | |", flush=True)
+        print(f"| {m} | {c} | {cfg} | error: {r[-120:]} | | | | |", flush=True)  # cfg: 2 cells
         return
     rt = r.get("rmse_truth_m", {})
     axes = " / ".join(f"{1e3 * rt[k]:.2f}" for k in "xyz") if rt else "-"
