@@ -72,12 +72,19 @@ class CondensedQP:
         nU = N * NU
         self.nv = nU
         self._Qbar, self._Rbar = _weights(q_diag, r_diag, terminal, N)
-        self._Gam = np.zeros((N, NX, nU))  # the stages' responses to the inputs
+        # the stages' responses to the inputs, in a ring of 2 N stages (see condense): the
+        # horizon from ring stage o is the view ``_ring[o : o + N, :, NU o : NU (o + N)]``
+        self._ring = np.zeros((2 * N, NX, 2 * nU))
+        self._off: int | None = None  # the last horizon's ring stage (None: none yet)
+        self._Ad_prev = np.empty((N, NX, NX))  # the last horizon's stages
+        self._Bd_prev = np.empty((N, NX, NU))
+        self._Gam = self._ring[:N, :, :nU]
+        self._G = self._Gam  # the last horizon's (a view)
         self._xf = np.empty((N, NX))  # and their free response (x0, c)
         bk = np.arange(N)[:, None]
         self._bk, self._bc = bk, NU * bk + np.arange(NU)  # where each stage's Bd_k goes
         # per stage k >= 1: its free-response row, and Gam_{k-1} -> Gam_k over the columns of
-        # the inputs before stage k (the only nonzero ones of Gam_{k-1})
+        # the inputs before stage k (the only nonzero ones of Gam_{k-1}), at ring stage 0
         G = self._Gam
         self._xf_rows = list(self._xf[1:])
         self._G_views = (
@@ -127,7 +134,7 @@ class CondensedQP:
         on the stacked inputs ``(C, rl, ru)``. ``Ew`` (r x 12), ``Eu`` (r x 4), ``lo``/``hi``
         (N x r)."""
         N, nr = self.N, Ew.shape[0]
-        G, xf = self._Gam, self._xf
+        G, xf = np.ascontiguousarray(self._G), self._xf  # einsum: the layout it always had
         C = np.zeros((N, nr, self.nv))
         off = np.empty((N, nr))
         off[0] = Ew @ dx0
@@ -135,6 +142,44 @@ class CondensedQP:
         off[1:] = xf[: N - 1] @ Ew.T
         C[self._bk, :, self._bc] = np.broadcast_to(Eu.T, (N, NU, nr))
         return C.reshape(N * nr, -1), (lo - off).ravel(), (hi - off).ravel()
+
+    def _gam(self, Ad: np.ndarray, Bd: np.ndarray) -> np.ndarray:
+        """The stages' responses to the inputs, ``Gam_k = Ad_k Gam_{k-1}`` with ``Bd_k`` in the
+        columns of input k, (N, 12, 4 N), a view into the ring.
+
+        Entry (stage k, input i) is the chain ``Ad_k ... Ad_{i+1} Bd_i``: it depends on the
+        stages only, not on where the horizon starts. When this horizon is the last one moved
+        on by one stage (its stages 0..N-2 are the last one's 1..N-1, bit for bit: the MPC's
+        next step on the same reference chunk), all but its last stage are already there, one
+        ring stage on and NU columns on: the view moves diagonally, one matmul makes the last
+        stage (instead of N - 1 of them; each element is the same dot product of the same
+        numbers, so the same bits). Otherwise (first step, new chunk, stages changed by the
+        adaptation's drag) all are made at ring stage 0."""
+        N, o = self.N, self._off
+        A_prev, B_prev = self._Ad_prev, self._Bd_prev
+        u8 = np.uint64
+        shift = (
+            o is not None
+            and o < N
+            and (Ad[:-1].view(u8) == A_prev[1:].view(u8)).all()
+            and (Bd[:-1].view(u8) == B_prev[1:].view(u8)).all()
+        )
+        np.copyto(A_prev, Ad)
+        np.copyto(B_prev, Bd)
+        if shift:
+            o += 1
+            G = self._ring[o : o + N, :, NU * o : NU * (o + N)]
+            c = NU * (N - 1)
+            G[N - 1, :, c:] = Bd[N - 1]
+            np.matmul(Ad[N - 1], G[N - 2, :, :c], G[N - 1, :, :c])
+        else:
+            o, G = 0, self._Gam
+            G[self._bk, :, self._bc] = Bd.transpose(0, 2, 1)
+            mm = np.matmul
+            for A, g_prev, g in zip(Ad[1:], *self._G_views):
+                mm(A, g_prev, g)
+        self._off, self._G = o, G
+        return G
 
     def condense(
         self,
@@ -147,12 +192,13 @@ class CondensedQP:
         """The Hessian ``H = Gam' Q Gam + R`` and gradient ``f = (Q Gam)' x_free`` of the
         inputs, with ``x = x_free + Gam u`` the stacked states (``solve``'s arguments).
 
-        Per stage one small matmul for the inputs' columns (``Gam_k = Ad_k Gam_{k-1}``) and
-        one for the free response; the columns of later inputs are zero and are neither
-        multiplied nor written (``Bd_k`` is placed in its own columns, which no product
-        touches). Per element these are the dot products of the full products in the same
-        order, so the same bits (the free response stays a matrix-vector product of its own:
-        as a column of the matmul its rounding differs).
+        Per stage one small matmul for the inputs' columns (``Gam_k = Ad_k Gam_{k-1}``,
+        ``_gam``: on the MPC's next step only the last stage's) and one for the free
+        response; the columns of later inputs are zero and are neither multiplied nor written
+        (``Bd_k`` is placed in its own columns, which no product touches). Per element these
+        are the dot products of the full products in the same order, so the same bits (the
+        free response stays a matrix-vector product of its own: as a column of the matmul its
+        rounding differs).
 
         For OSQP, which reads only the upper triangle, ``H`` is only that: per group of
         ``H_GROUP`` stages' inputs the rows of ``Gam`` from the group's first stage on (the
@@ -161,19 +207,19 @@ class CondensedQP:
         on recorded QPs); below the groups' diagonal blocks it stays zero. Other backends get
         the full ``H``."""
         N = self.N
-        G = self._Gam
+        G = self._gam(Ad, Bd)
         xf = self._xf
-        G[self._bk, :, self._bc] = Bd.transpose(0, 2, 1)
-        mm = np.matmul
-        x = mm(Ad[0], dx0, out=xf[0])
-        x += cdist[0]
-        # x_{k+1} = Ad_k x_k + Bd_k u_k + c_k; the buffers' views are made once (__init__)
-        for A, c, xk, g_prev, g in zip(Ad[1:], cdist[1:], self._xf_rows, *self._G_views):
-            x = mm(A, x, out=xk)
-            x += c
-            mm(A, g_prev, out=g)
+        dot, add = np.dot, np.add
+        x = dot(Ad[0], dx0, out=xf[0])
+        add(x, cdist[0], x)
+        # x_{k+1} = Ad_k x_k + c_k (the free response); the rows' views are made once. Through
+        # np.dot: the same BLAS gemv as matmul's, with less overhead per call
+        for A, c, xk in zip(Ad[1:], cdist[1:], self._xf_rows):
+            x = dot(A, x, out=xk)
+            add(x, c, x)
         Gs = G.reshape(N * NX, -1)
-        if lag is not None:
+        if lag is not None:  # einsum on the contiguous layout it always had
+            G = np.ascontiguousarray(G)
             Gs = np.einsum("ajn,jk->akn", G.reshape(N * NX, N, NU), lag).reshape(N * NX, -1)
             QG = self._Qbar[:, None] * Gs
             H = Gs.T @ QG
