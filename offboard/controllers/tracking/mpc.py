@@ -63,6 +63,13 @@ def _skew(v: np.ndarray) -> np.ndarray:
     )
 
 
+def _thrust_scaled(uc: np.ndarray, T_max: float) -> np.ndarray:
+    """``np.array([uc[0] * T_max, *uc[1:4]])`` without the element-wise construction."""
+    u = uc.copy()
+    u[0] *= T_max
+    return u
+
+
 class TrackingMPC:
     """``control="motors"``: inputs are per-motor W^2 / W_max^2. ``control="rates"``: inputs
     are normalized collective thrust (1.0 = all motors at max) and body-rate setpoints / the
@@ -129,6 +136,7 @@ class TrackingMPC:
             self.u_scale = np.array([1.0, self.rate_scale, self.rate_scale, self.rate_scale])
             self.u_lo = np.array([self.thr_min, -self.rate_lim, -self.rate_lim, -self.rate_lim])
             self.u_hi = np.array([1.0, self.rate_lim, self.rate_lim, self.rate_lim])
+        self._u_scale = self.u_scale.tolist()
         self.qp = make_qp(self.qp_form, self.q_diag, self.r_diag, self.terminal, self.N, cfg.solver)
         if faults is not None and faults.active:
             self.qp = FailingSolver(self.qp, faults)
@@ -589,7 +597,10 @@ class TrackingMPC:
         du = res.inputs[:NU]
         ua = ff[0] + du * self.u_scale
         uc = np.minimum(np.maximum(ua, self.u_lo), self.u_hi)  # np.clip, less overhead
-        saturated = bool(np.any(np.abs(uc - ua) > 1e-6 * self.u_scale))
+        # np.any(np.abs(uc - ua) > 1e-6 * u_scale) in floats (the same IEEE operations)
+        saturated = any(
+            abs(c - a) > 1e-6 * s for c, a, s in zip(uc.tolist(), ua.tolist(), self._u_scale)
+        )
         self._cmds.append(uc)
         if self.adapt is not None:
             self.adapt.commanded(uc)
@@ -645,8 +656,7 @@ class TrackingMPC:
             self.G_inv if motors else None,
             self.T_max,
         )
-        cdist = cdist.copy()
-        cdist[:, 3:6] -= (dt / m) * fa[:, None] * R[:N, :, 2]
+        cdist[:, 3:6] -= (dt / m) * fa[:, None] * R[:N, :, 2]  # update's own array
         if motors:
             cdist[:, 9:12] -= dt * self.d_torque / self.I
         if self.cfg.observer.steady_target == "full" and self.attitude_target:
@@ -670,7 +680,7 @@ class TrackingMPC:
         return Command(
             thrust_norm=float(uc[0]),
             rates_frd_rad_s=uc[1:4].copy(),
-            u=np.array([uc[0] * self.T_max, *uc[1:4]]),
+            u=_thrust_scaled(uc, self.T_max),
             saturated=saturated,
             status=status,
             solve_time_s=time.perf_counter() - t0,

@@ -45,7 +45,7 @@ def attitude_target(
     ``d_theta_x = -f_b,y / T``, ``d_theta_y = f_b,x / T``."""
     fb = np.einsum("nji,nj->ni", R, f_perp)
     T = np.maximum(thrust_N, min_thrust_N)
-    th = np.zeros_like(fb)
+    th = np.zeros(fb.shape)  # zeros_like's values (fb is float64), without its wrapper
     th[:, 0] = -fb[:, 1] / T
     th[:, 1] = fb[:, 0] / T
     # np.clip's values (NaN kept) without its wrapper's overhead
