@@ -157,12 +157,11 @@ class CondensedQP:
         adaptation's drag) all are made at ring stage 0."""
         N, o = self.N, self._off
         A_prev, B_prev = self._Ad_prev, self._Bd_prev
-        u8 = np.uint64
-        shift = (
+        shift = (  # bytes: the bits compared (and cheaper than numpy's == and all)
             o is not None
             and o < N
-            and (Ad[:-1].view(u8) == A_prev[1:].view(u8)).all()
-            and (Bd[:-1].view(u8) == B_prev[1:].view(u8)).all()
+            and Ad[:-1].tobytes() == A_prev[1:].tobytes()
+            and Bd[:-1].tobytes() == B_prev[1:].tobytes()
         )
         np.copyto(A_prev, Ad)
         np.copyto(B_prev, Bd)
