@@ -163,6 +163,7 @@ class CondensedQP:
             and Ad[:-1].tobytes() == A_prev[1:].tobytes()
             and Bd[:-1].tobytes() == B_prev[1:].tobytes()
         )
+        self._off = None  # until the ring holds this horizon (an error leaves nothing stale)
         np.copyto(A_prev, Ad)
         np.copyto(B_prev, Bd)
         if shift:
