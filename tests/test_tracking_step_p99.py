@@ -3,6 +3,11 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -69,3 +74,24 @@ def _ref_gam(Ad, Bd):
             np.matmul(Ad[k], G[k - 1], out=G[k])
         G[k, :, NU * k : NU * (k + 1)] = Bd[k]
     return G.reshape(N * NX, -1)
+
+
+def test_bench_trees_steps_two_trees_side_by_side():
+    """``tools.bench_trees`` with this checkout as both trees: each tree's controllers come
+    from its own modules (the tool refuses otherwise), every step's commands are the same bits,
+    and both rows are timed over the steps asked for (in a child: the tool swaps modules)."""
+    root = Path(__file__).resolve().parent.parent
+    env = {**os.environ, "PYTHONPATH": str(root), "COLUMNS": "200"}
+    out = subprocess.run(
+        [sys.executable, "-m", "tools.bench_trees", str(root), str(root)]
+        + ["--steps", "25", "--missions", "helix", "--passes", "2", "--control", "rates"],
+        cwd=root,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert out.returncode == 0, out.stderr
+    text = " ".join(out.stdout.split())
+    assert "steps whose commands differ: 0 of 50" in text
+    assert "base:" in text and "other:" in text and text.count(" 50 ") == 2
