@@ -153,6 +153,17 @@ class RatesInterfaceConfig:
     # at N = 20 the loop gains little, the step mission loses 5 % and the step costs 1.8x
     # (docs/controllers.md, 2026-12-25), so off by default
     allocator_rows: bool = False
+    # the torque side's scale the vehicle shows (``ratemodel.AuthorityEstimate``: authority and
+    # rotor drag per axis, from each period's rate prediction error, gated on its
+    # sensitivity's change): the time constant of its random walk (0 = off: the model's
+    # authority), the sensitivity (rad/s per unit of ln scale) at which it runs at full rate,
+    # and the relative change of the estimate that rebuilds the rate model (and the reference)
+    authority_time_constant_s: float = 0.0
+    authority_excitation_rad_s: float = 0.002
+    authority_rebuild: float = 0.02
+    # the estimate in the MPC's rates model (its feedforward, QP, replica, observer and
+    # latency predictor), rebuilt past authority_rebuild; False: estimated and reported only
+    authority_use: bool = False
 
     @property
     def model_integrator(self) -> bool:
@@ -238,6 +249,10 @@ def _rates_interface(rl: Reader) -> RatesInterfaceConfig:
         thrust_input_weight_factor=rl.number("thrust_input_weight_factor", 4.0, gt=0.0),
         loop_model=rl.string("loop_model", "plain", choices=LOOP_MODELS),
         allocator_rows=_flag(rl, "allocator_rows", False),
+        authority_time_constant_s=rl.number("authority_time_constant_s", 0.0, ge=0.0),
+        authority_excitation_rad_s=rl.number("authority_excitation_rad_s", 0.002, gt=0.0),
+        authority_rebuild=rl.number("authority_rebuild", 0.02, gt=0.0),
+        authority_use=_flag(rl, "authority_use", False),
     )
 
 

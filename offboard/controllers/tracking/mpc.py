@@ -40,14 +40,15 @@ from .adaptive import Adaptation
 from .observer import DisturbanceObserver
 from .predict import MotorsPredictor, RatesPredictor
 from .qp import NU, NX, make_qp
-from .ratemodel import RateLoopModel
+from .ratemodel import AuthorityEstimate, RateLoopModel
 from .refcache import Chunk, ReferenceCache
 from .refresidual import ReferenceResidual, Residual
 from .solvers import finite
 from .target import attitude_target, shift_states, steady_feedforward
 
 CHUNK = 400
-GRID_TOL_S = 2e-4  # a state this far off the time grid moves the grid (see _step_index)
+GRID_TOL_S = 2e-4
+AUTH_FD = 0.05  # the authority estimate's finite difference, in ln of the scale  # a state this far off the time grid moves the grid (see _step_index)
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
@@ -111,6 +112,15 @@ class TrackingMPC:
         rl = cfg.rates_interface
         # PX4's defaults until the vehicle's own parameters are read (set_rate_params)
         self.rate_model = RateLoopModel.from_params(p, {}, self.period_s)
+        self._rate_base = self.rate_model  # at the model's authority
+        # the torque side's scale the vehicle shows (ratemodel.AuthorityEstimate): None = off
+        self._auth = (
+            AuthorityEstimate(
+                self.period_s, rl.authority_time_constant_s, rl.authority_excitation_rad_s
+            )
+            if rl.authority_time_constant_s > 0 and rl.model_integrator
+            else None
+        )
         self.rate_lim = rl.rate_limit_rad_s
         # the rate inputs are normalized by this in the cost (independent of the limit)
         self.rate_scale = rl.rate_input_scale_rad_s
@@ -160,10 +170,29 @@ class TrackingMPC:
         default. The rates-mode model and feedforward are built from them, so a change drops
         the references computed with the old model (call it before ``prepare``)."""
         model = RateLoopModel.from_params(self.vehicle, params, self.period_s)
+        self._rate_base = model
+        self._use_rate_model(model)
+        if self._auth is not None:
+            self._auth_models(self._auth.log_s)
+
+    def _use_rate_model(self, model: RateLoopModel) -> None:
+        """The MPC's rates-mode model: the references computed with the old one are dropped
+        (the next step computes its chunk inline), the latency predictor rebuilt."""
         self._refs.clear()
         self.rate_model = model
         if self.control == Control.RATES:
             self._predictor = RatesPredictor(self.vehicle, self.period_s, model.ku, model.kw)
+
+    def _auth_models(self, log_s: np.ndarray) -> None:
+        """The authority estimate's two models: the base model at the torque-side scale
+        ``exp(log_s)`` per axis and at ``AUTH_FD`` more in ln (its sensitivity); with
+        ``authority_use`` the first becomes the MPC's."""
+        self._auth_used = np.array(log_s, float)
+        base = self._rate_base
+        self._auth_rm = base.scaled(np.exp(self._auth_used))
+        self._auth_rp = base.scaled(np.exp(self._auth_used + AUTH_FD))
+        if self.cfg.rates_interface.authority_use:
+            self._use_rate_model(self._auth_rm if self._auth_used.any() else base)
 
     # -- the contract ----------------------------------------------------------------
     def reset(self) -> None:
@@ -176,6 +205,12 @@ class TrackingMPC:
             self.adapt.reset(self.delay_steps + 1)
         # rates: the client's replica of the vehicle's rate-loop integrator (normalized torque)
         self.rate_integrator = np.zeros(3)
+        if self._auth is not None:
+            self._auth.reset()
+            self._auth_models(self._auth.log_s)
+            # the estimate's own replicas at its two scales
+            self._auth_integ = np.zeros(3)
+            self._auth_integ_p = np.zeros(3)
         self.fallbacks = 0
         self.qp.reset()
 
@@ -473,6 +508,30 @@ class TrackingMPC:
         self._g_extra, g_rotor, g_body = self.interval_accel(x0, x, u, integ)
         held = rm.held(u[0], u[1:4], x0[10:13], integ)
         self.rate_integrator = rm.integrate(integ, x0[10:13], u[1:4], g_body + g_rotor, held)
+        if self._auth is not None:
+            self._estimate_authority(x0, x, u, g_body, g_rotor, held)
+
+    def _estimate_authority(self, x0, x, u, g_body, g_rotor, held) -> None:
+        """The torque-side scale's estimate (``AuthorityEstimate``) from the seen interval:
+        the model's one-period rates at the scale in use and at ``AUTH_FD`` more in ln, the
+        rotors' term and the integrator's torque scaled with it (the body's own
+        ``w x I w / I`` is not: an inertia scaled on every axis leaves it). An interval the
+        allocator changed teaches nothing. Past ``authority_rebuild`` the model is rebuilt."""
+        rm, rp, est = self._auth_rm, self._auth_rp, self._auth
+        w0, u_r = x0[10:13], u[1:4]
+        g_m = g_body + g_rotor * np.exp(self._auth_used)
+        g_p = g_body + g_rotor * np.exp(self._auth_used + AUTH_FD)
+        integ, integ_p = self._auth_integ, self._auth_integ_p
+        # the replicas at both scales: the integrator's own dependence on the scale
+        self._auth_integ = rm.integrate(integ, w0, u_r, g_m, held)
+        self._auth_integ_p = rp.integrate(integ_p, w0, u_r, g_p, held)
+        if rm.saturates(u[0], u_r, w0):
+            return
+        w_mod = rm.advance(w0, u_r, g_m + rm.integrator_accel(integ))
+        J = (rp.advance(w0, u_r, g_p + rp.integrator_accel(integ_p)) - w_mod) / AUTH_FD
+        est.update(x[10:13] - w_mod, J, self._auth_used)
+        if np.abs(est.log_s - self._auth_used).max() > self.cfg.rates_interface.authority_rebuild:
+            self._auth_models(est.log_s)
 
     def _commands_in_flight(self) -> list:
         """The commands that act while the state seen travels. Before the controller has

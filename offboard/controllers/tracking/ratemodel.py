@@ -23,8 +23,9 @@ taken equal to the first sample at its start (no derivative kick from the previo
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
+import math
 
 import numpy as np
 
@@ -76,6 +77,13 @@ class RateLoopModel:
             t_min=(vehicle.omega_min_rad_s / vehicle.omega_max_rad_s) ** 2,
             missing=missing,
         )
+
+    def scaled(self, scale: np.ndarray) -> "RateLoopModel":
+        """The same loop on a body whose torque side is ``scale`` times the model's per axis
+        (an inertia ``I / scale``): authority and rotor drag ``k_r / I`` both times ``scale``
+        (``AuthorityEstimate``). A new record: its maps are computed afresh."""
+        scale = np.asarray(scale, float)
+        return replace(self, authority=self.authority * scale, drag=self.drag * scale)
 
     # -- per-axis views (cached: the record is frozen, the observer reads them every step) --
     @cached_property
@@ -265,3 +273,88 @@ class RateLoopModel:
         D/h``, ``Kp_prev = D/h``, ``Ku = P + FF``), times ``authority``."""
         kd_h = self.kd / self.h_s
         return self.authority, self.kp + kd_h, kd_h, self.kp + self.kff
+
+
+class AuthorityEstimate:
+    """Per body axis the scale ``s`` of the rate loop's torque side that the vehicle shows
+    (``rates_interface.authority_time_constant_s``): the plant's angular acceleration per
+    unit of normalized torque (and its rotor drag ``k_r / I``) is ``s`` times the model's,
+    ``s = I_model / I_plant`` (a plant with the inertia -20 %: 1.25).
+
+    Learnt from each period's rate prediction error ``r = w_seen - w_model`` (rad/s, the
+    model at the scale in use ``s_used``): ``r = b + J (ln s - ln s_used)`` with ``J`` the
+    period map's sensitivity to ``ln s`` (a finite difference of two period maps, the caller's)
+    and ``b`` a bias (what an external torque does in a period; the observer's torque estimate
+    is the MPC's, this one only keeps it out of ``s``). A Kalman filter per axis on ``(b,
+    ln s)``: ``b`` a random walk as a first-order low-pass of ``bias_time_constant_s``,
+    ``ln s`` one of ``time_constant_s`` at ``|J| = excitation`` that runs only while ``J``
+    differs from its 1 s average (gate as ``adapt.gate``): a steady rotation (``J`` about 0,
+    the drag held by the loop's torque at any scale) or a steady ``J`` (not separable from
+    ``b``) teaches nothing. ``s`` within ``[s_min, s_max]``."""
+
+    def __init__(
+        self,
+        dt: float,
+        time_constant_s: float,
+        excitation: float,
+        bias_time_constant_s: float = 1.0,
+        s_min: float = 0.5,
+        s_max: float = 2.0,
+    ):
+        kb = dt / (bias_time_constant_s + dt)
+        ks = dt / (time_constant_s + dt)
+        self._qb = kb * kb / (1.0 - kb)
+        # at |J| = excitation (measurement variance 2, below) the steady state is the
+        # first-order filter of time_constant_s; P capped there
+        self._qs = 2.0 * ks * ks / (1.0 - ks) / excitation**2
+        self._pb0 = kb
+        self._ps_max = 2.0 * ks / (1.0 - ks) / excitation**2
+        self._k_lp = dt / (1.0 + dt)
+        self.excitation = excitation
+        self._lo, self._hi = math.log(s_min), math.log(s_max)
+        self.reset()
+
+    def reset(self) -> None:
+        self.log_s = np.zeros(3)
+        self.b = np.zeros(3)
+        self.P = np.zeros((3, 2, 2))  # per axis, on (b, ln s)
+        self.P[:, 0, 0] = self._pb0
+        self._J_lp: np.ndarray | None = None
+        self.updates = 0
+
+    @property
+    def scale(self) -> np.ndarray:
+        return np.exp(self.log_s)
+
+    def update(self, r: np.ndarray, J: np.ndarray, log_s_used: np.ndarray) -> None:
+        """One period: the prediction error ``r`` and sensitivity ``J`` (per axis, rad/s) of the
+        model at ``ln s = log_s_used``."""
+        if self._J_lp is None:
+            self._J_lp = J.copy()
+        self._J_lp += self._k_lp * (J - self._J_lp)
+        e = (J - self._J_lp) / self.excitation
+        gate = np.minimum(1.0, e * e)
+        P = self.P
+        P[:, 0, 0] += self._qb
+        P[:, 1, 1] += self._qs * gate
+        over = P[:, 1, 1] > self._ps_max
+        if over.any():
+            f = np.sqrt(self._ps_max / P[over, 1, 1])
+            P[over, 1, :] *= f[:, None]
+            P[over, :, 1] *= f[:, None]
+        # H = (1, J) per axis; the measurement variance 1 + (J / excitation)^2: the model's
+        # error grows with the sensitivity, and ln s then moves no faster than at the reference
+        PH0 = P[:, 0, 0] + P[:, 0, 1] * J
+        PH1 = P[:, 1, 0] + P[:, 1, 1] * J
+        S = PH0 + PH1 * J + 1.0 + (J / self.excitation) ** 2
+        K0, K1 = PH0 / S, PH1 / S
+        innov = r - self.b - J * (self.log_s - log_s_used)
+        self.b += K0 * innov
+        self.log_s += K1 * innov
+        np.clip(self.log_s, self._lo, self._hi, out=self.log_s)
+        # P -= K H P
+        P00 = P[:, 0, 0] - K0 * PH0
+        P01 = P[:, 0, 1] - K0 * PH1
+        P11 = P[:, 1, 1] - K1 * PH1
+        P[:, 0, 0], P[:, 0, 1], P[:, 1, 0], P[:, 1, 1] = P00, P01, P01, P11
+        self.updates += 1
