@@ -47,8 +47,8 @@ from .solvers import finite
 from .target import attitude_target, shift_states, steady_feedforward
 
 CHUNK = 400
-GRID_TOL_S = 2e-4
-AUTH_FD = 0.05  # the authority estimate's finite difference, in ln of the scale  # a state this far off the time grid moves the grid (see _step_index)
+GRID_TOL_S = 2e-4  # a state this far off the time grid moves the grid (see _step_index)
+AUTH_FD = 0.05  # the authority estimate's finite difference, in ln of the scale
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
@@ -262,7 +262,8 @@ class TrackingMPC:
 
     def estimates(self) -> dict:
         """With adaptation also ``drag_body_N_s_m`` (corrections per body axis),
-        ``rotor_drag_N_s_m`` (at hover rotor speeds) and ``motor_time_constant_s``."""
+        ``rotor_drag_N_s_m`` (at hover rotor speeds) and ``motor_time_constant_s``; with the
+        rates authority estimate ``torque_scale`` (per body axis, ``AuthorityEstimate``)."""
         d = {
             "force_ned_N": self.d_force.tolist(),
             "torque_frd_Nm": self.d_torque.tolist(),
@@ -272,6 +273,8 @@ class TrackingMPC:
             d["drag_body_N_s_m"] = self.observer.drag[0:3].tolist()
             d["rotor_drag_N_s_m"] = float(self.observer.drag[3])
             d["motor_time_constant_s"] = self.adapt.tau
+        if self._auth is not None:  # rates_interface.authority_time_constant_s
+            d["torque_scale"] = self._auth.scale.tolist()
         return d
 
     @property

@@ -22,10 +22,10 @@ taken equal to the first sample at its start (no derivative kick from the previo
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from functools import cached_property
-import math
 
 import numpy as np
 
