@@ -108,7 +108,7 @@ def flights():
 
 def test_estimate_converges_to_the_plants_authority_in_flight(flights):
     """circle_fast (its 2.3 s ramp-in and 15 s circle) on a plant with the inertia -20 %
-    (authority 1.25x): measured 1.196 / 1.192 / 1.184 at the end (the 5 s time constant, the
+    (authority 1.25x): measured 1.194 / 1.189 / 1.184 at the end (the 5 s time constant, the
     gate open mostly in the ramp-in); on the nominal plant 1.005 / 1.018 / 1.002."""
     c, report = flights["inertia"]
     assert report["completed"]
