@@ -51,6 +51,13 @@ rates_interface:
   # the allocator's motor range as QP rows: the model holds at the loop's top; the loop 34.0 ->
   # 33.7 mm at this horizon (15.0 at N = 40), step 143 -> 149 mm and the step time 1.8x: off
   allocator_rows: false
+  # the torque side's scale the vehicle shows (authority and rotor drag per axis, learnt from
+  # the rate prediction error; docs/controllers.md, 2026-12-25 (2)): 0 = off; reported in
+  # estimates() when on; authority_use puts it into the model (issue5 circle_fast 9.1 ->
+  # 39 mm: the motor lag read as authority), so a diagnostic only
+  authority_time_constant_s: 0.0
+  authority_excitation_rad_s: 0.005
+  authority_use: false
   # the autopilot's rate loop is modelled from its MC_*RATE_* parameters, read over MAVLink
 adaptation:
   # online model adaptation (docs/adaptation.md): linear drag per body axis and rotor drag

@@ -159,7 +159,7 @@ class RatesInterfaceConfig:
     # authority), the sensitivity (rad/s per unit of ln scale) at which it runs at full rate,
     # and the relative change of the estimate that rebuilds the rate model (and the reference)
     authority_time_constant_s: float = 0.0
-    authority_excitation_rad_s: float = 0.002
+    authority_excitation_rad_s: float = 0.005
     authority_rebuild: float = 0.02
     # the estimate in the MPC's rates model (its feedforward, QP, replica, observer and
     # latency predictor), rebuilt past authority_rebuild; False: estimated and reported only
@@ -250,7 +250,7 @@ def _rates_interface(rl: Reader) -> RatesInterfaceConfig:
         loop_model=rl.string("loop_model", "plain", choices=LOOP_MODELS),
         allocator_rows=_flag(rl, "allocator_rows", False),
         authority_time_constant_s=rl.number("authority_time_constant_s", 0.0, ge=0.0),
-        authority_excitation_rad_s=rl.number("authority_excitation_rad_s", 0.002, gt=0.0),
+        authority_excitation_rad_s=rl.number("authority_excitation_rad_s", 0.005, gt=0.0),
         authority_rebuild=rl.number("authority_rebuild", 0.02, gt=0.0),
         authority_use=_flag(rl, "authority_use", False),
     )
