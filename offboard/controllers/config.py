@@ -126,6 +126,11 @@ class AdaptationConfig:
     # observer's force is: a small estimate is as likely a lag or thrust error as a drag
     drag_use_min_N_s_m: float = 0.0
     drag_max_N_s_m: float = 1.0  # bound on each drag estimate (|correction|)
+    # where the drag is learnt: "filter" (states of the observer's force Kalman filter) or
+    # "stage" (a second, slow stage regressing the observer's force on the drag regressors,
+    # the force filter left exactly as without adaptation: adapt.DragStage)
+    drag_stage: str = "filter"
+    drag_stage_highpass_s: float = 2.0  # "stage": the slow part of force and regressors removed
     motor_lag_time_constant_s: float = 1.0  # motor-lag random walk (at excitation)
     motor_lag_excitation: float = 0.05  # x hover W^2 per period: command change that gates it
     motor_lag_max_s: float = 0.1
@@ -293,6 +298,8 @@ def parse_tracking(r: Reader) -> TrackingConfig:
         drag_gate=ad.string("drag_gate", "velocity", choices=("velocity", "columns")),
         drag_use_min_N_s_m=ad.number("drag_use_min_N_s_m", 0.0, ge=0.0),
         drag_max_N_s_m=ad.number("drag_max_N_s_m", 1.0, ge=0.0),
+        drag_stage=ad.string("drag_stage", "filter", choices=("filter", "stage")),
+        drag_stage_highpass_s=ad.number("drag_stage_highpass_s", 2.0, gt=0.0),
         motor_lag_time_constant_s=ad.number("motor_lag_time_constant_s", 1.0, gt=0.0),
         motor_lag_excitation=ad.number("motor_lag_excitation", 0.05, gt=0.0),
         motor_lag_max_s=ad.number("motor_lag_max_s", 0.1, ge=0.0),

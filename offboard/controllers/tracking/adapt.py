@@ -56,6 +56,74 @@ def drag_force_batch(
     return -np.einsum("nij,nj->ni", D, v), -D
 
 
+class DragStage:
+    """The drag as a second, slow stage on the observer's force (``drag_stage: stage``).
+
+    The force filter stays exactly as without adaptation; its estimate ``d`` is the low-pass
+    (the filter's own gain per interval) of the force residual. A drag ``theta`` in that
+    residual appears in ``d`` as ``Hf theta``, ``Hf`` the same low-pass of the regressors
+    ``H`` (``drag_columns``), so ``d`` is regressed on ``Hf``: a Kalman filter on ``theta``
+    (random walks, each gated by its own column's excitation) with the measurement
+    ``hp(d) = hp(Hf) theta``, both high-passed (``highpass_s``) so that a steady force (a
+    wind, a mass error) is no drag. The MPC then holds ``d - Hf theta`` (the force that is
+    not drag) and adds the drag ``H_k theta`` of each stage: where ``theta`` is right, the
+    observer's lag and the held force's error along the horizon are gone; where it is 0,
+    everything is as without it."""
+
+    def __init__(
+        self,
+        dt: float,
+        time_constant_s: float,
+        highpass_s: float,
+        excitation_m_s: float,
+        lo: np.ndarray,
+        hi: np.ndarray,
+    ):
+        self._q = walk_noise(time_constant_s, dt, 1.0)  # at 1 m/s of regressor
+        self._p_max = 100.0 * self._q / (dt / (time_constant_s + dt))
+        self._k_hp = dt / (highpass_s + dt)
+        self._ref2 = excitation_m_s**2
+        self.lo, self.hi = lo, hi
+        self.theta = np.zeros(4)
+        self.P = np.zeros((4, 4))
+        self.Hf = None  # the observer-filtered regressors (3 x 4)
+        self._Hs = None  # their slow part (3 x 4) and the force's (3,)
+        self._ds = None
+
+    def update(self, d: np.ndarray, H: np.ndarray, K: np.ndarray) -> None:
+        """One interval: the observer's force ``d`` after its update, the interval's
+        regressors ``H`` and the observer's gain ``K`` (3 x 3) of ``d`` on its residual."""
+        if self.Hf is None:
+            self.Hf = np.zeros((3, 4))
+            self._Hs = np.zeros((3, 4))
+            self._ds = d.copy()
+        self.Hf += K @ (H - self.Hf)
+        k = self._k_hp
+        self._Hs += k * (self.Hf - self._Hs)
+        self._ds += k * (d - self._ds)
+        X = self.Hf - self._Hs
+        y = d - self._ds
+        P, th = self.P, self.theta
+        exc = np.minimum(1.0, np.einsum("ij,ij->j", X, X) / self._ref2)
+        P[np.diag_indices(4)] += self._q * exc
+        for i in range(4):
+            if P[i, i] > self._p_max:
+                f = math.sqrt(self._p_max / P[i, i])
+                P[i, :] *= f
+                P[:, i] *= f
+        PXt = P @ X.T
+        S = X @ PXt
+        S[np.diag_indices(3)] += 1.0
+        G = np.linalg.solve(S, PXt.T).T
+        th += G @ (y - X @ th)
+        P -= G @ X @ P
+        np.clip(th, self.lo, self.hi, out=th)
+
+    def held_force(self, theta: np.ndarray) -> np.ndarray:
+        """The part of the observer's force that is the drag ``theta`` (world, N)."""
+        return self.Hf @ theta if self.Hf is not None else np.zeros(3)
+
+
 class MotorLag:
     """Rotor W^2 per motor as a first-order lag of the commanded W^2 with time constant
     ``tau``, one controller period ``dt`` per command: over a period the average is

@@ -497,16 +497,17 @@ class TrackingMPC:
         """Nominal model forward through the commands issued while the telemetry travelled,
         with the observer's force, thrust-gain and torque estimates."""
         o = self.observer
-        terms = None if self.adapt is None else self.adapt.predictor_terms(o.drag)
+        d_force, drag = o.predictor_force()
+        terms = None if self.adapt is None else self.adapt.predictor_terms(drag)
         if self.control == Control.MOTORS:
             return self._predictor.predict(
-                x13, cmds, o.d_force, o.d_torque, o.thrust_gain, adapt=terms
+                x13, cmds, d_force, o.d_torque, o.thrust_gain, adapt=terms
             )
         d_torque = o.d_torque
         if self.cfg.rates_interface.model_integrator:  # the integrator's torque, N m
             d_torque = d_torque + self.rate_model.integrator_accel(self.rate_integrator) * self.I
         return self._predictor.predict(
-            x13, cmds, o.d_force, d_torque, o.thrust_gain, self.T_max, adapt=terms
+            x13, cmds, d_force, d_torque, o.thrust_gain, self.T_max, adapt=terms
         )
 
     # -- the step ------------------------------------------------------------------

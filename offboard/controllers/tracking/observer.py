@@ -16,7 +16,7 @@ from simbridge.model import quat
 from simbridge.model.vehicle import VehicleParams
 
 from ..config import AdaptationConfig, ObserverConfig
-from .adapt import drag_columns, gate, walk_noise
+from .adapt import DragStage, drag_columns, gate, walk_noise
 from .predict import rotvec_qtuple
 
 
@@ -95,7 +95,19 @@ class DisturbanceObserver:
         self._kf_pb_max = 100.0 * p_b  # a bound on beta's variance, for long excitation
         q = [q_d, q_d, q_d, q_b]
         n = 4
-        if self.adapt is not None:
+        self._stage = None
+        if self.adapt is not None and self.adapt.drag_stage == "stage":
+            a = self.adapt
+            lo = -np.asarray(self.kt, float)
+            self._stage = DragStage(
+                dt,
+                a.drag_time_constant_s,
+                a.drag_stage_highpass_s,
+                a.drag_excitation_m_s,
+                np.array([*np.maximum(lo, -a.drag_max_N_s_m), 0.0]),
+                np.full(4, a.drag_max_N_s_m),
+            )
+        elif self.adapt is not None:
             a = self.adapt
             q_k = walk_noise(a.drag_time_constant_s, dt, 1.0)  # at 1 m/s
             q += [q_k] * 4
@@ -150,7 +162,13 @@ class DisturbanceObserver:
         r = np.array([m * ((s1[3 + i] - s0[3 + i]) / dt - a_model[i]) for i in range(3)])
         phi = np.array([-T * b3[i] for i in range(3)])
         Hd = None
-        if self.adapt is not None:
+        if self._stage is not None:
+            Hd = drag_columns(quat.to_dcm(np.array(qm)), np.array(v_avg), rotor_ratio)
+            self._update_force(r, phi, None)
+            self._stage.update(self.d_force, Hd, self._K_d)
+            self.drag = self._stage.theta.copy()
+            self._drag_cols = Hd
+        elif self.adapt is not None:
             v = np.array(v_avg)
             Hd = drag_columns(quat.to_dcm(np.array(qm)), v, rotor_ratio)
             ref = self.adapt.drag_excitation_m_s
@@ -165,7 +183,8 @@ class DisturbanceObserver:
                     self._v_lp = v.copy()
                 self._v_lp += self._exc_k * (v - self._v_lp)
                 self._drag_exc = gate(float(np.linalg.norm(v - self._v_lp)), ref)
-        self._update_force(r, phi, Hd)
+        if self._stage is None:
+            self._update_force(r, phi, Hd)
         inertia = self._I
         res = [inertia[i] * ((s1[10 + i] - s0[10 + i]) / dt - al_model[i]) for i in range(3)]
         self.torque_residual = np.array(res)
@@ -206,6 +225,7 @@ class DisturbanceObserver:
         K = np.linalg.solve(S, PHt.T).T
         s += K @ (r - H @ s)
         P -= K @ H @ P
+        self._K_d = K[0:3]
         s[3] = min(max(s[3], -0.5), 1.0)  # thrust gain within [0.5, 2]
         self.d_force = s[0:3].copy()
         self.thrust_gain = 1.0 + s[3]
@@ -222,8 +242,21 @@ class DisturbanceObserver:
         if self.adapt is None or self._drag_cols is None:
             return self.drag, None
         lo = self.adapt.drag_use_min_N_s_m
+        if self._stage is not None:  # the observer's force holds the drag's low-pass: out
+            used = self.drag
+            if lo > 0.0:
+                used = np.clip(np.abs(self.drag) / lo - 1.0, 0.0, 1.0) * self.drag
+            return used, -self._stage.held_force(used)
         if lo <= 0.0:
             return self.drag, None
         w = np.clip(np.abs(self.drag) / lo - 1.0, 0.0, 1.0)
         used = w * self.drag
         return used, self._drag_cols @ (self.drag - used)
+
+    def predictor_force(self) -> tuple[np.ndarray, np.ndarray]:
+        """The force (world, N) and drag estimates for the latency predictor: with the drag
+        stage the observer's force less the drag it holds, as the stages have it."""
+        if self._stage is None:
+            return self.d_force, self.drag
+        used, rest = self.drag_split()
+        return self.d_force + rest, used
