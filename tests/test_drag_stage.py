@@ -28,7 +28,16 @@ def _cfg(**kw):
     return dataclasses.replace(cfg, adaptation=dataclasses.replace(cfg.adaptation, **kw))
 
 
-STAGE = dict(enabled=True, drag_stage="stage")
+# the stage as measured in docs/adaptation.md section 6
+STAGE = dict(
+    enabled=True,
+    drag_stage="stage",
+    drag_time_constant_s=0.5,
+    drag_stage_highpass_s=5.0,
+    drag_stage_symmetric=True,
+    drag_stage_start_s=1.0,
+    drag_use_min_N_s_m=0.03,
+)
 
 
 def _level(v, p=(0.0, 0.0, -1.0)) -> np.ndarray:
@@ -77,6 +86,46 @@ def test_the_drag_the_stage_holds_is_taken_out_of_the_observer_force():
     assert float(np.linalg.norm(rest)) > 0.0
     f, drag = o.predictor_force()
     np.testing.assert_allclose(f, o.d_force + rest, atol=1e-15)
+
+
+def _circle(obs, seconds: float, r: float = 2.0, w: float = 0.75) -> list:
+    """Level flight on a circle (exact states, hover thrust): the observer's residual is the
+    centripetal force (across the velocity: no drag) plus the model's drag k_t v the states
+    do not have (a drag of -k_t along the velocity). Returns the drag after each second."""
+
+    def state(t):
+        p = (r * np.cos(w * t), r * np.sin(w * t), -1.0)
+        return _level((-r * w * np.sin(w * t), r * w * np.cos(w * t), 0.0), p)
+
+    out, x0 = [], state(0.0)
+    for k in range(int(round(seconds / 0.01))):
+        x1 = state((k + 1) * 0.01)
+        obs.update(x0, x1, V.weight_N, np.zeros(3))
+        x0 = x1
+        if (k + 1) % 100 == 0:
+            out.append(obs.drag.copy())
+    return out
+
+
+def test_the_stage_learns_the_missing_drag_not_the_centripetal_force():
+    """On the circle the stage's in-plane drag goes to the model's -k_t (the plant has no
+    drag), closer with vehicle time, and nothing before ``drag_stage_start_s``; the force
+    across the velocity (a mass error's centripetal force looks like it) fits no drag."""
+    c = _cfg(**STAGE)
+    o = DisturbanceObserver(V, 0.01, c.observer, c.adaptation)
+    seen = _circle(o, 30.0)
+    kt = float(V.drag_translational_N_s_m[0])
+    assert np.array_equal(seen[0], np.zeros(4))  # 1 s: not started
+    err = [abs(s[0] + s[3] - (-kt)) for s in seen]
+    assert err[29] <= err[9] < err[2]
+    assert err[29] < 0.1 * kt
+    assert seen[29][0] == seen[29][1]
+    assert abs(seen[29][2]) < 1e-6  # no vertical velocity: dk_z not excited
+    # a drag per body axis fits the centripetal force with opposite x and y drags
+    c = _cfg(**{**STAGE, "drag_stage_symmetric": False})
+    o = DisturbanceObserver(V, 0.01, c.observer, c.adaptation)
+    last = _circle(o, 30.0)[-1]
+    assert abs(last[0] - last[1]) > 0.1
 
 
 class _Push(Disturbance):

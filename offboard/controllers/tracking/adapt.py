@@ -78,14 +78,25 @@ class DragStage:
         excitation_m_s: float,
         lo: np.ndarray,
         hi: np.ndarray,
+        symmetric: bool = False,
+        start_s: float = 0.0,
     ):
+        # symmetric: one body drag for x and y (a symmetric airframe): a force across the
+        # velocity (a mass error's centripetal force on a circle) then fits no drag
+        # theta = M phi: phi = (dk_xy, dk_z, c) when symmetric, theta itself otherwise
+        self._M = np.eye(4)[:, [0, 2, 3]] if symmetric else np.eye(4)
+        if symmetric:
+            self._M[1, 0] = 1.0
+        n = self._M.shape[1]
+        self._skip = int(round(start_s / dt))  # the observer's start (a take-off) is no drag
         self._q = walk_noise(time_constant_s, dt, 1.0)  # at 1 m/s of regressor
         self._p_max = 100.0 * self._q / (dt / (time_constant_s + dt))
         self._k_hp = dt / (highpass_s + dt)
         self._ref2 = excitation_m_s**2
         self.lo, self.hi = lo, hi
         self.theta = np.zeros(4)
-        self.P = np.zeros((4, 4))
+        self.phi = np.zeros(n)
+        self.P = np.zeros((n, n))
         self.Hf = None  # the observer-filtered regressors (3 x 4)
         self._Hs = None  # their slow part (3 x 4) and the force's (3,)
         self._ds = None
@@ -98,15 +109,21 @@ class DragStage:
             self._Hs = np.zeros((3, 4))
             self._ds = d.copy()
         self.Hf += K @ (H - self.Hf)
+        if self._skip > 0:  # the slow parts start where the observer is then
+            self._skip -= 1
+            self._Hs[:] = self.Hf
+            self._ds[:] = d
+            return
         k = self._k_hp
         self._Hs += k * (self.Hf - self._Hs)
         self._ds += k * (d - self._ds)
-        X = self.Hf - self._Hs
+        X = (self.Hf - self._Hs) @ self._M
         y = d - self._ds
-        P, th = self.P, self.theta
+        P, ph = self.P, self.phi
+        n = len(ph)
         exc = np.minimum(1.0, np.einsum("ij,ij->j", X, X) / self._ref2)
-        P[np.diag_indices(4)] += self._q * exc
-        for i in range(4):
+        P[np.diag_indices(n)] += self._q * exc
+        for i in range(n):
             if P[i, i] > self._p_max:
                 f = math.sqrt(self._p_max / P[i, i])
                 P[i, :] *= f
@@ -115,9 +132,11 @@ class DragStage:
         S = X @ PXt
         S[np.diag_indices(3)] += 1.0
         G = np.linalg.solve(S, PXt.T).T
-        th += G @ (y - X @ th)
+        ph += G @ (y - X @ ph)
         P -= G @ X @ P
-        np.clip(th, self.lo, self.hi, out=th)
+        th = np.clip(self._M @ ph, self.lo, self.hi)
+        ph[:] = np.linalg.lstsq(self._M, th, rcond=None)[0]  # the bounds on theta
+        self.theta = th
 
     def held_force(self, theta: np.ndarray) -> np.ndarray:
         """The part of the observer's force that is the drag ``theta`` (world, N)."""

@@ -106,6 +106,8 @@ class DisturbanceObserver:
                 a.drag_excitation_m_s,
                 np.array([*np.maximum(lo, -a.drag_max_N_s_m), 0.0]),
                 np.full(4, a.drag_max_N_s_m),
+                a.drag_stage_symmetric,
+                a.drag_stage_start_s,
             )
         elif self.adapt is not None:
             a = self.adapt
