@@ -133,6 +133,9 @@ class AdaptationConfig:
     drag_stage_highpass_s: float = 2.0  # "stage": the slow part of force and regressors removed
     drag_stage_symmetric: bool = False  # "stage": one body drag for x and y
     drag_stage_start_s: float = 0.0  # "stage": learns only after this much of observing
+    # "stage": > 0: the thrust force as a nuisance column (at this x weight of regressor), so
+    # that a thrust-gain (mass) error's force is no drag; 0: none
+    drag_stage_thrust_column: float = 0.0
     motor_lag_time_constant_s: float = 1.0  # motor-lag random walk (at excitation)
     motor_lag_excitation: float = 0.05  # x hover W^2 per period: command change that gates it
     motor_lag_max_s: float = 0.1
@@ -304,6 +307,7 @@ def parse_tracking(r: Reader) -> TrackingConfig:
         drag_stage_highpass_s=ad.number("drag_stage_highpass_s", 2.0, gt=0.0),
         drag_stage_symmetric=bool(ad.raw("drag_stage_symmetric", False)),
         drag_stage_start_s=ad.number("drag_stage_start_s", 0.0, ge=0.0),
+        drag_stage_thrust_column=ad.number("drag_stage_thrust_column", 0.0, ge=0.0),
         motor_lag_time_constant_s=ad.number("motor_lag_time_constant_s", 1.0, gt=0.0),
         motor_lag_excitation=ad.number("motor_lag_excitation", 0.05, gt=0.0),
         motor_lag_max_s=ad.number("motor_lag_max_s", 0.1, ge=0.0),

@@ -80,6 +80,7 @@ class DragStage:
         hi: np.ndarray,
         symmetric: bool = False,
         start_s: float = 0.0,
+        thrust_ref_N: float = 0.0,
     ):
         # symmetric: one body drag for x and y (a symmetric airframe): a force across the
         # velocity (a mass error's centripetal force on a circle) then fits no drag
@@ -87,9 +88,16 @@ class DragStage:
         self._M = np.eye(4)[:, [0, 2, 3]] if symmetric else np.eye(4)
         if symmetric:
             self._M[1, 0] = 1.0
-        n = self._M.shape[1]
+        n = self._M.shape[1] + (1 if thrust_ref_N > 0 else 0)
+        self._thrust = thrust_ref_N > 0
         self._skip = int(round(start_s / dt))  # the observer's start (a take-off) is no drag
-        self._q = walk_noise(time_constant_s, dt, 1.0)  # at 1 m/s of regressor
+        # thrust_ref_N > 0: a nuisance column, the thrust force -T b3 (a thrust-gain or mass
+        # error's force, proportional to the acceleration, is then no drag); its estimate
+        # is not used (the thrust gain stays the observer's)
+        q = walk_noise(time_constant_s, dt, 1.0)  # at 1 m/s of regressor
+        self._q = np.full(n, q)
+        if self._thrust:
+            self._q[-1] = walk_noise(time_constant_s, dt, thrust_ref_N)
         self._p_max = 100.0 * self._q / (dt / (time_constant_s + dt))
         self._k_hp = dt / (highpass_s + dt)
         self._ref2 = excitation_m_s**2
@@ -101,12 +109,19 @@ class DragStage:
         self._Hs = None  # their slow part (3 x 4) and the force's (3,)
         self._ds = None
 
-    def update(self, d: np.ndarray, H: np.ndarray, K: np.ndarray) -> None:
+    def update(
+        self, d: np.ndarray, H: np.ndarray, K: np.ndarray, phi: np.ndarray | None = None
+    ) -> None:
         """One interval: the observer's force ``d`` after its update, the interval's
-        regressors ``H`` and the observer's gain ``K`` (3 x 3) of ``d`` on its residual."""
+        regressors ``H``, the observer's gain ``K`` (3 x 3) of ``d`` on its residual and the
+        thrust force ``phi`` (-T b3, the nuisance column's regressor)."""
+        if self._thrust:
+            H = np.column_stack((H, phi))
         if self.Hf is None:
-            self.Hf = np.zeros((3, 4))
-            self._Hs = np.zeros((3, 4))
+            self.Hf = np.zeros(H.shape)
+            if self._thrust:  # the thrust force's low-pass starts where it is
+                self.Hf[:, 4] = phi
+            self._Hs = self.Hf.copy()
             self._ds = d.copy()
         self.Hf += K @ (H - self.Hf)
         if self._skip > 0:  # the slow parts start where the observer is then
@@ -117,15 +132,18 @@ class DragStage:
         k = self._k_hp
         self._Hs += k * (self.Hf - self._Hs)
         self._ds += k * (d - self._ds)
-        X = (self.Hf - self._Hs) @ self._M
+        X = self.Hf - self._Hs
+        X = np.column_stack((X[:, :4] @ self._M, X[:, 4])) if self._thrust else X @ self._M
         y = d - self._ds
         P, ph = self.P, self.phi
         n = len(ph)
         exc = np.minimum(1.0, np.einsum("ij,ij->j", X, X) / self._ref2)
+        if self._thrust:
+            exc[-1] = 1.0
         P[np.diag_indices(n)] += self._q * exc
         for i in range(n):
-            if P[i, i] > self._p_max:
-                f = math.sqrt(self._p_max / P[i, i])
+            if P[i, i] > self._p_max[i]:
+                f = math.sqrt(self._p_max[i] / P[i, i])
                 P[i, :] *= f
                 P[:, i] *= f
         PXt = P @ X.T
@@ -134,13 +152,14 @@ class DragStage:
         G = np.linalg.solve(S, PXt.T).T
         ph += G @ (y - X @ ph)
         P -= G @ X @ P
-        th = np.clip(self._M @ ph, self.lo, self.hi)
-        ph[:] = np.linalg.lstsq(self._M, th, rcond=None)[0]  # the bounds on theta
+        m = self._M.shape[1]
+        th = np.clip(self._M @ ph[:m], self.lo, self.hi)
+        ph[:m] = np.linalg.lstsq(self._M, th, rcond=None)[0]  # the bounds on theta
         self.theta = th
 
     def held_force(self, theta: np.ndarray) -> np.ndarray:
         """The part of the observer's force that is the drag ``theta`` (world, N)."""
-        return self.Hf @ theta if self.Hf is not None else np.zeros(3)
+        return self.Hf[:, :4] @ theta if self.Hf is not None else np.zeros(3)
 
 
 class MotorLag:

@@ -108,6 +108,7 @@ class DisturbanceObserver:
                 np.full(4, a.drag_max_N_s_m),
                 a.drag_stage_symmetric,
                 a.drag_stage_start_s,
+                a.drag_stage_thrust_column * self.weight_N,
             )
         elif self.adapt is not None:
             a = self.adapt
@@ -167,7 +168,7 @@ class DisturbanceObserver:
         if self._stage is not None:
             Hd = drag_columns(quat.to_dcm(np.array(qm)), np.array(v_avg), rotor_ratio)
             self._update_force(r, phi, None)
-            self._stage.update(self.d_force, Hd, self._K_d)
+            self._stage.update(self.d_force, Hd, self._K_d, phi)
             self.drag = self._stage.theta.copy()
             self._drag_cols = Hd
         elif self.adapt is not None:
