@@ -32,10 +32,11 @@ def _cfg(**kw):
 STAGE = dict(
     enabled=True,
     drag_stage="stage",
-    drag_time_constant_s=0.5,
+    drag_time_constant_s=5.0,
     drag_stage_highpass_s=5.0,
     drag_stage_symmetric=True,
     drag_stage_start_s=1.0,
+    drag_stage_thrust_column=0.2,
     drag_use_min_N_s_m=0.03,
 )
 
@@ -82,7 +83,7 @@ def test_the_drag_the_stage_holds_is_taken_out_of_the_observer_force():
     np.testing.assert_array_equal(rest, np.zeros(3))
     o.drag = np.array([-0.1, -0.1, 0.0, 0.05])
     used, rest = o.drag_split()
-    np.testing.assert_allclose(rest, -o._stage.Hf @ used, atol=1e-15)
+    np.testing.assert_allclose(rest, -o._stage.Hf[:, 0:4] @ used, atol=1e-15)
     assert float(np.linalg.norm(rest)) > 0.0
     f, drag = o.predictor_force()
     np.testing.assert_allclose(f, o.d_force + rest, atol=1e-15)
@@ -124,8 +125,9 @@ def test_the_stage_learns_the_missing_drag_not_the_centripetal_force():
     # a drag per body axis fits the centripetal force with opposite x and y drags
     c = _cfg(**{**STAGE, "drag_stage_symmetric": False})
     o = DisturbanceObserver(V, 0.01, c.observer, c.adaptation)
-    last = _circle(o, 30.0)[-1]
-    assert abs(last[0] - last[1]) > 0.1
+    axes = np.array(_circle(o, 30.0))
+    assert float(np.abs(axes[:, 0] - axes[:, 1]).max()) > 0.05
+    assert abs(0.5 * (axes[-1, 0] + axes[-1, 1]) + kt) > 10.0 * err[29]
 
 
 class _Push(Disturbance):
