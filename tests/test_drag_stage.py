@@ -76,6 +76,8 @@ def test_the_drag_the_stage_holds_is_taken_out_of_the_observer_force():
     ``d - Hf theta + H_k theta`` (``d`` alone where theta is 0)."""
     c = _cfg(**STAGE)
     o = DisturbanceObserver(V, 0.01, c.observer, c.adaptation)
+    f, _ = o.predictor_force()  # before the first interval: the force alone
+    np.testing.assert_array_equal(f, o.d_force)
     x0 = _level((1.0, -0.5, 0.2))
     x1 = _level((1.0, -0.5, 0.2), x0[0:3] + 0.01 * x0[3:6])
     o.update(x0, x1, V.weight_N, np.zeros(3))

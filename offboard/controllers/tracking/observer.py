@@ -262,4 +262,4 @@ class DisturbanceObserver:
         if self._stage is None:
             return self.d_force, self.drag
         used, rest = self.drag_split()
-        return self.d_force + rest, used
+        return (self.d_force, used) if rest is None else (self.d_force + rest, used)
