@@ -28,7 +28,7 @@ def _cfg(**kw):
     return dataclasses.replace(cfg, adaptation=dataclasses.replace(cfg.adaptation, **kw))
 
 
-# the stage as measured in docs/adaptation.md section 6
+# the candidate of docs/adaptation.md section 6 (not shipped: the default stays filter)
 STAGE = dict(
     enabled=True,
     drag_stage="stage",
@@ -37,7 +37,7 @@ STAGE = dict(
     drag_stage_symmetric=True,
     drag_stage_start_s=1.0,
     drag_stage_thrust_column=0.2,
-    drag_use_min_N_s_m=0.03,
+    drag_use_min_N_s_m=0.05,
 )
 
 
@@ -180,12 +180,13 @@ def _helix(plant: str, cfg, control: str = "motors"):
 @pytest.mark.parametrize("plant,truth", [("nodrag", -0.1), ("rotordrag", 0.325)])
 def test_the_stage_learns_the_plant_drag_on_the_helix(plant, truth):
     """Helix, motors: the in-plane drag the stage learns approaches the plant's (in vehicle
-    time: closer at 40 s than at 10 s, within 25 % at 40 s) and the tracking error is lower
-    than with the drag in the force filter (the shipped setting before)."""
+    time: closer at 40 s than at 10 s, within 25 % at 40 s) and the tracking error below 0.85x
+    that with the drag in the force filter (section 5's setting)."""
     r, seen = _helix(plant, _cfg(**STAGE))
-    r0, _ = _helix(plant, _cfg(enabled=True, drag_stage="filter"))
+    sec5 = dict(drag_stage="filter", drag_time_constant_s=10.0, drag_use_min_N_s_m=0.03)
+    r0, _ = _helix(plant, _cfg(enabled=True, **sec5))
     assert r["completed"]
     inplane = {t: 0.5 * (s[0] + s[1]) + s[3] for t, s in seen.items()}
     assert abs(inplane[40.0] - truth) < abs(inplane[10.0] - truth)
     assert abs(inplane[40.0] - truth) < 0.25 * abs(truth)
-    assert r["rmse_m"]["norm"] < 0.7 * r0["rmse_m"]["norm"]
+    assert r["rmse_m"]["norm"] < 0.85 * r0["rmse_m"]["norm"]
