@@ -56,6 +56,112 @@ def drag_force_batch(
     return -np.einsum("nij,nj->ni", D, v), -D
 
 
+class DragStage:
+    """The drag as a second, slow stage on the observer's force (``drag_stage: stage``).
+
+    The force filter stays exactly as without adaptation; its estimate ``d`` is the low-pass
+    (the filter's own gain per interval) of the force residual. A drag ``theta`` in that
+    residual appears in ``d`` as ``Hf theta``, ``Hf`` the same low-pass of the regressors
+    ``H`` (``drag_columns``), so ``d`` is regressed on ``Hf``: a Kalman filter on ``theta``
+    (random walks, each gated by its own column's excitation) with the measurement
+    ``hp(d) = hp(Hf) theta``, both high-passed (``highpass_s``) so that a steady force (a
+    wind, a mass error) is no drag. The MPC then holds ``d - Hf theta`` (the force that is
+    not drag) and adds the drag ``H_k theta`` of each stage: where ``theta`` is right, the
+    observer's lag and the held force's error along the horizon are gone; where it is 0,
+    everything is as without it."""
+
+    def __init__(
+        self,
+        dt: float,
+        time_constant_s: float,
+        highpass_s: float,
+        excitation_m_s: float,
+        lo: np.ndarray,
+        hi: np.ndarray,
+        symmetric: bool = False,
+        start_s: float = 0.0,
+        thrust_ref_N: float = 0.0,
+    ):
+        # symmetric: one body drag for x and y (a symmetric airframe): a force across the
+        # velocity (a mass error's centripetal force on a circle) then fits no drag
+        # theta = M phi: phi = (dk_xy, dk_z, c) when symmetric, theta itself otherwise
+        self._M = np.eye(4)[:, [0, 2, 3]] if symmetric else np.eye(4)
+        if symmetric:
+            self._M[1, 0] = 1.0
+        n = self._M.shape[1] + (1 if thrust_ref_N > 0 else 0)
+        self._thrust = thrust_ref_N > 0
+        self._skip = int(round(start_s / dt))  # the observer's start (a take-off) is no drag
+        # thrust_ref_N > 0: a nuisance column, the thrust force -T b3 (a thrust-gain or mass
+        # error's force, proportional to the acceleration, is then no drag); its estimate
+        # is not used (the thrust gain stays the observer's)
+        q = walk_noise(time_constant_s, dt, 1.0)  # at 1 m/s of regressor
+        self._q = np.full(n, q)
+        if self._thrust:
+            self._q[-1] = walk_noise(time_constant_s, dt, thrust_ref_N)
+        self._p_max = 100.0 * self._q / (dt / (time_constant_s + dt))
+        self._k_hp = dt / (highpass_s + dt)
+        self._ref2 = excitation_m_s**2
+        self.lo, self.hi = lo, hi
+        self.theta = np.zeros(4)
+        self.phi = np.zeros(n)
+        self.P = np.zeros((n, n))
+        self.Hf = None  # the observer-filtered regressors (3 x 4)
+        self._Hs = None  # their slow part (3 x 4) and the force's (3,)
+        self._ds = None
+
+    def update(
+        self, d: np.ndarray, H: np.ndarray, K: np.ndarray, phi: np.ndarray | None = None
+    ) -> None:
+        """One interval: the observer's force ``d`` after its update, the interval's
+        regressors ``H``, the observer's gain ``K`` (3 x 3) of ``d`` on its residual and the
+        thrust force ``phi`` (-T b3, the nuisance column's regressor)."""
+        if self._thrust:
+            H = np.column_stack((H, phi))
+        if self.Hf is None:
+            self.Hf = np.zeros(H.shape)
+            if self._thrust:  # the thrust force's low-pass starts where it is
+                self.Hf[:, 4] = phi
+            self._Hs = self.Hf.copy()
+            self._ds = d.copy()
+        self.Hf += K @ (H - self.Hf)
+        if self._skip > 0:  # the slow parts start where the observer is then
+            self._skip -= 1
+            self._Hs[:] = self.Hf
+            self._ds[:] = d
+            return
+        k = self._k_hp
+        self._Hs += k * (self.Hf - self._Hs)
+        self._ds += k * (d - self._ds)
+        X = self.Hf - self._Hs
+        X = np.column_stack((X[:, :4] @ self._M, X[:, 4])) if self._thrust else X @ self._M
+        y = d - self._ds
+        P, ph = self.P, self.phi
+        n = len(ph)
+        exc = np.minimum(1.0, np.einsum("ij,ij->j", X, X) / self._ref2)
+        if self._thrust:
+            exc[-1] = 1.0
+        P[np.diag_indices(n)] += self._q * exc
+        for i in range(n):
+            if P[i, i] > self._p_max[i]:
+                f = math.sqrt(self._p_max[i] / P[i, i])
+                P[i, :] *= f
+                P[:, i] *= f
+        PXt = P @ X.T
+        S = X @ PXt
+        S[np.diag_indices(3)] += 1.0
+        G = np.linalg.solve(S, PXt.T).T
+        ph += G @ (y - X @ ph)
+        P -= G @ X @ P
+        m = self._M.shape[1]
+        th = np.clip(self._M @ ph[:m], self.lo, self.hi)
+        ph[:m] = np.linalg.lstsq(self._M, th, rcond=None)[0]  # the bounds on theta
+        self.theta = th
+
+    def held_force(self, theta: np.ndarray) -> np.ndarray:
+        """The part of the observer's force that is the drag ``theta`` (world, N)."""
+        return self.Hf[:, :4] @ theta if self.Hf is not None else np.zeros(3)
+
+
 class MotorLag:
     """Rotor W^2 per motor as a first-order lag of the commanded W^2 with time constant
     ``tau``, one controller period ``dt`` per command: over a period the average is
