@@ -94,3 +94,16 @@ def test_a_file_that_is_not_a_campaign_csv_is_a_one_line_error(tmp_path, capsys)
     assert "lacks the column" in capsys.readouterr().err
     assert main([str(tmp_path / "missing.csv")]) == 2
     assert "cannot read" in capsys.readouterr().err
+
+
+def test_a_variant_can_play_tracking(rows):
+    rows = rows + [row("helix", "nodrag", "tracking_stage@motors", "motors", 1e-3)]
+    plain = {(f.plant): f for f in field_rows(rows)}["nodrag"]
+    assert plain.rmse_m["tracking_stage"] == pytest.approx(1e-3)
+    assert plain.best() == "geometric"  # a variant is not the field
+    as_t = {(f.plant): f for f in field_rows(rows, tracking="tracking_stage")}["nodrag"]
+    assert as_t.rmse_m["tracking"] == pytest.approx(1e-3)
+    assert as_t.rmse_m["tracking (shipped)"] == pytest.approx(2e-3)
+    assert as_t.best() == "tracking" and as_t.ratio() == pytest.approx(2.0)
+    # only the rows the variant flew count: nodrag, not nominal
+    assert targets(field_rows(rows, "tracking_stage"), rows)["tracking < geometric"] == (1, 1)

@@ -11,7 +11,12 @@ each controller family, in mm, beside
   ``tracking@...+matched``), and the ratio ``tracking / matched``;
 - the field: ``geometric``, ``nmpc``, ``px4pos`` (``px4pos`` has no control mode of its own:
   the vehicle's position controller flies, so its figure stands in both modes' rows);
-- the best of the field on that row.
+- the best of the field on that row (among ``tracking`` and the field);
+- any other family flown (a variant of ``tracking`` under another name), after ``matched``.
+
+``--tracking FAMILY`` counts the targets for a variant: its figures take the ``tracking``
+column, the shipped ``tracking`` becomes ``tracking (shipped)``; ``matched`` stays the shipped
+configuration given the plant's model.
 
 Below the table the issue's targets are counted (``targets``): every run completed, ``tracking``
 <= 2x matched, lower than ``geometric`` and than ``px4pos``, and the issue-5 plant <= 3x the
@@ -56,7 +61,9 @@ class FieldRow:
 
     def best(self) -> str:
         """The family with the lowest RMSE among ``tracking`` and the field ("" if none)."""
-        have = {k: v for k, v in self.rmse_m.items() if k != "matched" and math.isfinite(v)}
+        have = {
+            k: v for k, v in self.rmse_m.items() if k in ("tracking", *FIELD) and math.isfinite(v)
+        }
         return min(have, key=have.__getitem__) if have else ""
 
     def beats(self, other: str) -> bool | None:
@@ -73,7 +80,7 @@ def family(label: str) -> str:
     return "matched" if label.endswith("+matched") and name == "tracking" else name
 
 
-def field_rows(rows: Sequence[dict]) -> list[FieldRow]:
+def field_rows(rows: Sequence[dict], tracking: str = "tracking") -> list[FieldRow]:
     """Campaign rows (``tools.campaign.read_csv``) -> one ``FieldRow`` per (mission, plant,
     control, disturbance), in order of first appearance. A family's figure is the median over
     its completed runs (nan if none completed); a row whose control is not ``motors`` or
@@ -85,7 +92,10 @@ def field_rows(rows: Sequence[dict]) -> list[FieldRow]:
         if key not in cells:
             cells[key] = {}
             order.append(key)
-        cells[key].setdefault(family(str(r["controller"])), []).append(r)
+        fam = family(str(r["controller"]))
+        if tracking != "tracking" and fam in ("tracking", tracking):
+            fam = "tracking (shipped)" if fam == "tracking" else "tracking"
+        cells[key].setdefault(fam, []).append(r)
 
     def where(r: dict, mode: str) -> tuple[str, str, str, str]:
         return (str(r["mission"]), str(r.get("plant") or "nominal"), mode, str(r["disturbance"]))
@@ -145,7 +155,8 @@ def targets(frs: Sequence[FieldRow], rows: Sequence[dict] = ()) -> dict[str, tup
 def columns(frs: Sequence[FieldRow]) -> list[str]:
     """The families present, tracking first, then the field, then matched."""
     have = {k for f in frs for k in f.rmse_m}
-    return [k for k in ("tracking", *FIELD, "matched") if k in have]
+    known = ("tracking", *FIELD, "matched")
+    return [k for k in known if k in have] + sorted(have - set(known))
 
 
 def _mm(v: float | None) -> str:
@@ -208,6 +219,13 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m tools.field_table", description=__doc__)
     ap.add_argument("csv", nargs="+", type=Path, help="campaign CSVs (tools.campaign --csv)")
     ap.add_argument("--markdown", type=Path, help="also write the table as Markdown here")
+    ap.add_argument(
+        "--tracking",
+        default="tracking",
+        metavar="FAMILY",
+        help="the controller family the targets are counted for (a variant of tracking, e.g. "
+        "tracking_stage; the shipped one becomes the column 'tracking (shipped)')",
+    )
     args = ap.parse_args(argv)
     rows: list[dict] = []
     for p in args.csv:
@@ -217,7 +235,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"field_table: {p}: cannot read a campaign CSV: {e}", file=sys.stderr)
             return 2
     try:
-        frs = field_rows(rows)
+        frs = field_rows(rows, args.tracking)
     except KeyError as e:
         print(f"field_table: a CSV lacks the column {e}", file=sys.stderr)
         return 2
