@@ -73,6 +73,7 @@ def test_px4pos_stands_in_both_modes(rows):
 def test_the_targets_count_what_failed(rows):
     t = targets(field_rows(rows), rows)
     assert t["every run completed"] == (len(rows) - 1, len(rows))
+    assert t["every tracking run completed"] == (5, 6)  # the issue5 seed 1 aborted
     assert t["tracking <= 2x matched"] == (1, 2)  # nominal 1.0x met, nodrag 4x not
     assert t["tracking < geometric"] == (1, 2)
     assert t["tracking < px4pos"] == (1, 1)
@@ -107,3 +108,13 @@ def test_a_variant_can_play_tracking(rows):
     assert as_t.best() == "tracking" and as_t.ratio() == pytest.approx(2.0)
     # only the rows the variant flew count: nodrag, not nominal
     assert targets(field_rows(rows, "tracking_stage"), rows)["tracking < geometric"] == (1, 1)
+
+
+def test_a_controller_that_never_completed_is_beaten():
+    rows = [
+        row("loop", "nominal", "tracking@motors", "motors", 3e-3),
+        row("loop", "nominal", "px4pos", "position", 5.0, completed=False),
+    ]
+    (f,) = field_rows(rows)
+    assert math.isnan(f.rmse_m["px4pos"]) and f.beats("px4pos") is True
+    assert targets([f], rows)["tracking < px4pos"] == (1, 1)

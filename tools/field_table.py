@@ -67,10 +67,13 @@ class FieldRow:
         return min(have, key=have.__getitem__) if have else ""
 
     def beats(self, other: str) -> bool | None:
-        """``tracking`` lower than ``other``; None when either was not flown."""
+        """``tracking`` lower than ``other``; None when either was not flown. A controller
+        that completed none of its runs (``px4pos`` on the loop) is beaten by any figure."""
         t, o = self.rmse_m.get("tracking"), self.rmse_m.get(other)
-        if t is None or o is None or not (math.isfinite(t) and math.isfinite(o)):
+        if t is None or o is None or not math.isfinite(t):
             return None
+        if not math.isfinite(o):  # lower than a controller that completed no run
+            return True if self.completed.get(other, 0) == 0 else None
         return t < o
 
 
@@ -133,6 +136,10 @@ def targets(frs: Sequence[FieldRow], rows: Sequence[dict] = ()) -> dict[str, tup
 
     out = {
         "every run completed": (sum(r["completed"] is True for r in rows), len(rows)),
+        "every tracking run completed": (
+            sum(f.completed.get("tracking", 0) for f in frs),
+            sum(f.runs.get("tracking", 0) for f in frs),
+        ),
         "tracking <= 2x matched": count(lambda f: f.ratio() <= 2.0, ("tracking", "matched")),
         "tracking < geometric": count(lambda f: f.beats("geometric"), ("tracking", "geometric")),
         "tracking < px4pos": count(lambda f: f.beats("px4pos"), ("tracking", "px4pos")),
