@@ -12,26 +12,7 @@ import numpy as np
 import pytest
 
 from offboard.controllers.tracking.qp import NU, NX, CondensedQP
-
-
-def _ref_condense(qp: CondensedQP, Ad, Bd, dx0, cdist):
-    """The full products, every stage's input columns made anew (as before the ring)."""
-    N = qp.N
-    G = np.zeros((N, NX, N * NU))
-    xf = np.empty((N, NX))
-    x = dx0
-    for k in range(N):
-        x = np.matmul(Ad[k], x)
-        x += cdist[k]
-        xf[k] = x
-        if k:
-            np.matmul(Ad[k], G[k - 1], out=G[k])
-        G[k, :, NU * k : NU * (k + 1)] = Bd[k]
-    Gs = G.reshape(N * NX, -1)
-    QG = qp._Qbar[:, None] * Gs
-    H = Gs.T @ QG
-    H[np.diag_indices(N * NU)] += qp._Rbar
-    return H, QG.T @ xf.ravel()
+from tests.test_tracking_fast import _ref_condense  # the full products, every stage anew
 
 
 @pytest.mark.parametrize("seed", range(3))
